@@ -1,0 +1,136 @@
+"""The ``cdm`` command: one entry point, subcommands implemented in their own modules.
+
+Each subcommand lives in a module that exposes::
+
+    def add_arguments(parser: argparse.ArgumentParser) -> None: ...
+    def run(args: argparse.Namespace) -> int: ...
+
+and is registered by one line in :data:`SUBCOMMANDS` below. Modules are imported
+lazily, only for the subcommand being run, so ``cdm --help`` is fast and never imports
+torch, mujoco or rclpy. A subcommand whose module is not in this checkout yet prints
+``cdm <name>: not available yet (...)`` and exits with status 3.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from types import ModuleType
+from typing import NamedTuple
+
+from cdm_ros import __version__
+
+EXIT_NOT_AVAILABLE = 3
+"""Exit status of a subcommand whose module is not implemented in this checkout."""
+
+
+class Subcommand(NamedTuple):
+    module: str
+    """Dotted path of the module providing ``add_arguments(parser)`` and ``run(args)``."""
+    help: str
+    """One line for ``cdm --help``."""
+
+
+# name -> module. Add a subcommand by adding one line here and writing its module.
+SUBCOMMANDS: dict[str, Subcommand] = {
+    "generate-robot": Subcommand(
+        "cdm_ros.robot.generate", "generate the Gen3 URDF and link meshes"
+    ),
+    "dataset": Subcommand(
+        "cdm_ros.dataset.cli", "generate or inspect the training dataset"
+    ),
+    "train": Subcommand(
+        "cdm_ros.model.cli_train", "train the CDM networks (needs torch)"
+    ),
+    "export": Subcommand("cdm_ros.model.cli_export", "export trained networks to ONNX"),
+    "bench": Subcommand("cdm_ros.bench", "benchmark inference latency"),
+    "eval": Subcommand("cdm_ros.eval.cli", "run the paper's evaluation experiments"),
+    "demo": Subcommand("cdm_ros.demo", "run the whole pipeline (what exists so far)"),
+    "score": Subcommand(
+        "cdm_ros.eval.score_cli", "score a recorded rosbag against truth"
+    ),
+}
+
+
+class SubcommandNotAvailable(Exception):
+    """The module of a registered subcommand does not exist in this checkout."""
+
+
+def load_subcommand(name: str) -> ModuleType:
+    """Import the module of subcommand ``name``.
+
+    Raises :class:`SubcommandNotAvailable` only when that module itself (or one of
+    its parent packages) is absent; any other ImportError, e.g. a missing third-party
+    dependency or a broken import inside the module, propagates unchanged.
+    """
+    path = SUBCOMMANDS[name].module
+    try:
+        return importlib.import_module(path)
+    except ModuleNotFoundError as exc:
+        if exc.name and (exc.name == path or path.startswith(exc.name + ".")):
+            raise SubcommandNotAvailable(path) from exc
+        raise
+
+
+def _selected_command(argv: list[str]) -> str | None:
+    """The subcommand name in ``argv``: its first argument that is not an option."""
+    for arg in argv:
+        if arg == "--":
+            return None
+        if not arg.startswith("-"):
+            return arg
+    return None
+
+
+def build_parser(
+    selected: str | None = None, module: ModuleType | None = None
+) -> argparse.ArgumentParser:
+    """The ``cdm`` parser; only ``selected``'s module adds its arguments."""
+    parser = argparse.ArgumentParser(
+        prog="cdm",
+        description="Contact Diffusion Model (CDM) tools for the Kinova Gen3.",
+    )
+    parser.add_argument("--version", action="version", version=f"cdm_ros {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="<command>", title="commands")
+    for name, spec in SUBCOMMANDS.items():
+        description = None
+        if name == selected and module is not None and module.__doc__:
+            description = module.__doc__.strip()
+        p = sub.add_parser(
+            name,
+            help=spec.help,
+            description=description or spec.help,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        if name == selected and module is not None:
+            module.add_arguments(p)
+            p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``cdm`` with ``argv`` (default: ``sys.argv[1:]``); returns the exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    name = _selected_command(argv)
+    module = None
+    if name in SUBCOMMANDS:
+        try:
+            module = load_subcommand(name)
+        except SubcommandNotAvailable as exc:
+            print(
+                f"cdm {name}: not available yet ({exc} is not implemented in this checkout)",
+                file=sys.stderr,
+            )
+            return EXIT_NOT_AVAILABLE
+    parser = build_parser(name, module)
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return 2
+    status = args._run(args)
+    return 0 if status is None else int(status)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,59 @@
+"""Physical constants and the paper's settings, defined once.
+
+Every module that needs one of these numbers imports it from here; nodes expose the
+ones a user may tune as ROS parameters with these values as defaults.
+Units: SI (metres, newtons, newton-metres, seconds, radians).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# --- robot -----------------------------------------------------------------
+N_JOINTS: int = 7
+"""Degrees of freedom of the Gen3 arm (n_q in the paper)."""
+
+GRAVITY: np.ndarray = np.array([0.0, 0.0, -9.81])
+"""Gravity in the base frame (m/s^2); MuJoCo and Pinocchio both default to this."""
+
+# --- simulation (paper, dataset section) -------------------------------------
+SIM_DT: float = 1e-3
+"""Simulation and sensor period (s): 1 kHz."""
+
+TRAJECTORY_STEPS: int = 300
+"""Steps per simulated trajectory: 300 ms at 1 kHz."""
+
+SECOND_CONTACT_STEP: int = 150
+"""Step at which the second contact starts (150 ms); the first starts at step 0."""
+
+FORCE_MAGNITUDE_RANGE_N: tuple[float, float] = (10.0, 25.0)
+"""Contact force magnitude range (N), drawn uniformly."""
+
+FRICTION_MU: float = 0.5
+"""Coulomb friction coefficient of the contact friction cone (scenarios and QP)."""
+
+# --- observation window and sampling ------------------------------------------
+WINDOW_STEPS: int = 60
+"""Observation window length T (steps at 1 kHz): 60 ms."""
+
+SEGMENT_STRIDE_RANGE: tuple[int, int] = (15, 45)
+"""Random stride (steps, inclusive) between dataset segments of one trajectory."""
+
+N_SAMPLES: int = 64
+"""n_p: number of candidate contact points drawn per inference."""
+
+LOOP_PERIOD_S: float = 0.016
+"""cdm_node inference period (s): 16 ms, i.e. 62.5 Hz."""
+
+# --- diffusion ---------------------------------------------------------------
+DIFFUSION_STEPS: int = 1000
+"""K: number of training diffusion steps."""
+
+DDIM_STEPS: int = 10
+"""Denoising steps at inference (DDIM)."""
+
+# --- contact states ------------------------------------------------------------
+CONTACT_STATES: tuple[str, ...] = ("single", "trans_dual", "steady_dual")
+"""Labels of the paper's dataset figure, in this order (integer codes 0, 1, 2)."""
+
+STATE_SINGLE, STATE_TRANS_DUAL, STATE_STEADY_DUAL = 0, 1, 2

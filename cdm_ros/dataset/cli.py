@@ -1,0 +1,32 @@
+"""`cdm dataset`: simulate contact trajectories into dataset shards."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from cdm_ros.dataset.generate import DEFAULT_SHARD_TRAJECTORIES, generate_dataset
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--trajectories", type=int, required=True,
+                        help="number of 300 ms trajectories to simulate")
+    parser.add_argument("--seed", type=int, required=True,
+                        help="dataset seed (trajectory j uses rng([seed, j]))")
+    parser.add_argument("--out", type=Path, required=True, help="dataset folder")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="worker processes (default: all cores)")
+    parser.add_argument("--shard-trajectories", type=int, default=DEFAULT_SHARD_TRAJECTORIES,
+                        help="trajectories per shard")
+    parser.add_argument("--engine", choices=("process", "ray"), default="process",
+                        help="local process pool, or Ray tasks (needs the `ray` extra)")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.trajectories <= 0:
+        raise SystemExit("cdm dataset: --trajectories must be positive")
+    manifest = generate_dataset(args.out, args.trajectories, args.seed, args.workers,
+                                args.shard_trajectories, args.engine)
+    print(json.dumps(manifest, indent=2))
+    return 0

@@ -1,0 +1,154 @@
+"""Generate a dataset: trajectories -> shards, in parallel, resumable, deterministic.
+
+Trajectory j of a dataset with seed S is drawn from `np.random.default_rng([S, j])`, so
+its content does not depend on how trajectories are split into shards or over workers.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from cdm_ros.constants import CONTACT_STATES
+from cdm_ros.dataset.shards import list_shards, read_shard, shard_path, write_shard
+
+DEFAULT_SHARD_TRAJECTORIES = 250
+
+_GENERATOR = None  # one per worker process: building it loads models and meshes
+
+
+def _generator():
+    global _GENERATOR
+    if _GENERATOR is None:
+        from cdm_ros.dataset.segments import TrajectoryGenerator
+
+        _GENERATOR = TrajectoryGenerator()
+    return _GENERATOR
+
+
+def trajectory_rng(seed: int, trajectory: int) -> np.random.Generator:
+    return np.random.default_rng([seed, trajectory])
+
+
+def make_shard(folder: str, index: int, seed: int, first: int, count: int) -> dict:
+    """Simulate trajectories [first, first + count) into shard `index` (atomic write).
+
+    This is the unit of work for both the process pool and Ray. Returns the shard's
+    per-state sample counts.
+    """
+    gen = _generator()
+    parts = [gen.samples(trajectory_rng(seed, j), j) for j in range(first, first + count)]
+    arrays = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    meta = {"seed": seed, "index": index, "first_trajectory": first, "trajectories": count}
+    write_shard(shard_path(Path(folder), index), arrays, meta)
+    return _state_counts(arrays["state"])
+
+
+def _state_counts(states: np.ndarray) -> dict[str, int]:
+    c = Counter(int(s) for s in states)
+    return {name: c.get(i, 0) for i, name in enumerate(CONTACT_STATES)}
+
+
+def _make_shard_args(args: tuple) -> dict:
+    return make_shard(*args)
+
+
+def plan_shards(trajectories: int, per_shard: int) -> list[tuple[int, int, int]]:
+    """(index, first trajectory, count) for every shard."""
+    return [(k, first, min(per_shard, trajectories - first))
+            for k, first in enumerate(range(0, trajectories, per_shard))]
+
+
+def pending_shards(folder: Path, plan: list[tuple[int, int, int]], seed: int
+                   ) -> list[tuple[int, int, int]]:
+    """Shards of the plan not yet finished (a finished shard must match seed and range)."""
+    todo = []
+    for index, first, count in plan:
+        path = shard_path(folder, index)
+        try:
+            _, meta = read_shard(path)
+            done = (meta["seed"], meta["first_trajectory"], meta["trajectories"]) == (
+                seed, first, count)
+        except ValueError:
+            done = False
+        if not done:
+            todo.append((index, first, count))
+    return todo
+
+
+def generate_dataset(out: Path, trajectories: int, seed: int, workers: int | None = None,
+                     per_shard: int = DEFAULT_SHARD_TRAJECTORIES, engine: str = "process",
+                     progress: bool = True) -> dict:
+    """Generate (or finish) a dataset; writes and returns its manifest."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    manifest_path = out / "manifest.json"
+    if manifest_path.exists():
+        old = json.loads(manifest_path.read_text())
+        if (old.get("seed"), old.get("shard_trajectories")) != (seed, per_shard):
+            raise ValueError(f"{out} holds a dataset with seed {old.get('seed')} and "
+                             f"{old.get('shard_trajectories')} trajectories per shard; "
+                             "use another --out folder")
+    plan = plan_shards(trajectories, per_shard)
+    todo = pending_shards(out, plan, seed)
+    workers = workers or os.cpu_count() or 1
+    t0 = time.time()
+    args = [(str(out), i, seed, first, count) for i, first, count in todo]
+    bar = _progress(len(plan), len(plan) - len(todo), trajectories, progress)
+    if engine == "ray":
+        from cdm_ros.dataset.ray_engine import run_with_ray
+
+        for _ in run_with_ray(args):
+            bar.update(1)
+    elif workers == 1 or len(args) <= 1:
+        for a in args:
+            _make_shard_args(a)
+            bar.update(1)
+    else:
+        with mp.get_context("fork").Pool(min(workers, len(args))) as pool:
+            for _ in pool.imap_unordered(_make_shard_args, args):
+                bar.update(1)
+    bar.close()
+    elapsed = time.time() - t0
+    counts = Counter()
+    n_samples = 0
+    size = 0
+    for index, _, _ in plan:
+        arrays, meta = read_shard(shard_path(out, index))
+        counts.update(_state_counts(arrays["state"]))
+        n_samples += meta["samples"]
+        size += shard_path(out, index).stat().st_size
+    manifest = {
+        "seed": seed, "trajectories": trajectories, "shard_trajectories": per_shard,
+        "shards": len(plan), "samples": n_samples, "samples_per_state": dict(counts),
+        "bytes": size, "generated_trajectories": sum(c for _, _, c in todo),
+        "generation_seconds": round(elapsed, 2), "workers": workers, "engine": engine,
+    }
+    leftovers = [p.name for p in list_shards(out) if int(p.stem.split("_")[1]) >= len(plan)]
+    if leftovers:  # from an earlier, larger run: loaders read every shard, so say so
+        manifest["extra_shards"] = leftovers
+    manifest_path.write_text(json.dumps(manifest, indent=2) + "\n")
+    return manifest
+
+
+class _NoBar:
+    def update(self, n: int) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _progress(total: int, done: int, trajectories: int, enabled: bool):
+    if not enabled:
+        return _NoBar()
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=done, unit="shard",
+                desc=f"dataset ({trajectories} trajectories)")

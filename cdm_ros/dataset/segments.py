@@ -1,0 +1,116 @@
+"""One trajectory -> dataset samples: simulate, observe, cut 60 ms windows, label.
+
+This is the same chain the ROS nodes run (sim -> sensors -> DOB), so the model is
+trained on what cdm_node sees. Sample layout: see `shards.SAMPLE_FIELDS`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cdm_ros.constants import (
+    SEGMENT_STRIDE_RANGE,
+    STATE_SINGLE,
+    STATE_STEADY_DUAL,
+    STATE_TRANS_DUAL,
+    TRAJECTORY_STEPS,
+    WINDOW_STEPS,
+)
+from cdm_ros.estimation.dob import DisturbanceObserver
+from cdm_ros.robot.contact_wrench import contact_wrench
+from cdm_ros.robot.kinematics import Kinematics
+from cdm_ros.sim.scenario import Scenario, ScenarioSampler
+from cdm_ros.sim.simulator import Recording, Simulator, contact_truth
+
+MAX_CONTACTS = 2
+
+
+def window_ends(rng: np.random.Generator, steps: int = TRAJECTORY_STEPS) -> np.ndarray:
+    """Last sample index of each window: the first window starts uniformly in
+    [0, min stride), then each next one a random stride of 15-45 samples later."""
+    lo, hi = SEGMENT_STRIDE_RANGE
+    start = int(rng.integers(0, lo))
+    ends = []
+    while start + WINDOW_STEPS <= steps:
+        ends.append(start + WINDOW_STEPS - 1)
+        start += int(rng.integers(lo, hi + 1))
+    return np.array(ends, dtype=int)
+
+
+def contact_state(window_end: int, second_start: int | None) -> int:
+    """single / trans_dual / steady_dual of the window ending at `window_end`."""
+    if second_start is None or second_start > window_end:
+        return STATE_SINGLE
+    if second_start > window_end - WINDOW_STEPS + 1:
+        return STATE_TRANS_DUAL
+    return STATE_STEADY_DUAL
+
+
+def quat_wxyz(rot: np.ndarray) -> np.ndarray:
+    """(N, 4) unit quaternions (w, x, y, z), w >= 0, of rotation matrices (N, 3, 3)."""
+    m = rot
+    w = np.sqrt(np.maximum(0.0, 1.0 + m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2])) / 2
+    x = np.sqrt(np.maximum(0.0, 1.0 + m[:, 0, 0] - m[:, 1, 1] - m[:, 2, 2])) / 2
+    y = np.sqrt(np.maximum(0.0, 1.0 - m[:, 0, 0] + m[:, 1, 1] - m[:, 2, 2])) / 2
+    z = np.sqrt(np.maximum(0.0, 1.0 - m[:, 0, 0] - m[:, 1, 1] + m[:, 2, 2])) / 2
+    x = np.copysign(x, m[:, 2, 1] - m[:, 1, 2])
+    y = np.copysign(y, m[:, 0, 2] - m[:, 2, 0])
+    z = np.copysign(z, m[:, 1, 0] - m[:, 0, 1])
+    q = np.stack([w, x, y, z], axis=1)
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+class TrajectoryGenerator:
+    """Holds the simulator, observer and kinematics of one worker process."""
+
+    def __init__(self, sampler: ScenarioSampler | None = None,
+                 simulator: Simulator | None = None) -> None:
+        self.sampler = sampler or ScenarioSampler()
+        self.sim = simulator or Simulator()
+        self.dob = DisturbanceObserver()
+        self.kin = Kinematics()
+
+    def simulate(self, rng: np.random.Generator) -> tuple[Scenario, Recording, np.ndarray]:
+        """Draw a scenario, roll it out; returns it, the recording and W_ext_hat (S, 13)."""
+        scenario = self.sampler.sample(rng)
+        rec = self.sim.rollout(scenario, rng)
+        w_hat = self.dob.run(rec.q, rec.qd, rec.tau_joint, rec.wrench_mount)
+        return scenario, rec, w_hat
+
+    def samples(self, rng: np.random.Generator, trajectory: int) -> dict[str, np.ndarray]:
+        """All windows of one new trajectory, as arrays with a leading sample axis."""
+        scenario, rec, w_hat = self.simulate(rng)
+        ends = window_ends(rng)
+        second = scenario.contacts[1].start_step if len(scenario.contacts) > 1 else None
+        n = len(ends)
+        out = {
+            "wrench": np.zeros((n, WINDOW_STEPS, 13), np.float32),
+            "wrench_true": np.zeros((n, 13), np.float32),
+            "q": np.zeros((n, 7), np.float32),
+            "link_pos": np.zeros((n, 7, 3), np.float32),
+            "link_quat": np.zeros((n, 7, 4), np.float32),
+            "contact_points": np.full((n, MAX_CONTACTS, 3), np.nan, np.float32),
+            "contact_forces": np.full((n, MAX_CONTACTS, 3), np.nan, np.float32),
+            "contact_normals": np.full((n, MAX_CONTACTS, 3), np.nan, np.float32),
+            "contact_links": np.full((n, MAX_CONTACTS), -1, np.int8),
+            "n_contacts": np.zeros(n, np.int8),
+            "first_contact": np.zeros((n, 3), np.float32),
+            "state": np.zeros(n, np.int8),
+            "trajectory": np.full(n, trajectory, np.int64),
+            "step": ends.astype(np.int16),
+        }
+        for i, e in enumerate(ends):
+            out["wrench"][i] = w_hat[e - WINDOW_STEPS + 1: e + 1]
+            links, points, normals, forces = contact_truth(rec, int(e), self.kin)
+            pos, rot = self.kin.link_poses()  # contact_truth updated kin to q[e]
+            out["q"][i], out["link_pos"][i], out["link_quat"][i] = rec.q[e], pos, quat_wxyz(rot)
+            n_c = len(links)
+            out["n_contacts"][i] = n_c
+            out["contact_points"][i, :n_c] = points
+            out["contact_forces"][i, :n_c] = forces
+            out["contact_normals"][i, :n_c] = normals
+            out["contact_links"][i, :n_c] = links
+            out["first_contact"][i] = points[0]  # contact 1 is active from step 0
+            out["state"][i] = contact_state(int(e), second)
+            out["wrench_true"][i] = contact_wrench(self.kin, links, points, forces)
+        return out

@@ -1,0 +1,99 @@
+"""Dataset shards on disk: format, atomic writing, reading.
+
+A dataset folder holds `shard_NNNNN.npz` files and a `manifest.json`. Shard k holds the
+samples of trajectories [k * per_shard, (k + 1) * per_shard); each is an uncompressed
+NumPy .npz with one array per field of SAMPLE_FIELDS (leading axis: sample) plus `meta`,
+a JSON string (format version, seed, trajectory range, sample count).
+
+Writes are atomic: a shard is written to `shard_NNNNN.npz.tmp` and renamed into place
+after it is complete and re-read, so a killed run never leaves a file that reads as a
+valid shard; `*.tmp` files are ignored and overwritten on resume.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+FORMAT_VERSION = 1
+
+SAMPLE_FIELDS: dict[str, str] = {
+    "wrench": "(N, 60, 13) float32: DOB estimate W_ext_hat over the window, oldest first",
+    "wrench_true": "(N, 13) float32: eq. (1) of the true contacts at the window's end",
+    "q": "(N, 7) float32 rad: joint angles at the window's end",
+    "link_pos": "(N, 7, 3) float32 m: link frame origins, base_link",
+    "link_quat": "(N, 7, 4) float32: link orientations (w, x, y, z)",
+    "contact_points": "(N, 2, 3) float32 m: contacts active at the end, base_link; NaN pad",
+    "contact_forces": "(N, 2, 3) float32 N: their forces, base_link; NaN pad",
+    "contact_normals": "(N, 2, 3) float32: outward surface normals there; NaN pad",
+    "contact_links": "(N, 2) int8: link ids 0..6 of those contacts; -1 pad",
+    "n_contacts": "(N,) int8: number of contacts at the window's end (1 or 2)",
+    "first_contact": "(N, 3) float32 m: the first contact r_{t,1}, base_link",
+    "state": "(N,) int8: 0 single, 1 trans_dual, 2 steady_dual",
+    "trajectory": "(N,) int64: global trajectory index (seeded by it)",
+    "step": "(N,) int16: index of the window's last sample within the trajectory",
+}
+
+
+def shard_path(folder: Path, index: int) -> Path:
+    return Path(folder) / f"shard_{index:05d}.npz"
+
+
+def write_shard(path: Path, arrays: dict[str, np.ndarray], meta: dict) -> None:
+    """Write atomically; raises if the arrays don't match SAMPLE_FIELDS."""
+    missing = set(SAMPLE_FIELDS) - set(arrays)
+    if missing:
+        raise ValueError(f"shard is missing fields {sorted(missing)}")
+    n = {len(v) for v in arrays.values()}
+    if len(n) != 1:
+        raise ValueError(f"fields have different sample counts: {n}")
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    meta = {**meta, "format_version": FORMAT_VERSION, "samples": n.pop()}
+    with open(tmp, "wb") as f:
+        np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
+        f.flush()
+        os.fsync(f.fileno())
+    read_shard(tmp)  # refuse to publish something that does not read back
+    os.replace(tmp, path)
+
+
+def read_shard(path: Path) -> tuple[dict[str, np.ndarray], dict]:
+    """Load one shard: (arrays by field, meta). Raises ValueError if it is not valid."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            arrays = {k: z[k] for k in SAMPLE_FIELDS}
+    except (OSError, KeyError, ValueError, EOFError) as err:
+        raise ValueError(f"{path}: not a valid shard ({err})") from err
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise ValueError(f"{path}: format version {meta.get('format_version')}, "
+                         f"expected {FORMAT_VERSION}")
+    return arrays, meta
+
+
+def is_valid_shard(path: Path) -> bool:
+    try:
+        read_shard(path)
+    except ValueError:
+        return False
+    return True
+
+
+def list_shards(folder: Path) -> list[Path]:
+    """The finished shards of a dataset folder, in index order."""
+    return sorted(Path(folder).glob("shard_*.npz"))
+
+
+def load_dataset(folder: Path, fields: tuple[str, ...] | None = None
+                 ) -> dict[str, np.ndarray]:
+    """Concatenate all shards of a folder (optionally only some fields)."""
+    shards = list_shards(folder)
+    if not shards:
+        raise FileNotFoundError(f"no shards in {folder} (run `cdm dataset --out {folder}`)")
+    parts = [read_shard(p)[0] for p in shards]
+    keys = fields or tuple(SAMPLE_FIELDS)
+    return {k: np.concatenate([p[k] for p in parts]) for k in keys}

@@ -1,0 +1,114 @@
+"""Disturbance observers: the external wrench W_ext of eq. (1) from proprioception.
+
+Two first-order observers, as a real Gen3 controller would run them at 1 kHz:
+
+- Momentum observer for the external joint torques (De Luca et al. 2006):
+  p = M(q) qd, dp/dt = tau_J + C(q, qd)^T qd - g(q) + tau_ext, and
+  r = K_J (p - p(0) - integral(tau_J + C^T qd - g + r) dt), so dr/dt = K_J (tau_ext - r).
+- Extended observer for the base wrench (Buondonno & De Luca 2016): the spatial momentum
+  h of the robot about the base origin obeys dh/dt = W_mount + W_gravity + F_ext, so the
+  same construction with the F/T reading W_mount gives a first-order estimate of
+  F_ext = (sum F_i, sum r_i x F_i).
+
+Gains: K_J = K_B = 100 1/s (10 ms time constant): fast enough that a contact is fully
+seen within a 60 ms window, slow enough to attenuate 1 kHz white sensor noise by
+sqrt(K dt / 2) ~ 0.22. All quantities in base_link; M, C, g and h from Pinocchio.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+from scipy.signal import lfilter
+
+from cdm_ros.constants import GRAVITY, SIM_DT
+from cdm_ros.robot.contact_wrench import WRENCH_DIM
+from cdm_ros.robot.loaders import load_pinocchio
+
+DEFAULT_GAIN_JOINT = 100.0
+DEFAULT_GAIN_BASE = 100.0
+
+
+class DisturbanceObserver:
+    """Estimates W_ext (13,) = [tau_ext (7) N m, F_ext (3) N, T_ext (3) N m].
+
+    Online: `update(...)` once per sample (the first call starts the observer; `reset`
+    restarts it). Offline: `run(...)` over a whole recording gives the same numbers.
+    """
+
+    def __init__(self, gain_joint: float = DEFAULT_GAIN_JOINT,
+                 gain_base: float = DEFAULT_GAIN_BASE, dt: float = SIM_DT) -> None:
+        self.model, self.data = load_pinocchio()
+        self.gains = np.repeat([gain_joint, gain_base], [7, 6]).astype(float)
+        self.dt = dt
+        base = self.model.inertias[0]  # base_link is static: its weight is always on the FT
+        self._base_mass, self._base_com = base.mass, np.array(base.lever)
+        nv = self.model.nv
+        self._upper = np.triu(np.ones((nv, nv), dtype=bool))
+        self._x0: np.ndarray | None = None
+        self._integral = np.zeros(WRENCH_DIM)
+
+    def _raw_terms(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Per-sample Pinocchio terms: M qd (7,), C^T qd - g (7,), the arm's spatial
+        momentum about its CoM (6,) [linear, angular] and the CoM (3,).
+
+        This is the only per-sample Python work (1000 times per simulated second), so
+        everything that can be done on many samples at once lives in `_signals`.
+        """
+        model, data = self.model, self.data
+        pin.computeAllTerms(model, data, q, qd)  # M (upper triangle only), g, hg, com
+        p = np.where(self._upper, data.M, data.M.T) @ qd
+        beta = pin.computeCoriolisMatrix(model, data, q, qd).T @ qd - data.g
+        return p, beta, data.hg.vector.copy(), data.com[0].copy()
+
+    def _signals(self, q: np.ndarray, qd: np.ndarray, tau_joint: np.ndarray,
+                 wrench_mount: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Momenta x = [p, h] (S, 13) and their known rates u (S, 13), dx/dt = u + W_ext,
+        for samples q, qd (S, 7), tau_joint (S, 7), wrench_mount (S, 6)."""
+        p, beta, hg, com = (np.array(a) for a in zip(*map(self._raw_terms, q, qd)))
+        arm_mass = self.data.mass[0]
+        h = hg.copy()
+        h[:, 3:] += np.cross(com, hg[:, :3])  # angular momentum about the base origin
+        weight = arm_mass * GRAVITY
+        base_weight = self._base_mass * GRAVITY
+        gravity = np.concatenate([
+            np.broadcast_to(weight + base_weight, com.shape),
+            np.cross(com, weight) + np.cross(self._base_com, base_weight)], axis=1)
+        u = np.concatenate([tau_joint + beta, wrench_mount + gravity], axis=1)
+        return np.concatenate([p, h], axis=1), u
+
+    def reset(self) -> None:
+        """Forget the past: the next sample starts the observer from zero."""
+        self._x0 = None
+        self._integral = np.zeros(WRENCH_DIM)
+
+    def update(self, q: np.ndarray, qd: np.ndarray, tau_joint: np.ndarray,
+               wrench_mount: np.ndarray) -> np.ndarray:
+        """One sample: q (7,) rad, qd (7,) rad/s, measured link-side joint torques (7,)
+        N m, and the F/T reading (6,) [force N, torque N m]: the wrench the mount exerts on
+        base_link, at the base origin in base_link axes. Returns the W_ext estimate (13,)."""
+        x, u = self._signals(*(np.asarray(a, float)[None] for a in
+                               (q, qd, tau_joint, wrench_mount)))
+        if self._x0 is None:
+            self._x0 = x[0]
+        r = self.gains * (x[0] - self._x0 - self._integral)
+        self._integral += (u[0] + r) * self.dt
+        return r
+
+    def run(self, q: np.ndarray, qd: np.ndarray, tau_joint: np.ndarray,
+            wrench_mount: np.ndarray) -> np.ndarray:
+        """A whole recording (S, ...) from a fresh start: W_ext estimates (S, 13).
+
+        Same discrete observer as `update`; the integral's linear recursion
+        I[n+1] = (1 - K dt) I[n] + dt (u[n] + K (x[n] - x[0])), I[0] = 0, is a filter.
+        """
+        x, u = self._signals(np.asarray(q, float), np.asarray(qd, float),
+                             np.asarray(tau_joint, float), np.asarray(wrench_mount, float))
+        k, x0 = self.gains, x[0]
+        v = u + k * (x - x0)
+        integral = np.column_stack([
+            lfilter([0.0, self.dt], [1.0, -(1.0 - k[ch] * self.dt)], v[:, ch])
+            for ch in range(WRENCH_DIM)])
+        r = k * (x - x0 - integral)
+        self._x0, self._integral = x0, integral[-1] + (u[-1] + r[-1]) * self.dt
+        return r

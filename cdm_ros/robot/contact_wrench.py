@@ -1,0 +1,44 @@
+"""Eq. (1) of the paper: what point contacts do to the proprioceptive sensors.
+
+W_ext = sum_i A_i(q, r_i) F_i, with A_i = [J_i^T; I_3; skew(r_i)] (13 x 3):
+the external joint torques (7, N m), then the base force (3, N) and the base torque
+about the base origin (3, N m) of the contact forces. Points and forces in base_link.
+This is the one definition used by the simulator's ground truth, the QP checker, the
+refinement and the Cramer-Rao bound.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cdm_ros.robot.kinematics import Kinematics
+
+WRENCH_DIM = 13
+JTS, BASE_F, BASE_T = slice(0, 7), slice(7, 10), slice(10, 13)
+"""Index ranges of the joint torques, base force and base torque in a 13-vector."""
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) cross-product matrices of vectors (..., 3): skew(a) b = a x b."""
+    v = np.asarray(v, dtype=float)
+    out = np.zeros((*v.shape[:-1], 3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out
+
+
+def wrench_matrices(kin: Kinematics, link_ids: np.ndarray, points_base: np.ndarray
+                    ) -> np.ndarray:
+    """A_i for points (N, 3) on links (N,) at the configuration of `kin`: (N, 13, 3)."""
+    points_base = np.atleast_2d(points_base)
+    jac = kin.point_jacobians(link_ids, points_base)  # (N, 3, 7)
+    eye = np.broadcast_to(np.eye(3), (len(points_base), 3, 3))
+    return np.concatenate([np.transpose(jac, (0, 2, 1)), eye, skew(points_base)], axis=1)
+
+
+def contact_wrench(kin: Kinematics, link_ids: np.ndarray, points_base: np.ndarray,
+                   forces_base: np.ndarray) -> np.ndarray:
+    """W_ext (13,) of point forces (N, 3) N at points (N, 3) on links (N,)."""
+    a = wrench_matrices(kin, link_ids, points_base)
+    return np.einsum("nij,nj->i", a, np.atleast_2d(forces_base))

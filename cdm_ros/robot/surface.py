@@ -1,0 +1,147 @@
+"""The touchable surface of the seven links: area-uniform sampling and exact distance.
+
+Link meshes are in their link frames (`description/meshes/<link>.obj`). The flat caps
+where a link meets its neighbour's housing at a joint's interface plane are covered by
+that neighbour, so they are excluded from sampling (a contact cannot happen there), but
+they are part of the link's closed surface for distances.
+
+Frames: `*_link` arrays are in the link's own frame, `*_base` arrays in base_link.
+Link poses come from `Kinematics.link_poses()`: positions (7, 3), rotations (7, 3, 3).
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+from cdm_ros.robot import gen3_parameters as gp
+from cdm_ros.robot.generate import quat_to_matrix
+from cdm_ros.robot.loaders import DESCRIPTION_DIR, LINK_NAMES
+from cdm_ros.robot.mesh_geometry import (
+    MeshDistance,
+    TriangleMesh,
+    face_areas,
+    face_normals,
+    load_obj,
+    point_in_triangles,
+)
+
+_PLANE_TOL = 1e-6
+
+
+def _interface_planes(index: int) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """(point, normal, housing radius) of the joint interface planes of arm link `index`."""
+    link = gp.ARM[index]
+    ez = np.array([0.0, 0.0, 1.0])
+    planes = [(np.zeros(3), ez, gp.ACTUATOR_RADIUS[link.large_actuator])]
+    if index + 1 < len(gp.ARM):
+        child = gp.ARM[index + 1]
+        planes.append((np.array(child.pos, dtype=float), quat_to_matrix(child.quat) @ ez,
+                       gp.ACTUATOR_RADIUS[child.large_actuator]))
+    return planes
+
+
+def touchable_faces(mesh: TriangleMesh, index: int) -> np.ndarray:
+    """(F,) bool: faces not covered by a neighbouring link at an interface plane."""
+    tri = mesh.vertices[mesh.faces]  # (F, 3, 3)
+    covered = np.zeros(len(mesh.faces), dtype=bool)
+    for point, normal, radius in _interface_planes(index):
+        height = (tri - point) @ normal  # (F, 3)
+        centroid = tri.mean(axis=1) - point
+        axial = centroid @ normal
+        rho = np.linalg.norm(centroid - axial[:, None] * normal, axis=1)
+        covered |= np.all(np.abs(height) < _PLANE_TOL, axis=1) & (rho < radius + 1e-3)
+    return ~covered
+
+
+class RobotSurface:
+    """Sampling and exact signed distance for the seven link surfaces."""
+
+    def __init__(self) -> None:
+        self.meshes = [load_obj(DESCRIPTION_DIR / "meshes" / f"{n}.obj") for n in LINK_NAMES]
+        self.touchable = [touchable_faces(m, i) for i, m in enumerate(self.meshes)]
+        self.areas = np.array([face_areas(m)[t].sum() for m, t in zip(self.meshes, self.touchable)])
+        self._distance = [MeshDistance(m) for m in self.meshes]
+        self._normals = [face_normals(m) for m in self.meshes]
+        # Sampling runs per scenario: keep each link's face distribution ready.
+        self._face_cdf = []
+        for m, t in zip(self.meshes, self.touchable):
+            w = np.where(t, face_areas(m), 0.0)
+            self._face_cdf.append(np.cumsum(w) / w.sum())
+
+    @property
+    def n_links(self) -> int:
+        return len(self.meshes)
+
+    def sample(self, n: int, rng: np.random.Generator, link_ids: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Area-uniform points on the touchable surface.
+
+        link_ids: None draws the link of each point with probability proportional to
+        its touchable area (uniform over the whole robot); an (n,) array fixes them.
+        Returns link ids (n,), points (n, 3) and outward unit normals (n, 3), link frames.
+        """
+        if link_ids is None:
+            link_ids = rng.choice(self.n_links, size=n, p=self.areas / self.areas.sum())
+        link_ids = np.asarray(link_ids, dtype=int)
+        points, normals = np.zeros((n, 3)), np.zeros((n, 3))
+        for link in np.unique(link_ids):
+            sel = np.flatnonzero(link_ids == link)
+            face = np.searchsorted(self._face_cdf[link], rng.random(len(sel)), side="right")
+            face = np.minimum(face, len(self._face_cdf[link]) - 1)
+            points[sel] = point_in_triangles(self.meshes[link].triangles[face], rng)
+            normals[sel] = self._normals[link][face]
+        return link_ids, points, normals
+
+    def signed_distance_link(self, link: int, points_link: np.ndarray
+                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Exact signed distance (N,) to link `link`, closest points (N, 3) and unit
+        directions toward them (N, 3), all in that link's frame."""
+        return self._distance[link].query(np.asarray(points_link, dtype=float))
+
+    def signed_distance_base(self, points_base: np.ndarray, pos: np.ndarray, rot: np.ndarray
+                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Signed distance of points (N, 3) to every link: (N, 7), with closest points
+        (N, 7, 3) and unit directions toward them (N, 7, 3), in base_link."""
+        points_base = np.atleast_2d(points_base)
+        n = len(points_base)
+        dist = np.zeros((n, self.n_links))
+        closest = np.zeros((n, self.n_links, 3))
+        direction = np.zeros((n, self.n_links, 3))
+        for link in range(self.n_links):
+            local = (points_base - pos[link]) @ rot[link]  # R^T (x - p), row-wise
+            d, c, g = self.signed_distance_link(link, local)
+            dist[:, link] = d
+            closest[:, link] = c @ rot[link].T + pos[link]
+            direction[:, link] = g @ rot[link].T
+        return dist, closest, direction
+
+    def nearest_link(self, points_base: np.ndarray, pos: np.ndarray, rot: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Project points (N, 3) onto the nearest link surface.
+
+        Returns link ids (N,), unsigned distances (N,) m, projected points (N, 3) base.
+        """
+        dist, closest, _ = self.signed_distance_base(points_base, pos, rot)
+        link = np.argmin(np.abs(dist), axis=1)
+        rows = np.arange(len(link))
+        return link, np.abs(dist[rows, link]), closest[rows, link]
+
+    def outward_normal_link(self, link: int, points_link: np.ndarray) -> np.ndarray:
+        """Outward unit normals (N, 3) of the faces closest to points on link `link`."""
+        face = self._distance[link].closest_face(np.asarray(points_link, dtype=float))
+        return self._normals[link][face]
+
+
+@lru_cache(maxsize=1)
+def robot_surface() -> RobotSurface:
+    """The shared RobotSurface (building the distance structures takes a moment)."""
+    return RobotSurface()
+
+
+def to_base(link_ids: np.ndarray, vectors_link: np.ndarray, pos: np.ndarray, rot: np.ndarray,
+            points: bool = True) -> np.ndarray:
+    """Express per-link points (or, with points=False, directions) in base_link."""
+    out = np.einsum("nij,nj->ni", rot[link_ids], vectors_link)
+    return out + pos[link_ids] if points else out

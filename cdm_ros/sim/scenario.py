@@ -1,0 +1,130 @@
+"""Random contact scenarios, per the paper's dataset section.
+
+A scenario is a configuration q0 and one or two point contacts:
+- q0 uniform within the joint sampling limits, rejected when non-adjacent links collide
+  (MuJoCo convex hulls, conservative) or when any part of the arm is below the mounting
+  plane z = 0 (a table-mounted arm);
+- contact 1 at step 0; with probability 1 - single_fraction a contact 2 at step 150 on
+  another link (at most one contact per link);
+- points area-uniform over the touchable surface of the seven links (the link is drawn
+  in proportion to its area), rejected when inside (or within 1 mm of) another link;
+- force inside the friction cone (mu = FRICTION_MU) around the inward normal, direction
+  uniform over the cone's solid angle, magnitude uniform in FORCE_MAGNITUDE_RANGE_N,
+  held constant in base_link once applied (a step: no ramp).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from cdm_ros.constants import FORCE_MAGNITUDE_RANGE_N, FRICTION_MU, SECOND_CONTACT_STEP
+from cdm_ros.robot.kinematics import Kinematics
+from cdm_ros.robot.loaders import joint_sampling_limits, load_mujoco
+from cdm_ros.robot.surface import robot_surface, to_base
+
+SINGLE_FRACTION = 0.2
+"""Fraction of trajectories that stay single-contact for their whole 300 ms."""
+CLEARANCE_M = 1e-3
+"""A contact point must be at least this far outside every other link."""
+TABLE_Z = 0.0
+"""Mounting plane height (m) in base_link: no link may go below it."""
+
+
+@dataclass(frozen=True)
+class ContactSpec:
+    """One applied contact. Point and normal in the link's frame, force in base_link."""
+
+    link: int
+    point_link: np.ndarray
+    normal_link: np.ndarray
+    force_base: np.ndarray
+    start_step: int
+
+
+@dataclass(frozen=True)
+class Scenario:
+    q0: np.ndarray
+    contacts: tuple[ContactSpec, ...]
+
+
+def friction_cone_direction(inward: np.ndarray, mu: float, rng: np.random.Generator
+                            ) -> np.ndarray:
+    """Unit vector uniform over the solid angle of the cone of half-angle atan(mu)."""
+    cos_max = 1.0 / np.sqrt(1.0 + mu * mu)
+    cos_t = rng.uniform(cos_max, 1.0)
+    sin_t = np.sqrt(1.0 - cos_t**2)
+    phi = rng.uniform(0.0, 2 * np.pi)
+    t1 = np.cross(inward, [1.0, 0.0, 0.0] if abs(inward[0]) < 0.9 else [0.0, 1.0, 0.0])
+    t1 /= np.linalg.norm(t1)
+    t2 = np.cross(inward, t1)
+    return cos_t * inward + sin_t * (np.cos(phi) * t1 + np.sin(phi) * t2)
+
+
+class ScenarioSampler:
+    """Draws valid scenarios; deterministic for a given rng state."""
+
+    def __init__(self, single_fraction: float = SINGLE_FRACTION, mu: float = FRICTION_MU
+                 ) -> None:
+        self.single_fraction, self.mu = single_fraction, mu
+        self.surface = robot_surface()
+        self.kin = Kinematics()
+        self._collision_model = load_mujoco(contacts=True)
+        self._collision_data = mujoco.MjData(self._collision_model)
+        # A fixed subset of vertices per link is enough to check the mounting plane.
+        self._probe_points = [m.vertices[::7] for m in self.surface.meshes]
+        self.limits = joint_sampling_limits()
+
+    def _valid_configuration(self, q: np.ndarray) -> bool:
+        model, data = self._collision_model, self._collision_data
+        data.qpos[:] = q
+        mujoco.mj_forward(model, data)
+        if data.ncon > 0:
+            return False
+        self.kin.update(q)
+        pos, rot = self.kin.link_poses()
+        lowest = min(float((pts @ r.T + p)[:, 2].min())
+                     for pts, p, r in zip(self._probe_points, pos, rot))
+        return lowest >= TABLE_Z
+
+    def sample_configuration(self, rng: np.random.Generator) -> np.ndarray:
+        while True:
+            q = rng.uniform(self.limits[:, 0], self.limits[:, 1])
+            if self._valid_configuration(q):
+                return q
+
+    def _sample_contact(self, rng: np.random.Generator, pos: np.ndarray, rot: np.ndarray,
+                        exclude_links: set[int], start_step: int) -> ContactSpec:
+        while True:
+            link, point, normal = (a[0] for a in self.surface.sample(1, rng))
+            link = int(link)
+            if link in exclude_links:
+                continue
+            point_base = to_base(np.array([link]), point[None], pos, rot)
+            # Only the neighbours can reach into a link: the configuration check keeps
+            # the other links apart (their convex hulls do not touch).
+            clear = True
+            for other in (link - 1, link + 1):
+                if 0 <= other < self.surface.n_links:
+                    local = (point_base - pos[other]) @ rot[other]
+                    clear &= bool(self.surface.signed_distance_link(other, local)[0][0]
+                                  > CLEARANCE_M)
+            if clear:
+                break
+        inward_base = -(rot[link] @ normal)
+        direction = friction_cone_direction(inward_base, self.mu, rng)
+        magnitude = rng.uniform(*FORCE_MAGNITUDE_RANGE_N)
+        return ContactSpec(int(link), point, normal, magnitude * direction, start_step)
+
+    def sample(self, rng: np.random.Generator) -> Scenario:
+        q0 = self.sample_configuration(rng)
+        self.kin.update(q0)
+        pos, rot = self.kin.link_poses()
+        first = self._sample_contact(rng, pos, rot, set(), 0)
+        contacts = [first]
+        if rng.uniform() >= self.single_fraction:
+            contacts.append(self._sample_contact(rng, pos, rot, {first.link},
+                                                 SECOND_CONTACT_STEP))
+        return Scenario(q0, tuple(contacts))
