@@ -338,8 +338,8 @@ class _Triangles:
     data (12, T) packed rows (see `_AX`...); normals (T, 7, 3) unit pseudonormal of each
     region code; parent (T,) index of the mesh face; centroid (T, 3) m; radius (T,) m, the
     largest centroid-corner distance (the ball of that radius about the centroid holds the
-    triangle); lo, hi (T, 3) m, the axis-aligned bounding box; disk (8, T) rows: unit
-    normal, its offset n . a, centroid and radius, for `_disk_bound2`.
+    triangle); disk (8, T) rows: unit normal, its offset n . a, centroid and radius, for
+    `_disk_bound2`.
     """
 
     data: np.ndarray
@@ -347,8 +347,6 @@ class _Triangles:
     parent: np.ndarray
     centroid: np.ndarray
     radius: np.ndarray
-    lo: np.ndarray
-    hi: np.ndarray
     disk: np.ndarray
 
     @classmethod
@@ -369,8 +367,7 @@ class _Triangles:
         n[sin2 < 1e-8] = 0.0
         disk = np.ascontiguousarray(np.concatenate(
             [n.T, [np.einsum("ij,ij->i", n, a)], centroid.T, [radius]], axis=0))
-        return cls(data, np.ascontiguousarray(normals), parent, centroid, radius,
-                   tri.min(axis=1), tri.max(axis=1), disk)
+        return cls(data, np.ascontiguousarray(normals), parent, centroid, radius, disk)
 
     def __len__(self) -> int:
         return len(self.parent)

@@ -3,11 +3,14 @@
 Controller: joint impedance with gravity compensation,
     tau = K (q0 - q) - D qd + g(q),
 K = 1000 N m/rad (joints 1-4) and 300 N m/rad (joints 5-7), D = 30 and 3 N m s/rad
-(about critically damped at the wrist's small inertia). It runs inside MuJoCo: the
-spring-damper as position actuators (implicit integration of the damping keeps 1 kHz
-stable at the wrist) and g(q) as MuJoCo gravity compensation routed through the
-actuators, so the joint torque sensors (MuJoCo `jointactuatorfrc`: the link-side torque
-each actuator transmits) read all of it, as a real Gen3 would.
+(damping ratio about 0.5-1 at the large joints depending on the configuration, strongly
+damped at the wrist's small inertia). A 25 N push deflects a joint by up to ~0.01 rad and
+the arm settles within ~0.2 s, so windows after an onset see real transients.
+The controller runs inside MuJoCo: the spring-damper as position actuators (implicit
+integration of the damping keeps 1 kHz stable at the wrist) and g(q) as MuJoCo gravity
+compensation routed through the actuators, so the joint torque sensors (MuJoCo
+`jointactfrc`: the link-side torque each actuator transmits) read all of it, as a
+real Gen3 would.
 
 Contacts are applied, not collided: a point force fixed in base_link, at a point fixed on
 the link, through `xfrc_applied` of that body (force, and its moment about the body's

@@ -1,0 +1,96 @@
+"""Scenarios follow the paper's dataset section; the simulator holds the arm and applies them."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cdm_ros.constants import FORCE_MAGNITUDE_RANGE_N, FRICTION_MU, SECOND_CONTACT_STEP
+from cdm_ros.robot.kinematics import Kinematics
+from cdm_ros.robot.surface import robot_surface, to_base
+from cdm_ros.sim.scenario import ScenarioSampler, friction_cone_direction
+from cdm_ros.sim.sensors import DEFAULT_NOISE, NOISE_FREE
+from cdm_ros.sim.simulator import Simulator, contact_truth
+
+
+@pytest.fixture(scope="module")
+def sampler() -> ScenarioSampler:
+    return ScenarioSampler()
+
+
+@pytest.fixture(scope="module")
+def scenarios(sampler):
+    rng = np.random.default_rng(11)
+    return [sampler.sample(rng) for _ in range(40)]
+
+
+def test_friction_cone_directions_stay_inside_the_cone():
+    rng = np.random.default_rng(0)
+    inward = np.array([0.0, 0.6, -0.8])
+    d = np.array([friction_cone_direction(inward, FRICTION_MU, rng) for _ in range(2000)])
+    cos = d @ inward
+    assert np.allclose(np.linalg.norm(d, axis=1), 1.0)
+    assert cos.min() >= 1 / np.sqrt(1 + FRICTION_MU**2) - 1e-12
+    assert cos.min() < 0.91  # the cone is filled, not just its axis
+
+
+def test_scenarios_have_valid_configurations_and_contacts(sampler, scenarios):
+    surface = robot_surface()
+    kin = Kinematics()
+    lo, hi = FORCE_MAGNITUDE_RANGE_N
+    for sc in scenarios:
+        assert np.all(sc.q0 >= sampler.limits[:, 0]) and np.all(sc.q0 <= sampler.limits[:, 1])
+        assert len(sc.contacts) in (1, 2)
+        assert len({c.link for c in sc.contacts}) == len(sc.contacts)  # one per link
+        assert [c.start_step for c in sc.contacts] == [0, SECOND_CONTACT_STEP][: len(sc.contacts)]
+        kin.update(sc.q0)
+        pos, rot = kin.link_poses()
+        for c in sc.contacts:
+            d, _, _ = surface.signed_distance_link(c.link, c.point_link[None])
+            assert abs(d[0]) < 1e-9  # on the link's surface
+            assert lo <= np.linalg.norm(c.force_base) <= hi
+            inward = -(rot[c.link] @ c.normal_link)
+            cos = inward @ c.force_base / np.linalg.norm(c.force_base)
+            assert cos >= 1 / np.sqrt(1 + FRICTION_MU**2) - 1e-9  # pushes, inside the cone
+            p_base = to_base(np.array([c.link]), c.point_link[None], pos, rot)
+            dist, _, _ = surface.signed_distance_base(p_base, pos, rot)
+            assert np.all(np.delete(dist[0], c.link) > 0)  # not inside another link
+
+
+def test_some_scenarios_stay_single_contact(scenarios):
+    n_single = sum(len(sc.contacts) == 1 for sc in scenarios)
+    assert 0 < n_single < len(scenarios)
+
+
+def test_scenarios_are_deterministic_by_seed(sampler):
+    a = sampler.sample(np.random.default_rng([3, 7]))
+    b = sampler.sample(np.random.default_rng([3, 7]))
+    assert np.array_equal(a.q0, b.q0)
+    assert all(np.array_equal(x.force_base, y.force_base) for x, y in zip(a.contacts, b.contacts))
+
+
+def test_impedance_controller_holds_the_arm_and_contacts_act(scenarios):
+    sim = Simulator(noise=NOISE_FREE)
+    kin = Kinematics()
+    sc = next(s for s in scenarios if len(s.contacts) == 2)
+    rec = sim.rollout(sc, np.random.default_rng(0))
+    assert rec.q.shape == (300, 7) and rec.tau_joint.shape == (300, 7)
+    assert np.abs(rec.q - sc.q0).max() < 0.05  # held: a push deflects by at most a few 0.01 rad
+    assert not rec.active[:SECOND_CONTACT_STEP, 1].any()
+    assert rec.active[SECOND_CONTACT_STEP:, 1].all()
+    links, _, _, forces = contact_truth(rec, 299, kin)
+    assert len(links) == 2 and np.allclose(forces[0], sc.contacts[0].force_base)
+    # Once the arm has settled, the mount balances the arm's weight and both pushes.
+    settled = sim.rollout(sc, np.random.default_rng(0), steps=1500)
+    mass = sum(inertia.mass for inertia in kin.model.inertias)
+    expected = mass * np.array([0.0, 0.0, 9.81]) - forces.sum(axis=0)
+    assert np.linalg.norm(settled.wrench_mount[-1, :3] - expected) < 1e-3
+
+
+def test_sensor_noise_has_the_documented_sigma(scenarios):
+    quiet = Simulator(noise=NOISE_FREE).rollout(scenarios[0], np.random.default_rng(0))
+    noisy = Simulator(noise=DEFAULT_NOISE).rollout(scenarios[0], np.random.default_rng(0))
+    diff_tau = noisy.tau_joint - quiet.tau_joint
+    diff_f = noisy.wrench_mount[:, :3] - quiet.wrench_mount[:, :3]
+    assert abs(diff_tau.std() / DEFAULT_NOISE.joint_torque_nm - 1) < 0.1
+    assert abs(diff_f.std() / DEFAULT_NOISE.base_force_n - 1) < 0.15
