@@ -14,7 +14,7 @@ PIP := $(VENV_PY) -m pip
 # Exactly this torch: `pip install torch==2.13.0` takes the CPU build that lies on the
 # machines' disk; an unpinned torch would download a multi-GB CUDA build.
 TORCH_SPEC := torch==2.13.0
-EXTRAS := ros,train,dev
+EXTRAS := ros,train,dev,ray
 
 # The install is redone whenever what it depends on changes.
 INSTALL_INPUTS := setup.py setup.cfg constraints.txt

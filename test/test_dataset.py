@@ -106,3 +106,13 @@ def test_plan_covers_every_trajectory_once():
     assert [c for _, _, c in plan] == [250, 250, 250, 250, 1]
     assert plan[-1][1] == 1000
     assert os.cpu_count() >= 1
+
+
+def test_ray_engine_writes_the_same_shards_as_the_process_pool(dataset, tmp_path):
+    pytest.importorskip("ray")
+    out, _ = dataset
+    generate_dataset(tmp_path, 100, seed=5, per_shard=50, engine="ray", progress=False)
+    for index in (0, 1):
+        mine, _ = read_shard(shard_path(tmp_path, index))
+        theirs, _ = read_shard(shard_path(out, index))
+        assert all(np.array_equal(mine[k], theirs[k], equal_nan=True) for k in mine)

@@ -1,0 +1,1 @@
+"""Dataset: segments, shards on disk, generation, validation."""

@@ -1,0 +1,1 @@
+"""Disturbance observers: external joint torques and base wrench."""

@@ -1,0 +1,1 @@
+"""Evaluation: metrics, paper tables, particle-filter baseline, reports."""

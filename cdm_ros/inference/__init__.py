@@ -1,0 +1,1 @@
+"""Runtime inference: ONNX sessions, DDIM sampling, history state."""

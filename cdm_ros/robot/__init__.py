@@ -1,0 +1,1 @@
+"""Robot model: the Gen3 description, kinematics, link meshes and their geometry."""

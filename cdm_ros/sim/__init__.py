@@ -1,0 +1,1 @@
+"""Simulated Gen3: contact scenarios, MuJoCo rollout, sensor noise."""
