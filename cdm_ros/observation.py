@@ -25,13 +25,39 @@ import numpy as np
 from cdm_ros.constants import N_JOINTS, WINDOW_STEPS
 from cdm_ros.robot.contact_wrench import WRENCH_DIM
 
+N_LINKS = N_JOINTS
+
 WRENCH_CHANNELS: tuple[str, ...] = (
     *(f"tau_ext_{j + 1}" for j in range(N_JOINTS)),
     "force_x", "force_y", "force_z", "torque_x", "torque_y", "torque_z")
-N_LINKS = N_JOINTS
 
 GLOBAL_FEATURE_DIM = WINDOW_STEPS * WRENCH_DIM + 2 * N_JOINTS + N_LINKS * 7
 """Length of `global_features`: normalised window, sin/cos q, link positions+quaternions."""
+
+
+@dataclass
+class Observation:
+    """O_{t-T:t}: what the estimator sees at time t (see the module docstring)."""
+
+    wrench: np.ndarray
+    """(T, 13) DOB estimate W_ext over the window, oldest first."""
+    q: np.ndarray
+    """(7,) joint angles (rad) at t."""
+    link_pos: np.ndarray
+    """(7, 3) link frame origins (m) in base_link at t."""
+    link_quat: np.ndarray
+    """(7, 4) link orientations (w, x, y, z) at t."""
+
+    def __post_init__(self) -> None:
+        shapes = {"wrench": (WINDOW_STEPS, WRENCH_DIM), "q": (N_JOINTS,),
+                  "link_pos": (N_LINKS, 3), "link_quat": (N_LINKS, 4)}
+        for name, shape in shapes.items():
+            value = np.asarray(getattr(self, name), dtype=np.float32)
+            if value.shape != shape:
+                raise ValueError(f"Observation.{name}: shape {value.shape}, expected {shape}")
+            if not np.all(np.isfinite(value)):
+                raise ValueError(f"Observation.{name}: contains NaN or Inf")
+            setattr(self, name, value)
 
 
 @dataclass

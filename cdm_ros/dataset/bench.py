@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import os
+import tempfile
 import time
+from pathlib import Path
 
-from cdm_ros.dataset.generate import trajectory_rng
+from cdm_ros.dataset.generate import make_shard, trajectory_rng
+from cdm_ros.dataset.shards import shard_path
+
+PAPER_TRAJECTORIES = 6_144_000
 
 
 def run_bench(repeats: int = 200) -> dict:
@@ -35,9 +41,18 @@ def run_bench(repeats: int = 200) -> dict:
     full = (time.perf_counter() - t0) / max(repeats // 4, 1)
     parts["segmentation"] = max(full - total_sim / repeats, 0.0) * repeats
     per_traj = {k: round(v / repeats * 1e3, 3) for k, v in parts.items()}
+    with tempfile.TemporaryDirectory() as tmp:
+        make_shard(tmp, 0, 999, 0, 20)
+        bytes_per_traj = shard_path(Path(tmp), 0).stat().st_size / 20
+    rate = 1.0 / full
+    cores = os.cpu_count() or 1
     return {"dataset": {
-        "trajectories_per_s_per_core": round(1.0 / full, 1),
+        "trajectories_per_s_per_core": round(rate, 1),
         "ms_per_trajectory": round(full * 1e3, 2),
         "ms_per_trajectory_by_stage": per_traj,
         "trajectories_timed": repeats,
+        "disk_gb_per_million_trajectories": round(bytes_per_traj * 1e6 / 1e9, 1),
+        "paper_dataset_hours": {  # the paper's 6.144M trajectories
+            f"this_machine_{cores}_cores": round(PAPER_TRAJECTORIES / (rate * cores) / 3600, 1),
+            "64_cores": round(PAPER_TRAJECTORIES / (rate * 64) / 3600, 2)},
     }}

@@ -90,7 +90,8 @@ class RobotSurface:
             sel = np.flatnonzero(link_ids == link)
             face = np.searchsorted(self._face_cdf[link], rng.random(len(sel)), side="right")
             face = np.minimum(face, len(self._face_cdf[link]) - 1)
-            points[sel] = point_in_triangles(self.meshes[link].triangles[face], rng)
+            mesh = self.meshes[link]
+            points[sel] = point_in_triangles(mesh.vertices[mesh.faces[face]], rng)
             normals[sel] = self._normals[link][face]
         return link_ids, points, normals
 
