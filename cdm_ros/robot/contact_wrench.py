@@ -42,3 +42,19 @@ def contact_wrench(kin: Kinematics, link_ids: np.ndarray, points_base: np.ndarra
     """W_ext (13,) of point forces (N, 3) N at points (N, 3) on links (N,)."""
     a = wrench_matrices(kin, link_ids, points_base)
     return np.einsum("nij,nj->i", a, np.atleast_2d(forces_base))
+
+
+def wrench_point_derivative(kin: Kinematics, link_ids: np.ndarray, points_base: np.ndarray,
+                            forces_base: np.ndarray) -> np.ndarray:
+    """d(A_i(r_i) F_i)/d r_i (N, 13, 3): how W_ext changes as each contact point moves on
+    its link with its force held fixed (q fixed).
+
+    Joint rows: column j of J is v_j + w_j x (r - p_link), so d(J^T F)_j / dr = F x w_j.
+    Base force rows: 0. Base torque rows: d(r x F)/dr = -skew(F).
+    """
+    link_ids = np.asarray(link_ids, dtype=int)
+    forces = np.atleast_2d(np.asarray(forces_base, dtype=float))
+    omega = kin.angular_jacobians()[link_ids]  # (N, 3, 7)
+    d_joint = np.cross(forces[:, None, :], np.transpose(omega, (0, 2, 1)))  # (N, 7, 3)
+    d_base_f = np.zeros((len(forces), 3, 3))
+    return np.concatenate([d_joint, d_base_f, -skew(forces)], axis=1)
