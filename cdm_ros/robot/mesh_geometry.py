@@ -9,7 +9,8 @@ Contents:
 - Per-face quantities (`face_normals`, `face_areas`), `surface_area`, signed `volume`,
   `is_watertight`.
 - `sample_surface`: area-uniform surface samples with their outward normals.
-- `MeshDistance`: exact signed distance, closest point and direction toward it.
+- `MeshDistance`: exact signed distance, closest point and direction toward it, for
+  batches of points (k-nearest-centroid seed, then an exact bounding-volume descent).
 
 Signed distance follows Baerentzen & Aanaes (2005), "Signed distance computation using the
 angle weighted pseudonormal": the sign of (p - c) . n, where c is the closest surface point
@@ -596,7 +597,9 @@ class MeshDistance:
         surface, direction (N, 3): the unit vector from the query point toward its closest
         point. Where the distance is below 1e-12 m (a point on the surface) that vector is
         undefined and the inward unit pseudonormal (minus the outward one) of the closest
-        feature is returned instead, i.e. the limit approached from outside.
+        feature is returned instead, i.e. the limit approached from outside. (On an edge
+        or at a vertex, rounding decides whether that feature is the edge or vertex or an
+        adjacent face; each of these normals points into the body.)
         With return_face=True also the index (N,) of the face holding the closest point.
         Any leading shape (..., 3) is accepted and kept in the outputs.
         """
