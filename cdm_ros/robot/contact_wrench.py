@@ -12,20 +12,11 @@ from __future__ import annotations
 import numpy as np
 
 from cdm_ros.robot.kinematics import Kinematics
+from cdm_ros.robot.vec import cross, skew
 
 WRENCH_DIM = 13
 JTS, BASE_F, BASE_T = slice(0, 7), slice(7, 10), slice(10, 13)
 """Index ranges of the joint torques, base force and base torque in a 13-vector."""
-
-
-def skew(v: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) cross-product matrices of vectors (..., 3): skew(a) b = a x b."""
-    v = np.asarray(v, dtype=float)
-    out = np.zeros((*v.shape[:-1], 3, 3))
-    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
-    return out
 
 
 def wrench_matrices(kin: Kinematics, link_ids: np.ndarray, points_base: np.ndarray
@@ -55,6 +46,6 @@ def wrench_point_derivative(kin: Kinematics, link_ids: np.ndarray, points_base: 
     link_ids = np.asarray(link_ids, dtype=int)
     forces = np.atleast_2d(np.asarray(forces_base, dtype=float))
     omega = kin.angular_jacobians()[link_ids]  # (N, 3, 7)
-    d_joint = np.cross(forces[:, None, :], np.transpose(omega, (0, 2, 1)))  # (N, 7, 3)
+    d_joint = cross(forces[:, None, :], np.transpose(omega, (0, 2, 1)))  # (N, 7, 3)
     d_base_f = np.zeros((len(forces), 3, 3))
     return np.concatenate([d_joint, d_base_f, -skew(forces)], axis=1)

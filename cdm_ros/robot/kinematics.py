@@ -10,6 +10,7 @@ import numpy as np
 import pinocchio as pin
 
 from cdm_ros.robot.loaders import LINK_NAMES, load_pinocchio
+from cdm_ros.robot.vec import cross
 
 
 class Kinematics:
@@ -56,4 +57,5 @@ class Kinematics:
         pos, _ = self.link_poses()
         jac = self._jac_lwa[link_ids]  # (N, 6, 7)
         lever = np.asarray(points_base, dtype=float) - pos[link_ids]  # (N, 3)
-        return jac[:, :3, :] + np.cross(jac[:, 3:, :], lever[:, :, None], axis=1)
+        omega = np.transpose(jac[:, 3:, :], (0, 2, 1))  # (N, 7, 3)
+        return jac[:, :3, :] + np.transpose(cross(omega, lever[:, None, :]), (0, 2, 1))

@@ -26,7 +26,6 @@ import numpy as np
 from mujoco.rollout import rollout
 
 from cdm_ros.constants import TRAJECTORY_STEPS
-from cdm_ros.robot.contact_wrench import skew
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.loaders import (
     FT_FORCE_SENSOR,
@@ -37,6 +36,7 @@ from cdm_ros.robot.loaders import (
     sensor_slices,
     torque_limits,
 )
+from cdm_ros.robot.vec import skew
 from cdm_ros.sim.scenario import Scenario
 from cdm_ros.sim.sensors import DEFAULT_NOISE, SensorNoise
 

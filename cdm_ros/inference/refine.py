@@ -1,0 +1,136 @@
+"""Physics refinement of CDM samples: slide each along its link's surface to a local
+minimum of the noise-weighted residual of eq. (1) (beyond the paper).
+
+For candidates r (n_c = 1 or 2 contacts each), minimise over the points and forces
+    E(r, F) = || Sigma^(-1/2) (W_hat - sum_i A_i(r_i) F_i) ||^2,
+Sigma the sensor-noise model (`SensorNoise.sigma_wrench`). Levenberg-Marquardt on the
+tangent-plane coordinates of every point and the forces jointly (2 + 3 unknowns per
+contact), with analytic derivatives (`wrench_point_derivative`), vectorised over all
+candidates. After each step a point is put back on the surface of ITS link (closest
+point among the nearest faces of that link's mesh), so it never leaves the surface or
+changes link; a step is at most `max_step_m` and a point never travels more than
+`max_travel_m` from where it started, so it cannot jump across the robot. Candidates
+are refined independently: samples that start in different basins end in different
+minima (multi-modality is kept). Forces here are unconstrained least squares; the
+friction-cone QP of the checker gives the final forces.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cdm_ros.eval.crlb import tangent_basis
+from cdm_ros.robot.contact_wrench import wrench_matrices, wrench_point_derivative
+from cdm_ros.robot.kinematics import Kinematics
+from cdm_ros.robot.surface import RobotSurface, robot_surface
+from cdm_ros.sim.sensors import DEFAULT_NOISE, SensorNoise
+
+
+@dataclass
+class Refined:
+    """Refined candidates: m candidates of n_c contacts each, base_link."""
+
+    points_base: np.ndarray
+    """(m, n_c, 3) m, on the link surfaces."""
+    link_ids: np.ndarray
+    """(m, n_c)"""
+    normals_base: np.ndarray
+    """(m, n_c, 3) outward unit normals."""
+    forces_base: np.ndarray
+    """(m, n_c, 3) N, least-squares forces at the refined points."""
+    residual: np.ndarray
+    """(m,) sqrt(E): noise-weighted residual norm (dimensionless; ~sqrt(13) = pure noise)."""
+    travel_m: np.ndarray
+    """(m, n_c) distance each point moved."""
+
+
+class SurfaceRefiner:
+    """Levenberg-Marquardt along the link surfaces, vectorised over candidates."""
+
+    def __init__(self, surface: RobotSurface | None = None,
+                 noise: SensorNoise = DEFAULT_NOISE, iterations: int = 8,
+                 max_step_m: float = 0.01, max_travel_m: float = 0.05,
+                 faces_searched: int = 12) -> None:
+        self.surface = surface or robot_surface()
+        self.sigma = noise.sigma_wrench()
+        self.iterations = iterations
+        self.max_step_m, self.max_travel_m = max_step_m, max_travel_m
+        self.faces_searched = faces_searched
+
+    # --- geometry -----------------------------------------------------------------
+    def project(self, link_ids: np.ndarray, points_base: np.ndarray, pos: np.ndarray,
+                rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Points (N, 3) onto their own links' surfaces: projected points, normals."""
+        out_p = np.empty_like(points_base)
+        out_n = np.empty_like(points_base)
+        for link in np.unique(link_ids):
+            sel = link_ids == link
+            local = (points_base[sel] - pos[link]) @ rot[link]
+            closest, normal, _ = self.surface._distance[link].closest_near(
+                local, self.faces_searched)
+            out_p[sel] = closest @ rot[link].T + pos[link]
+            out_n[sel] = normal @ rot[link].T
+        return out_p, out_n
+
+    # --- the least-squares problem ------------------------------------------------------
+    def _solve_forces(self, kin: Kinematics, w_hat: np.ndarray, links: np.ndarray,
+                      points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Whitened A (m, 13, 3 n_c), LS forces (m, n_c, 3), residual vectors (m, 13)."""
+        m, n_c = links.shape
+        a = wrench_matrices(kin, links.ravel(), points.reshape(-1, 3))  # (m n_c, 13, 3)
+        a = a.reshape(m, n_c, 13, 3).transpose(0, 2, 1, 3).reshape(m, 13, 3 * n_c)
+        a_w = a / self.sigma[None, :, None]
+        b_w = w_hat / self.sigma
+        normal = np.einsum("mki,mkj->mij", a_w, a_w) + 1e-9 * np.eye(3 * n_c)
+        rhs = np.einsum("mki,k->mi", a_w, b_w)
+        forces = np.linalg.solve(normal, rhs[..., None])[..., 0]
+        resid = b_w - np.einsum("mki,mi->mk", a_w, forces)
+        return a_w, forces.reshape(m, n_c, 3), resid
+
+    def refine(self, kin: Kinematics, w_hat: np.ndarray, link_ids: np.ndarray,
+               points_base: np.ndarray) -> Refined:
+        """Refine m candidates of n_c contacts: link_ids (m, n_c), points (m, n_c, 3)
+        base_link (off-surface points are first projected onto their link); `kin` must
+        be at the observation's q; w_hat (13,) the DOB estimate."""
+        links = np.asarray(link_ids, dtype=int)
+        m, n_c = links.shape
+        pos, rot = kin.link_poses()
+        flat_links = links.ravel()
+        p, nrm = self.project(flat_links, np.asarray(points_base, float).reshape(-1, 3),
+                              pos, rot)
+        start = p.copy()
+        a_w, forces, resid = self._solve_forces(kin, w_hat, links, p.reshape(m, n_c, 3))
+        cost = (resid**2).sum(1)
+        damping = np.full(m, 1e-3)
+        for _ in range(self.iterations):
+            tangents = tangent_basis(nrm)  # (m n_c, 2, 3)
+            d = wrench_point_derivative(kin, flat_links, p, forces.reshape(-1, 3))
+            d_t = np.einsum("nkj,nij->nki", d, tangents) / self.sigma[None, :, None]
+            d_t = d_t.reshape(m, n_c, 13, 2).transpose(0, 2, 1, 3).reshape(m, 13, 2 * n_c)
+            jac = np.concatenate([d_t, a_w], axis=2)  # (m, 13, 5 n_c): d(model)/d(uv, F)
+            jtj = np.einsum("mki,mkj->mij", jac, jac)
+            jtr = np.einsum("mki,mk->mi", jac, resid)
+            diag = np.einsum("mii->mi", jtj)
+            step = np.linalg.solve(jtj + (damping[:, None] * (diag + 1e-9))[:, :, None]
+                                   * np.eye(5 * n_c), jtr[..., None])[..., 0]
+            duv = step[:, : 2 * n_c].reshape(m * n_c, 2)
+            move = np.einsum("ni,nij->nj", duv, tangents)
+            norm = np.linalg.norm(move, axis=1, keepdims=True)
+            move *= np.minimum(1.0, self.max_step_m / np.maximum(norm, 1e-12))
+            trial = p + move
+            travel = trial - start
+            dist = np.linalg.norm(travel, axis=1, keepdims=True)
+            trial = start + travel * np.minimum(1.0, self.max_travel_m / np.maximum(dist, 1e-12))
+            trial, trial_n = self.project(flat_links, trial, pos, rot)
+            a_t, f_t, r_t = self._solve_forces(kin, w_hat, links, trial.reshape(m, n_c, 3))
+            c_t = (r_t**2).sum(1)
+            better = c_t < cost
+            acc = np.repeat(better, n_c)
+            p[acc], nrm[acc] = trial[acc], trial_n[acc]
+            a_w[better], forces[better], resid[better] = a_t[better], f_t[better], r_t[better]
+            cost = np.where(better, c_t, cost)
+            damping = np.where(better, damping * 0.3, damping * 10.0)
+        return Refined(p.reshape(m, n_c, 3), links, nrm.reshape(m, n_c, 3), forces,
+                       np.sqrt(cost), np.linalg.norm(p - start, axis=1).reshape(m, n_c))
