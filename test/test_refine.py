@@ -1,0 +1,131 @@
+"""Surface refinement converges to true contacts, keeps modes apart, stays on the surface."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cdm_ros.inference.refine import SurfaceRefiner
+from cdm_ros.robot.contact_wrench import contact_wrench
+from cdm_ros.robot.kinematics import Kinematics
+from cdm_ros.robot.surface import robot_surface, to_base
+from cdm_ros.sim.scenario import ScenarioSampler
+
+
+@pytest.fixture(scope="module")
+def cases():
+    """Single contacts from real scenarios: (q, link, point_base, normal_base, force)."""
+    sampler = ScenarioSampler()
+    rng = np.random.default_rng(4)
+    kin = Kinematics()
+    out = []
+    for _ in range(12):
+        sc = sampler.sample(rng)
+        c = sc.contacts[0]
+        kin.update(sc.q0)
+        pos, rot = kin.link_poses()
+        point = to_base(np.array([c.link]), c.point_link[None], pos, rot)[0]
+        normal = rot[c.link] @ c.normal_link
+        out.append((sc.q0, c.link, point, normal, c.force_base))
+    return out
+
+
+def _offsets(normal: np.ndarray, n: int, radius: float, rng) -> np.ndarray:
+    d = rng.normal(size=(n, 3))
+    d -= (d @ normal)[:, None] * normal
+    return radius * d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def test_converges_to_the_true_contact_from_2_cm_in_noise_free_data(cases):
+    refiner, kin = SurfaceRefiner(), Kinematics()
+    rng = np.random.default_rng(0)
+    for q, link, point, normal, force in cases:
+        kin.update(q)
+        w = contact_wrench(kin, np.array([link]), point[None], force[None])
+        start = point + _offsets(normal, 8, 0.02, rng)
+        out = refiner.refine(kin, w, np.full((8, 1), link), start[:, None])
+        err = np.linalg.norm(out.points_base[:, 0] - point, axis=1)
+        assert np.median(err) < 1e-3
+        assert np.allclose(out.forces_base[np.argmin(err), 0], force, atol=0.05)
+
+
+def test_samples_never_leave_their_link_surface(cases):
+    refiner, kin, surface = SurfaceRefiner(), Kinematics(), robot_surface()
+    rng = np.random.default_rng(1)
+    q, link, point, _, force = cases[0]
+    kin.update(q)
+    pos, rot = kin.link_poses()
+    w = contact_wrench(kin, np.array([link]), point[None], force[None]) + rng.normal(0, 0.2, 13)
+    start = point + rng.normal(0, 0.03, (16, 3))  # off the surface, some inside
+    out = refiner.refine(kin, w, np.full((16, 1), link), start[:, None])
+    local = (out.points_base[:, 0] - pos[link]) @ rot[link]
+    d, _, _ = surface.signed_distance_link(link, local)
+    assert np.abs(d).max() < 1e-9
+    assert out.travel_m.max() <= refiner.max_travel_m + 0.02  # projection adds at most a bit
+
+
+def _exit_point(surface, link, pos, rot, entry, direction):
+    """Where the line entry + t * direction (t > 0) leaves the link again."""
+    local = lambda p: (p - pos[link]) @ rot[link]  # noqa: E731
+    ts = np.linspace(0.004, 0.25, 250)
+    d, _, _ = surface.signed_distance_link(link, local(entry + ts[:, None] * direction))
+    out = np.flatnonzero((d[:-1] < 0) & (d[1:] >= 0))
+    if len(out) == 0:
+        return None
+    lo, hi = ts[out[0]], ts[out[0] + 1]
+    for _ in range(40):
+        mid = (lo + hi) / 2
+        inside = surface.signed_distance_link(link, local(entry + mid * direction)[None])[0][0] < 0
+        lo, hi = (mid, hi) if inside else (lo, mid)
+    return entry + hi * direction
+
+
+def test_both_modes_of_a_singular_case_survive(cases):
+    """A force explains the same wrench from any point on its line of action on the same
+    link: the entry point and the exit point are two exact solutions."""
+    refiner, kin, surface = SurfaceRefiner(), Kinematics(), robot_surface()
+    rng = np.random.default_rng(2)
+    for q, link, point, normal, force in cases:
+        kin.update(q)
+        pos, rot = kin.link_poses()
+        other = _exit_point(surface, link, pos, rot, point, force / np.linalg.norm(force))
+        if other is None or np.linalg.norm(other - point) < 0.03:
+            continue
+        w = contact_wrench(kin, np.array([link]), point[None], force[None])
+        w_other = contact_wrench(kin, np.array([link]), other[None], force[None])
+        assert np.allclose(w, w_other, atol=1e-9)  # truly singular
+        start = np.concatenate([point + _offsets(normal, 4, 0.01, rng),
+                                other + rng.normal(0, 0.004, (4, 3))])
+        out = refiner.refine(kin, w, np.full((8, 1), link), start[:, None])
+        near_a = np.linalg.norm(out.points_base[:4, 0] - point, axis=1)
+        near_b = np.linalg.norm(out.points_base[4:, 0] - other, axis=1)
+        assert np.median(near_a) < 2e-3 and np.median(near_b) < 2e-3
+        return
+    pytest.fail("no case with a long enough line of action through its link")
+
+
+def test_refines_identifiable_dual_contacts_jointly():
+    """Two contacts on links a < b are only identifiable when the joints between them
+    add enough equations: the base wrench (6) is shared, joints up to a repeat it, so
+    b - a >= 4 joints are needed for the 4 point coordinates. Such a pair converges to
+    the truth; any pair converges to a zero residual."""
+    sampler = ScenarioSampler()
+    rng = np.random.default_rng(9)
+    kin, refiner = Kinematics(), SurfaceRefiner(iterations=12)
+    checked = 0
+    while checked < 3:
+        sc = sampler.sample(rng)
+        if len(sc.contacts) < 2 or abs(sc.contacts[0].link - sc.contacts[1].link) < 4:
+            continue
+        kin.update(sc.q0)
+        pos, rot = kin.link_poses()
+        links = np.array([c.link for c in sc.contacts])
+        points = to_base(links, np.array([c.point_link for c in sc.contacts]), pos, rot)
+        forces = np.array([c.force_base for c in sc.contacts])
+        w = contact_wrench(kin, links, points, forces)
+        normals = np.array([rot[c.link] @ c.normal_link for c in sc.contacts])
+        start = points + np.stack([_offsets(n, 1, 0.015, rng)[0] for n in normals])
+        out = refiner.refine(kin, w, links[None], start[None])
+        assert out.residual[0] < 1e-3
+        assert np.linalg.norm(out.points_base[0] - points, axis=1).max() < 1e-3
+        checked += 1
