@@ -16,8 +16,7 @@ from cdm_ros.qp.bench import DOB_ATTENUATION
 from cdm_ros.qp.checker import QPChecker, noise_weights
 from cdm_ros.qp.friction_cone import contact_frame, in_cone, pyramid
 from cdm_ros.qp.projection import SurfaceContacts, SurfaceProjector, project_to_surface
-from cdm_ros.qp.wrench import WrenchModel
-from cdm_ros.robot.contact_wrench import contact_wrench, wrench_matrices
+from cdm_ros.robot.contact_wrench import contact_wrench
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.surface import robot_surface, to_base
 from cdm_ros.sim.scenario import ScenarioSampler
@@ -55,18 +54,6 @@ def scenarios(sampler: ScenarioSampler, n: int, seed: int) -> list:
 
 
 # --- building blocks ---------------------------------------------------------------
-
-
-def test_fast_wrench_matrices_equal_the_eq1_definition() -> None:
-    kin, rng = Kinematics(), np.random.default_rng(0)
-    model = WrenchModel(kin)
-    for _ in range(20):
-        q = rng.uniform(-2.5, 2.5, 7)
-        links, points = rng.integers(0, 7, 9), rng.normal(0.0, 0.5, (9, 3))
-        model.update(q)
-        kin.update(q)
-        np.testing.assert_allclose(model.matrices(links, points),
-                                   wrench_matrices(kin, links, points), atol=1e-12)
 
 
 def test_pyramid_edges_and_facets_describe_the_same_inscribed_cone() -> None:

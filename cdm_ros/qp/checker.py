@@ -2,7 +2,7 @@
 
     QP(W_hat | r) = min_F || W_hat - sum_i A_i(q, r_i) F_i ||_W^2,  F_i in cone(r_i),
 
-with A_i of eq. (1) (`cdm_ros.qp.wrench`, equal to `wrench_matrices`), the friction
+with A_i of eq. (1) (`cdm_ros.robot.contact_wrench.wrench_matrices`), the friction
 cone as the inscribed pyramid of `friction_cone` (mu = FRICTION_MU, m = 8 edges), and
 ||x||_W^2 = x^T W x: W = identity as in the paper, or diag(1/sigma^2) for a noise-
 weighted residual. The paper's metrics (Exp. #1) are those of W* = sum_i A_i F_i*:
@@ -26,8 +26,8 @@ in the forces; the QP errors agree to 1e-9):
 `score_single` (many n_c = 1 candidates at once) always uses the closed-form batch
 solver of `cdm_ros.qp.exact`.
 
-Only `project` / `check` update the shared Kinematics; the solves use the
-`WrenchModel`'s own Pinocchio data.
+Every call updates the (possibly shared) Kinematics to its q; updating to the same q
+again costs nothing.
 """
 
 from __future__ import annotations
@@ -43,8 +43,7 @@ from cdm_ros.constants import FRICTION_MU
 from cdm_ros.qp.exact import solve_single_batch
 from cdm_ros.qp.friction_cone import DEFAULT_EDGES, pyramid
 from cdm_ros.qp.projection import SurfaceContacts, SurfaceProjector
-from cdm_ros.qp.wrench import WrenchModel
-from cdm_ros.robot.contact_wrench import BASE_F, BASE_T, JTS, WRENCH_DIM
+from cdm_ros.robot.contact_wrench import BASE_F, BASE_T, JTS, WRENCH_DIM, wrench_matrices
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.surface import RobotSurface, robot_surface
 
@@ -114,7 +113,7 @@ class SingleScores:
 class QPChecker:
     """Solves eq. (2) for candidate contacts; holds the kinematics and the QP objects.
 
-    kin: Kinematics to share (a new one by default; only `project` updates it).
+    kin: Kinematics to share (a new one by default).
     mu, edges: the friction pyramid. weights: default W diagonal (13,), None for the
     identity. solver: "auto" or "proxsuite" (module docstring). eps_abs: ProxSuite's
     absolute tolerance. surface: RobotSurface for projections (the shared one,
@@ -127,8 +126,7 @@ class QPChecker:
                  surface: RobotSurface | None = None) -> None:
         if solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
-        self.wrench = WrenchModel(kin)
-        self.kin = self.wrench.kin
+        self.kin = kin if kin is not None else Kinematics()
         self.mu, self.edges, self.solver, self.eps_abs = float(mu), int(edges), solver, eps_abs
         pyramid(np.array([[0.0, 0.0, 1.0]]), self.mu, self.edges)  # validates m early
         self.weights = None if weights is None else np.asarray(weights, dtype=float)
@@ -182,8 +180,8 @@ class QPChecker:
         if n == 0:  # nothing to explain it with: W* = 0
             return self._result(w_hat, np.zeros(WRENCH_DIM), np.zeros((0, 3)), contacts,
                                 weights, "solved", 0, "none")
-        self.wrench.update(q)
-        a = self.wrench.matrices(contacts.links, contacts.points)  # (n, 13, 3)
+        self.kin.update(q)
+        a = wrench_matrices(self.kin, contacts.links, contacts.points)  # (n, 13, 3)
         edges, facets = pyramid(-contacts.normals, self.mu, self.edges)  # (n, m, 3)
         sw = self._row_scale(weights)
         if self.solver == "auto":
@@ -214,8 +212,8 @@ class QPChecker:
                      weights: np.ndarray | None = None) -> SingleScores:
         """Each of K contacts alone (n_c = 1), all at once, exact (`qp.exact`)."""
         w_hat = np.asarray(w_hat, dtype=float)
-        self.wrench.update(q)
-        a = self.wrench.matrices(contacts.links, contacts.points)  # (K, 13, 3)
+        self.kin.update(q)
+        a = wrench_matrices(self.kin, contacts.links, contacts.points)  # (K, 13, 3)
         edges, facets = pyramid(-contacts.normals, self.mu, self.edges)
         sw = self._row_scale(weights)
         aw = a if sw is None else sw[:, None] * a

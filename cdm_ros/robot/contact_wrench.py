@@ -21,11 +21,19 @@ JTS, BASE_F, BASE_T = slice(0, 7), slice(7, 10), slice(10, 13)
 
 def wrench_matrices(kin: Kinematics, link_ids: np.ndarray, points_base: np.ndarray
                     ) -> np.ndarray:
-    """A_i for points (N, 3) on links (N,) at the configuration of `kin`: (N, 13, 3)."""
-    points_base = np.atleast_2d(points_base)
-    jac = kin.point_jacobians(link_ids, points_base)  # (N, 3, 7)
-    eye = np.broadcast_to(np.eye(3), (len(points_base), 3, 3))
-    return np.concatenate([np.transpose(jac, (0, 2, 1)), eye, skew(points_base)], axis=1)
+    """A_i for points (N, 3) on links (N,) at the configuration of `kin`: (N, 13, 3).
+
+    Computed as A_i = [J_l^T; I_6] [I_3; skew(r_i)] with J_l the link's spatial Jacobian
+    at the base origin: J(r)^T F = J_v0^T F + J_w^T (r x F).
+    """
+    points = np.asarray(points_base, dtype=float).reshape(-1, 3)
+    n = len(points)
+    a = np.zeros((n, WRENCH_DIM, 3))
+    a[:, BASE_F] = np.eye(3)
+    a[:, BASE_T] = skew(points)
+    jac_t = np.transpose(kin._jac[np.asarray(link_ids, dtype=int).reshape(-1)], (0, 2, 1))
+    a[:, JTS] = jac_t[:, :, :3] + jac_t[:, :, 3:] @ a[:, BASE_T]
+    return a
 
 
 def contact_wrench(kin: Kinematics, link_ids: np.ndarray, points_base: np.ndarray,

@@ -2,6 +2,11 @@
 
 Frames: everything is returned in the base frame (`base_link`, which is Pinocchio's
 world: the arm is fixed-base). Link ids 0..6 follow `loaders.LINK_NAMES`.
+
+One `pin.computeJointJacobians` per configuration gives every link's spatial Jacobian
+in the base frame, J_l = [J_v0; J_w] (columns of joints that do not move link l are
+zero): J_v0 is the velocity of the link's body point at the base origin. A point r fixed
+on link l then has the positional Jacobian J(r) = J_v0 + J_w x r (column-wise).
 """
 
 from __future__ import annotations
@@ -24,7 +29,18 @@ class Kinematics:
         self.model, self.data = load_pinocchio()
         self.frame_ids = np.array([self.model.getFrameId(n) for n in LINK_NAMES])
         self.q = np.full(self.model.nq, np.nan)
-        self._jac_lwa = np.zeros((len(LINK_NAMES), 6, self.model.nv))
+        # moves[l, k] = 1 where joint velocity k moves link l (the joints supporting it)
+        moves = np.zeros((len(LINK_NAMES), self.model.nv))
+        for link, fid in enumerate(self.frame_ids):
+            for joint in self.model.supports[self.model.frames[int(fid)].parentJoint]:
+                if joint > 0:  # 0 is the universe
+                    idx = self.model.joints[joint].idx_v
+                    moves[link, idx: idx + self.model.joints[joint].nv] = 1.0
+        self._moves = moves[:, None, :]
+        self._jac = np.zeros((len(LINK_NAMES), 6, self.model.nv))
+        self._pos = np.zeros((len(LINK_NAMES), 3))
+        self._rot = np.zeros((len(LINK_NAMES), 3, 3))
+        self._poses_stale = True
 
     def update(self, q: np.ndarray) -> None:
         """Compute link placements and link Jacobians for joint angles q (7,) rad."""
@@ -32,30 +48,31 @@ class Kinematics:
         if np.array_equal(q, self.q):
             return
         self.q = q.copy()
-        pin.computeJointJacobians(self.model, self.data, self.q)
-        pin.updateFramePlacements(self.model, self.data)
-        for i, fid in enumerate(self.frame_ids):
-            self._jac_lwa[i] = pin.getFrameJacobian(
-                self.model, self.data, int(fid), pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        pin.computeJointJacobians(self.model, self.data, self.q)  # also forward kinematics
+        self._jac = self._moves * self.data.J[None]  # (7, 6, 7): [J_v0; J_w] per link
+        self._poses_stale = True  # link poses are read only when asked for (QP hot path)
 
     def link_poses(self) -> tuple[np.ndarray, np.ndarray]:
         """Positions (7, 3) m and rotations (7, 3, 3) of the link frames in base_link."""
-        pos = np.array([self.data.oMf[int(f)].translation for f in self.frame_ids])
-        rot = np.array([self.data.oMf[int(f)].rotation for f in self.frame_ids])
-        return pos, rot
+        if self._poses_stale:
+            pin.updateFramePlacements(self.model, self.data)
+            for i, fid in enumerate(self.frame_ids):
+                placement = self.data.oMf[int(fid)]
+                self._pos[i], self._rot[i] = placement.translation, placement.rotation
+            self._poses_stale = False
+        return self._pos.copy(), self._rot.copy()
+
+    def spatial_jacobians(self) -> np.ndarray:
+        """(7, 6, 7) [J_v0; J_w] of each link in base_link (see the module docstring)."""
+        return self._jac.copy()
 
     def angular_jacobians(self) -> np.ndarray:
         """(7, 3, 7) angular velocity Jacobians of the links, base_link axes."""
-        return self._jac_lwa[:, 3:, :].copy()
+        return self._jac[:, 3:, :].copy()
 
     def point_jacobians(self, link_ids: np.ndarray, points_base: np.ndarray) -> np.ndarray:
-        """Positional Jacobians (N, 3, 7) of points (N, 3) fixed on links `link_ids` (N,).
-
-        J = Jv - skew(r - p_link) Jw, i.e. column j is v_j + w_j x (r - p_link).
-        """
-        link_ids = np.asarray(link_ids, dtype=int)
-        pos, _ = self.link_poses()
-        jac = self._jac_lwa[link_ids]  # (N, 6, 7)
-        lever = np.asarray(points_base, dtype=float) - pos[link_ids]  # (N, 3)
+        """Positional Jacobians (N, 3, 7) of points (N, 3) fixed on links `link_ids` (N,)."""
+        jac = self._jac[np.asarray(link_ids, dtype=int)]  # (N, 6, 7)
         omega = np.transpose(jac[:, 3:, :], (0, 2, 1))  # (N, 7, 3)
-        return jac[:, :3, :] + np.transpose(cross(omega, lever[:, None, :]), (0, 2, 1))
+        r = np.asarray(points_base, dtype=float)[:, None, :]
+        return jac[:, :3, :] + np.transpose(cross(omega, r), (0, 2, 1))
