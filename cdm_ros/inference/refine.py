@@ -50,9 +50,9 @@ class SurfaceRefiner:
     """Levenberg-Marquardt along the link surfaces, vectorised over candidates."""
 
     def __init__(self, surface: RobotSurface | None = None,
-                 noise: SensorNoise = DEFAULT_NOISE, iterations: int = 8,
+                 noise: SensorNoise = DEFAULT_NOISE, iterations: int = 6,
                  max_step_m: float = 0.01, max_travel_m: float = 0.05,
-                 faces_searched: int = 12) -> None:
+                 faces_searched: int = 8) -> None:
         self.surface = surface or robot_surface()
         self.sigma = noise.sigma_wrench()
         self.iterations = iterations

@@ -1,0 +1,162 @@
+"""The CDM inference engine: SDF + classifier + DDIM over onnxruntime, with history.
+
+No rclpy, no torch. One `CDMEngine.step(observation)` is one iteration of the paper's
+Algorithm 2 (CDM-Inference):
+  1. encode the observation window and the historical result X_hat_Ts (once),
+  2. denoise n_p = 64 points from N(0, I) with DDIM (10 steps), each step conditioned on
+     the SDF features of the current points (pointwise FiLM),
+  3. the classifier says single or dual contact; when single, X_hat_Ts <- X_hat_t,
+  4. k-means centres of the samples for the predicted number of contacts.
+The history goes back to N(0, I) when the contact ends (`reset_history`, called by the
+node when no contact is detected, or on request).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cdm_ros.clustering import kmeans
+from cdm_ros.constants import DDIM_STEPS, N_SAMPLES
+from cdm_ros.diffusion import DDIMSampler, NoiseSchedule
+from cdm_ros.inference.model_files import ModelFiles
+from cdm_ros.model.features import quat_to_rotation, sdf_feature_vector
+from cdm_ros.observation import Observation, global_features
+
+VARIANTS = {"sdf": ("encoder", "denoiser"), "nosdf": ("encoder_nosdf", "denoiser_nosdf")}
+"""Denoiser variants: with the pointwise SDF FiLM (the paper's CDM) and without
+(the Experiment #2 ablation)."""
+
+
+@dataclass
+class ContactEstimate:
+    """One inference. Points in base_link (m)."""
+
+    samples_base: np.ndarray
+    """(n_p, 3) samples of the contact-point posterior."""
+    n_contacts: int
+    """Predicted number of contacts (1 or 2), from the classifier."""
+    p_dual: float
+    """Classifier probability of dual contact."""
+    centers_base: np.ndarray
+    """(n_contacts, 3) k-means centres of the samples."""
+    history_used: bool
+    """True when X_hat_Ts came from an earlier single-contact result (not N(0, I))."""
+    latency_ms: float
+    link_distance: np.ndarray | None = None
+    """(n_p, 7) SDF-network distance (m) of each sample to each link, when computed."""
+
+
+_ONNX_DTYPES = {"tensor(float)": np.float32, "tensor(int64)": np.int64,
+                "tensor(double)": np.float64, "tensor(int32)": np.int32}
+
+
+class _Session:
+    """An onnxruntime session fed positionally, with dtypes taken from the model."""
+
+    def __init__(self, files: ModelFiles, name: str, threads: int) -> None:
+        self.name = name
+        self.session = files.session(name, threads)
+        self.inputs = [(i.name, _ONNX_DTYPES[i.type]) for i in self.session.get_inputs()]
+
+    def __call__(self, *arrays: np.ndarray) -> list[np.ndarray]:
+        if len(arrays) != len(self.inputs):
+            raise ValueError(f"{self.name}.onnx takes {len(self.inputs)} inputs")
+        feed = {n: np.ascontiguousarray(a, dtype=t) for (n, t), a in zip(self.inputs, arrays)}
+        return self.session.run(None, feed)
+
+
+class CDMEngine:
+    """Loads `models/` and samples contact points for observations."""
+
+    def __init__(self, model_dir: Path | None = None, variant: str = "sdf",
+                 n_samples: int = N_SAMPLES, ddim_steps: int = DDIM_STEPS, seed: int = 0,
+                 threads: int = 1) -> None:
+        if variant not in VARIANTS:
+            raise ValueError(f"variant must be one of {sorted(VARIANTS)}")
+        self.files = ModelFiles.open(model_dir)
+        self.norm = self.files.normalization
+        encoder, denoiser = VARIANTS[variant]
+        self.use_sdf = variant == "sdf"
+        self.encoder = _Session(self.files, encoder, threads)
+        self.denoiser = _Session(self.files, denoiser, threads)
+        self.classifier = _Session(self.files, "classifier", threads)
+        self.sdf = _Session(self.files, "sdf", threads)
+        schedule = NoiseSchedule.from_config(self.files.card["schedule"])
+        self.sampler = DDIMSampler(schedule, ddim_steps)
+        self.n_samples = n_samples
+        self.rng = np.random.default_rng(seed)
+        self.reset_history()
+
+    # --- Algorithm 2 state ---------------------------------------------------------
+    def reset_history(self) -> None:
+        """X_hat_Ts ~ N(0, I): no knowledge of an earlier contact (null-conditioning)."""
+        self.history = self.rng.standard_normal((self.n_samples, 3)).astype(np.float32)
+        self.history_informed = False
+
+    def step(self, obs: Observation) -> ContactEstimate:
+        """One iteration of Algorithm 2: sample with the current history, then update it."""
+        t0 = time.perf_counter()
+        features = self._features(obs)
+        p_dual = self.classify_features(features)
+        used = self.history_informed
+        samples = self._sample(features, obs, self.history)
+        if p_dual < 0.5:  # single contact: this result is the history of what follows
+            self.history = samples.copy()
+            self.history_informed = True
+        return self._estimate(samples, p_dual, used, t0, obs)
+
+    def infer(self, obs: Observation, history_norm: np.ndarray | None = None
+              ) -> ContactEstimate:
+        """One stateless inference; history_norm None means null-conditioning."""
+        t0 = time.perf_counter()
+        features = self._features(obs)
+        informed = history_norm is not None
+        if history_norm is None:
+            history_norm = self.rng.standard_normal((self.n_samples, 3)).astype(np.float32)
+        samples = self._sample(features, obs, history_norm)
+        return self._estimate(samples, self.classify_features(features), informed, t0, obs)
+
+    # --- pieces ----------------------------------------------------------------------
+    def _features(self, obs: Observation) -> np.ndarray:
+        return global_features(obs.wrench, obs.q, obs.link_pos, obs.link_quat, self.norm)[None]
+
+    def classify_features(self, features: np.ndarray) -> float:
+        logits = self.classifier(features)[0][0].astype(np.float64)
+        z = logits - logits.max()
+        return float(np.exp(z[1]) / np.exp(z).sum())
+
+    def sdf_features(self, points_base: np.ndarray, obs: Observation) -> np.ndarray:
+        """(P, 28) SDF features of points (P, 3) m in base_link at the observed poses."""
+        rot = quat_to_rotation(obs.link_quat.astype(np.float32))
+        distance, direction = self.sdf(points_base, obs.link_pos, rot)
+        return sdf_feature_vector(distance, direction)
+
+    def _sample(self, features: np.ndarray, obs: Observation, history_norm: np.ndarray
+                ) -> np.ndarray:
+        """DDIM from N(0, I) to n_p normalised samples (P, 3)."""
+        cond = self.encoder(features, history_norm[None])[0]
+        x = self.rng.standard_normal((self.n_samples, 3)).astype(np.float32)
+        for k, k_prev in self.sampler.step_pairs():
+            args = [x[None]]
+            if self.use_sdf:
+                points = self.norm.denormalize_points(x).astype(np.float32)
+                args.append(self.sdf_features(points, obs)[None])
+            args += [cond, np.array([k])]
+            eps = self.denoiser(*args)[0][0]
+            x = self.sampler.step(eps, k, x, k_prev).astype(np.float32)
+        return x
+
+    def _estimate(self, samples_norm: np.ndarray, p_dual: float, used: bool, t0: float,
+                  obs: Observation) -> ContactEstimate:
+        samples = self.norm.denormalize_points(samples_norm.astype(np.float64))
+        n_c = 2 if p_dual >= 0.5 else 1
+        centers = kmeans(samples, n_c, seed=0).centers
+        # Which link each sample is on, for the refinement (one more cheap SDF call).
+        rot = quat_to_rotation(obs.link_quat.astype(np.float32))
+        distance = self.sdf(samples.astype(np.float32), obs.link_pos, rot)[0]
+        return ContactEstimate(samples, n_c, p_dual, centers, used,
+                               (time.perf_counter() - t0) * 1e3, distance)
