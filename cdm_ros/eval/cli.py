@@ -1,0 +1,68 @@
+"""`cdm eval`: the paper's simulation experiments on fresh held-out scenarios."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from cdm_ros.eval.experiments import Evaluator, summary
+
+TRAINING_SEEDS = range(0, 1000)
+"""Seeds reserved for training data; evaluation refuses them (held-out by construction)."""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--seed", type=int, default=1000,
+                        help="scenario seed (>= 1000: seeds below are for training data)")
+    parser.add_argument("--trajectories", type=int, default=200)
+    parser.add_argument("--json", type=Path, default=None, help="write the summary here")
+    parser.add_argument("--report", type=Path, default=None,
+                        help="write a markdown report with figures into this folder")
+    parser.add_argument("--models", type=Path, default=None, help="model folder")
+    parser.add_argument("--no-pf", action="store_true", help="skip the particle filter")
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from cdm_ros.inference.engine import CDMEngine
+    from cdm_ros.inference.model_files import ModelFileError
+
+    if args.seed in TRAINING_SEEDS:
+        raise SystemExit(f"cdm eval: seed {args.seed} is reserved for training data; "
+                         "use a seed >= 1000")
+    if args.trajectories <= 0:
+        raise SystemExit("cdm eval: --trajectories must be positive")
+    engine = CDMEngine(args.models, seed=args.seed)
+    try:
+        nosdf = CDMEngine(args.models, variant="nosdf", seed=args.seed)
+    except ModelFileError as err:
+        print(f"cdm eval: no SDF ablation ({err}); surface_distance_cm.without_sdf omitted")
+        nosdf = None
+    pf = None
+    if not args.no_pf:
+        from cdm_ros.eval.particle_filter import ContactParticleFilter
+
+        pf = ContactParticleFilter(seed=args.seed)
+    evaluator = Evaluator(engine, nosdf, pf)
+    t0 = time.time()
+    for j in tqdm(range(args.trajectories), desc=f"cdm eval (seed {args.seed})",
+                  unit="trajectory"):
+        evaluator.run_trajectory(args.seed, j)
+    result = summary(evaluator.results)
+    result["meta"] = {"seed": args.seed, "trajectories": args.trajectories,
+                      "seconds": round(time.time() - t0, 1),
+                      "models": str(engine.files.folder),
+                      "model_card": engine.files.card.get("dataset", {})}
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.json:
+        args.json.write_text(text + "\n")
+    if args.report:
+        from cdm_ros.eval.report import write_report
+
+        path = write_report(args.report, result, evaluator.results)
+        print(f"report: {path}")
+    return 0

@@ -1,0 +1,236 @@
+"""The paper's simulation experiments on fresh scenarios, with the PF baseline beside.
+
+For each held-out trajectory (seed S, trajectory j drawn from rng([S, j]), the same
+simulator, sensors and DOB as the dataset):
+- Experiment #1 (Table I): every dataset-style window (random stride), null-conditioned
+  CDM; M-RMSE, classifier failure, QP errors per contact state; the same after the
+  physics refinement; the Cramer-Rao bound on single-contact windows.
+- Experiment #2: mean distance of the samples to the robot surface, with and without the
+  SDF conditioning (the `nosdf` denoiser variant), on the same windows.
+- Experiment #3 (Table III): the windows at the 16 ms rate (ends 59, 75, ..., 299)
+  through Algorithm 2 (CDM-his), the last window alone with null-conditioning (CDM-null),
+  and the particle filter on the same windows; metrics at the last window.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cdm_ros.clustering import kmeans
+from cdm_ros.constants import (
+    CONTACT_STATES,
+    LOOP_PERIOD_S,
+    SIM_DT,
+    STATE_SINGLE,
+    TRAJECTORY_STEPS,
+    WINDOW_STEPS,
+)
+from cdm_ros.dataset.generate import trajectory_rng
+from cdm_ros.dataset.segments import TrajectoryGenerator, contact_state, quat_wxyz, window_ends
+from cdm_ros.eval.crlb import location_bound
+from cdm_ros.inference.engine import CDMEngine, ContactEstimate
+from cdm_ros.inference.refined import Refinement
+from cdm_ros.observation import Observation
+from cdm_ros.qp.scoring import c_rmse, m_rmse
+from cdm_ros.robot.kinematics import Kinematics
+from cdm_ros.robot.surface import robot_surface
+from cdm_ros.sim.simulator import contact_truth
+
+LOOP_STEPS = round(LOOP_PERIOD_S / SIM_DT)
+TABLE3_ENDS = np.arange(WINDOW_STEPS - 1, TRAJECTORY_STEPS, LOOP_STEPS)
+"""Window ends of CDM-his: 59, 75, ..., 299 (16 ms apart, the last at 300 ms)."""
+
+
+@dataclass
+class Window:
+    """One observation and its ground truth at the window's end (base_link)."""
+
+    obs: Observation
+    w_hat: np.ndarray
+    q: np.ndarray
+    state: int
+    links: np.ndarray
+    points: np.ndarray
+    normals: np.ndarray
+    forces: np.ndarray
+
+
+def make_window(rec, w_hat: np.ndarray, end: int, second_start: int | None,
+                kin: Kinematics) -> Window:
+    links, points, normals, forces = contact_truth(rec, end, kin)
+    pos, rot = kin.link_poses()  # contact_truth updated kin to q[end]
+    obs = Observation(w_hat[end - WINDOW_STEPS + 1: end + 1], rec.q[end], pos, quat_wxyz(rot))
+    return Window(obs, w_hat[end], rec.q[end], contact_state(end, second_start), links,
+                  points, normals, forces)
+
+
+@dataclass
+class Results:
+    """Per-metric lists, reduced by `summary`."""
+
+    table1: dict = field(default_factory=lambda: defaultdict(lambda: defaultdict(list)))
+    table1_refined: dict = field(default_factory=lambda: defaultdict(lambda: defaultdict(list)))
+    table3: dict = field(default_factory=lambda: defaultdict(lambda: defaultdict(list)))
+    surface: dict = field(default_factory=lambda: defaultdict(list))
+    latency: list = field(default_factory=list)
+    latency_refined: list = field(default_factory=list)
+    crlb: dict = field(default_factory=lambda: defaultdict(list))
+    examples: dict = field(default_factory=dict)
+
+
+class Evaluator:
+    """Runs the experiments trajectory by trajectory (see the module docstring)."""
+
+    def __init__(self, engine: CDMEngine, engine_nosdf: CDMEngine | None,
+                 particle_filter=None, refinement: Refinement | None = None) -> None:
+        self.engine, self.engine_nosdf = engine, engine_nosdf
+        self.pf = particle_filter
+        self.refinement = refinement or Refinement()
+        self.checker = self.refinement.checker
+        self.generator = TrajectoryGenerator()
+        self.kin = Kinematics()
+        self.surface = robot_surface()
+        self.results = Results()
+
+    def run_trajectory(self, seed: int, index: int) -> None:
+        rng = trajectory_rng(seed, index)
+        scenario, rec, w_hat = self.generator.simulate(rng)
+        second = scenario.contacts[1].start_step if len(scenario.contacts) > 1 else None
+        for end in window_ends(rng):
+            self._table1(make_window(rec, w_hat, int(end), second, self.kin))
+        self._table3([make_window(rec, w_hat, int(e), second, self.kin) for e in TABLE3_ENDS])
+
+    # --- Experiment #1 and #2 -----------------------------------------------------------
+    def _table1(self, win: Window) -> None:
+        r = self.results
+        name = CONTACT_STATES[win.state]
+        est = self.engine.infer(win.obs)  # null-conditioning
+        r.latency.append(est.latency_ms)
+        self._score(r.table1[name], est.samples_base, est.n_contacts, win)
+        refined = self.refinement(est, win.q, win.w_hat)
+        r.latency_refined.append(est.latency_ms + refined.latency_ms)
+        self._score(r.table1_refined[name], refined.samples_base, est.n_contacts, win)
+        r.surface["with_sdf"].append(self._surface_distance(est.samples_base, win.q))
+        if self.engine_nosdf is not None:
+            plain = self.engine_nosdf.infer(win.obs)
+            r.surface["without_sdf"].append(self._surface_distance(plain.samples_base, win.q))
+        if win.state == STATE_SINGLE:
+            self.kin.update(win.q)
+            bound = location_bound(self.kin, int(win.links[0]), win.points[0], win.normals[0],
+                                   win.forces[0])
+            r.crlb["bound"].append(bound)
+            r.crlb["c_rmse"].append(float(np.linalg.norm(est.centers_base[0] - win.points[0]))
+                                    if est.n_contacts == 1 else np.nan)
+            r.crlb["c_rmse_refined"].append(float(np.linalg.norm(refined.centers_base[0]
+                                                                  - win.points[0]))
+                                            if est.n_contacts == 1 else np.nan)
+        r.examples.setdefault(name, (win, est, refined))
+
+    def _score(self, table: dict, samples: np.ndarray, n_pred: int, win: Window) -> None:
+        """Paper's Table I columns; the QP scores the k-means centres of the samples."""
+        qp = self.checker.check(win.q, win.w_hat, _centres(samples, n_pred))
+        table["m_rmse"].append(m_rmse(samples, win.points))
+        table["failure"].append(n_pred != len(win.links))
+        table["qp_error"].append(qp.error)
+        table["jts_error"].append(qp.jts_error)
+        table["base_f_error"].append(qp.base_f_error)
+        table["base_t_error"].append(qp.base_t_error)
+
+    def _surface_distance(self, samples: np.ndarray, q: np.ndarray) -> float:
+        self.kin.update(q)
+        pos, rot = self.kin.link_poses()
+        dist, _, _ = self.surface.signed_distance_base(samples, pos, rot)
+        return float(np.abs(dist).min(axis=1).mean())
+
+    # --- Experiment #3 ----------------------------------------------------------------
+    def _table3(self, windows: list[Window]) -> None:
+        r, last = self.results, windows[-1]
+        self.engine.reset_history()
+        est: ContactEstimate | None = None
+        for win in windows:
+            est = self.engine.step(win.obs)
+        null = self.engine.infer(last.obs)
+        outputs = {"cdm_his": est.samples_base, "cdm_null": null.samples_base}
+        outputs["cdm_his_refined"] = self.refinement(est, last.q, last.w_hat).samples_base
+        if self.pf is not None:
+            self.pf.reset()
+            for win in windows:
+                pf_est = self.pf.update(win.q, win.w_hat)
+            outputs["pf"] = pf_est.points_base
+        for name, samples in outputs.items():
+            table = r.table3[name]
+            table["m_rmse"].append(m_rmse(samples, last.points))
+            k = min(len(last.points), len(samples))
+            errors = c_rmse(_centres(samples, k), last.points)[0]
+            table["c_rmse_1"].append(float(errors[0]))
+            table["c_rmse_2"].append(float(errors[1]) if len(errors) > 1 else np.nan)
+        r.examples.setdefault("table3", (last, est, outputs))
+
+
+def _centres(samples: np.ndarray, k: int) -> np.ndarray:
+    return kmeans(samples, k, seed=0).centers if len(samples) > k else samples
+
+
+def summary(results: Results) -> dict:
+    """The JSON report (distances in cm, errors in N m / N, rates in %)."""
+
+    def table(rows: dict) -> dict:
+        out = {}
+        for name in CONTACT_STATES:
+            t = rows.get(name)
+            if not t:
+                out[name] = {"n": 0}
+                continue
+            out[name] = {
+                "n": len(t["m_rmse"]),
+                "m_rmse_cm": _mean(t["m_rmse"], 100),
+                "failure_rate_pct": _mean(t["failure"], 100),
+                "qp_error": _mean(t["qp_error"]), "jts_error": _mean(t["jts_error"]),
+                "base_f_error": _mean(t["base_f_error"]),
+                "base_t_error": _mean(t["base_t_error"]),
+            }
+        return out
+
+    t3 = {}
+    for name, rows in results.table3.items():
+        t3[name] = {"n": len(rows["m_rmse"]), "m_rmse_cm": _mean(rows["m_rmse"], 100),
+                    "c_rmse_1_cm": _mean(rows["c_rmse_1"], 100),
+                    "c_rmse_2_cm": _mean(rows["c_rmse_2"], 100)}
+    bound = np.array(results.crlb["bound"])
+    ratio = np.array(results.crlb["c_rmse"]) / bound if len(bound) else np.array([])
+    ratio_ref = np.array(results.crlb["c_rmse_refined"]) / bound if len(bound) else np.array([])
+    return {
+        "table1": table(results.table1),
+        "table1_refined": table(results.table1_refined),
+        "surface_distance_cm": {k: _mean(results.surface.get(k, []), 100)
+                                for k in ("with_sdf", "without_sdf")},
+        "table3": t3,
+        "latency_ms": _percentiles(results.latency),
+        "latency_refined_ms": _percentiles(results.latency_refined),
+        "crlb": {"n": len(bound),
+                 "median_bound_cm": float(np.median(bound) * 100) if len(bound) else None,
+                 "median_error_ratio": _nanmedian(ratio),
+                 "median_error_ratio_refined": _nanmedian(ratio_ref)},
+    }
+
+
+def _mean(values, scale: float = 1.0) -> float | None:
+    """Mean of the finite values times scale; None when there are none."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    return float(v.mean() * scale) if len(v) else None
+
+
+def _nanmedian(values: np.ndarray) -> float | None:
+    v = values[np.isfinite(values)]
+    return float(np.median(v)) if len(v) else None
+
+
+def _percentiles(values: list) -> dict:
+    if not values:
+        return {"p50": None, "p99": None}
+    v = np.asarray(values)
+    return {"p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99))}
