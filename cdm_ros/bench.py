@@ -29,6 +29,7 @@ from cdm_ros import __version__
 SECTIONS: dict[str, str] = {
     "qp": "cdm_ros.qp.bench:run_bench",
     "dataset": "cdm_ros.dataset.bench:run_bench",
+    "inference": "cdm_ros.inference.bench:run_bench",
 }
 """Section name -> "module:function". Add a section by adding one line here."""
 
