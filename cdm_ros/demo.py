@@ -1,22 +1,45 @@
-"""``cdm demo``: run the whole CDM pipeline on the simulated Gen3.
+"""``cdm demo``: run the whole CDM pipeline on the simulated Gen3, record it, score it.
 
-Until the runtime (issue 5) lands, this runs what exists in the checkout and says what
-is missing: for each pipeline stage it reports ``ok`` (with a small real check, e.g. the
-robot description loaded in Pinocchio and MuJoCo) or ``missing (issue N)``, and exits 0.
-``--duration`` and ``--bag`` are accepted now and used once the runtime lands (closed-loop
-run length, and where to record the rosbag).
+    cdm demo [--duration S] [--bag DIR] [--seed S] [--real-time-factor R] [--model-dir D]
+
+1. Checks the checkout (each pipeline stage importable, the robot loads, models found).
+2. Starts, as separate processes on this machine's DDS (discovery on localhost unless
+   the user set ROS_AUTOMATIC_DISCOVERY_RANGE): the recorder (every topic into the
+   rosbag2 DIR, default bags/demo_<time>), dob_node, cdm_node, qp_checker_node, then,
+   once they are all discovered, sim_driver_node (which also waits for its subscribers).
+3. Runs S seconds (default 30, wall clock) of simulated contact scenarios at the
+   real-time factor R (default: 1.0 with 4 or more CPU cores, else 0.5: the five
+   Python processes need about 1.4 cores at 0.5 and about 2.7 at 1.0, mostly rclpy's
+   per-message cost at 1 kHz), then stops the nodes in
+   data-flow order with SIGINT (waiting for each, then SIGTERM, then SIGKILL), the
+   recorder last, so it receives everything the others published.
+4. Scores the bag (`cdm score DIR`) and prints the table: per contact state M-RMSE,
+   C-RMSE, QP error, classifier accuracy; latency p50/p99 and deadline misses; messages
+   published vs recorded per topic.
+Logs and the nodes' count files are in DIR.logs/. Exit status 0 when every node ran and
+exited cleanly and no message was lost; 1 otherwise; 3 when the checkout lacks a stage
+or the exported models.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import pkgutil
+import signal
+import subprocess
+import sys
+import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 from types import ModuleType
 
+EXIT_NOT_AVAILABLE = 3
 
+
+# ----------------------------------------------------------------- checkout stages
 @dataclass(frozen=True)
 class Stage:
     name: str
@@ -33,11 +56,7 @@ class StageMissing(Exception):
 
 
 def _import_stage_module(path: str) -> ModuleType:
-    """Import ``path``; raise StageMissing only if a cdm_ros module is absent.
-
-    A missing third-party package, or any other error inside the module, propagates:
-    that is a real failure, not a stage that is yet to be written.
-    """
+    """Import ``path``; raise StageMissing only if a cdm_ros module is absent."""
     try:
         return importlib.import_module(path)
     except ModuleNotFoundError as exc:
@@ -47,7 +66,6 @@ def _import_stage_module(path: str) -> ModuleType:
 
 
 def _unwrap(obj, attr: str):
-    """The model inside what a loader returned: ``obj``, ``obj[0]`` or ``obj.<attr>``."""
     if isinstance(obj, tuple):
         obj = obj[0]
     if not hasattr(obj, "nq") and hasattr(obj, attr):
@@ -56,19 +74,13 @@ def _unwrap(obj, attr: str):
 
 
 def check_robot(loaders: ModuleType) -> str:
-    """Load the description in both engines; report nq and total mass of each.
-
-    Mass is that of every link, base_link included (Pinocchio keeps the fixed base's
-    inertia on the universe joint, which ``computeTotalMass`` leaves out).
-    """
+    """Load the description in both engines; report nq and total mass of each."""
     pin_model = _unwrap(loaders.load_pinocchio(), "model")
     pin_mass = float(sum(inertia.mass for inertia in pin_model.inertias))
     mj_model = _unwrap(loaders.load_mujoco(), "model")
     mj_mass = float(mj_model.body_mass.sum())
-    return (
-        f"Pinocchio nq={pin_model.nq} mass={pin_mass:.4f} kg; "
-        f"MuJoCo nq={mj_model.nq} mass={mj_mass:.4f} kg"
-    )
+    return (f"Pinocchio nq={pin_model.nq} mass={pin_mass:.4f} kg; "
+            f"MuJoCo nq={mj_model.nq} mass={mj_mass:.4f} kg")
 
 
 def check_package(package: ModuleType) -> str:
@@ -82,31 +94,35 @@ def check_package(package: ModuleType) -> str:
 
 
 def check_nodes(package: ModuleType) -> str:
-    """The four node modules exist and are not the placeholders of issue 2."""
     names = ("sim_driver_node", "dob_node", "cdm_node", "qp_checker_node")
-    placeholders = []
-    for name in names:
-        mod = _import_stage_module(f"{package.__name__}.{name}")
-        if getattr(mod, "PLACEHOLDER", False):
-            placeholders.append(name)
+    placeholders = [n for n in names
+                    if getattr(_import_stage_module(f"{package.__name__}.{n}"),
+                               "PLACEHOLDER", False)]
     if placeholders:
         raise StageMissing("placeholders: " + ", ".join(placeholders))
     return "entry points: " + ", ".join(names)
+
+
+def check_models(model_files: ModuleType) -> str:
+    try:
+        folder = model_files.ModelFiles.open().folder
+    except model_files.ModelFileError as err:
+        raise StageMissing(str(err)) from err
+    return f"model folder {folder}"
 
 
 STAGES: tuple[Stage, ...] = (
     Stage("robot", "cdm_ros.robot.loaders", 2, check_robot),
     Stage("sim", "cdm_ros.sim", 3, check_package),
     Stage("dob", "cdm_ros.estimation", 3, check_package),
-    Stage("dataset", "cdm_ros.dataset", 3, check_package),
     Stage("qp", "cdm_ros.qp", 4, check_package),
     Stage("inference", "cdm_ros.inference", 5, check_package),
+    Stage("models", "cdm_ros.inference.model_files", 5, check_models),
     Stage("nodes", "cdm_ros.nodes", 5, check_nodes),
 )
 
 
 def run_stage(stage: Stage) -> tuple[bool, str]:
-    """(present, detail) for one stage; real errors propagate."""
     try:
         module = _import_stage_module(stage.module)
         detail = stage.check(module) if stage.check else "importable"
@@ -115,18 +131,198 @@ def run_stage(stage: Stage) -> tuple[bool, str]:
     return True, f"ok: {detail}"
 
 
+# ------------------------------------------------------------------ the processes
+@dataclass
+class NodeProcess:
+    name: str
+    module: str
+    params: dict
+    log: Path
+    proc: subprocess.Popen | None = None
+
+    def command(self) -> list[str]:
+        cmd = [sys.executable, "-m", self.module, "--ros-args"]
+        for key, value in self.params.items():
+            if isinstance(value, bool):
+                value = "true" if value else "false"
+            cmd += ["-p", f"{key}:={value}"]
+        return cmd
+
+    def start(self, env: dict) -> None:
+        self.log.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.log, "w") as out:
+            self.proc = subprocess.Popen(self.command(), stdout=out, stderr=subprocess.STDOUT,
+                                         env=env, start_new_session=True)
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def stop(self, timeout_s: float = 15.0) -> int | None:
+        """SIGINT, wait; SIGTERM, wait; SIGKILL. Returns the exit status."""
+        if self.proc is None:
+            return None
+        for sig, wait in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 5.0),
+                          (signal.SIGKILL, 5.0)):
+            if self.proc.poll() is not None:
+                break
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout=wait)
+            except subprocess.TimeoutExpired:
+                continue
+        return self.proc.poll()
+
+    def tail(self, lines: int = 15) -> str:
+        try:
+            return "\n".join(self.log.read_text().splitlines()[-lines:])
+        except OSError:
+            return ""
+
+
+@dataclass
+class PipelineConfig:
+    bag: Path
+    seed: int = 0
+    real_time_factor: float = 1.0
+    scenarios: int = 0
+    pause_s: float = 0.2
+    model_dir: str = ""
+    refine: bool = True
+    period_s: float = 0.016
+    startup_timeout_s: float = 120.0
+    extra: dict = field(default_factory=dict)
+    """Extra parameters per node name (e.g. {"cdm": {"threads": 2}})."""
+
+    @property
+    def aux(self) -> Path:
+        """Logs and count files: DIR.logs next to the bag."""
+        return self.bag.with_name(self.bag.name + ".logs")
+
+
+# (topic, at least this many subscribers, at least this many publishers) that the
+# demo's own graph view must show before the simulator starts.
+READY_GRAPH = (("/joint_states", 4, 0), ("/base_ft", 2, 0), ("/contact_truth", 1, 0),
+               ("/external_joint_torque", 3, 1), ("/external_base_wrench", 3, 1),
+               ("/contact_samples", 2, 1), ("/contact_markers", 2, 1),
+               ("/contact_state", 1, 1), ("/contact_score", 1, 1), ("/diagnostics", 1, 3))
+
+
+class Pipeline:
+    """The four nodes and the recorder as processes; start, run, stop in order."""
+
+    def __init__(self, cfg: PipelineConfig) -> None:
+        from cdm_ros.ros_env import configure_local_dds
+
+        configure_local_dds()
+        self.cfg = cfg
+        self.env = dict(os.environ)
+        aux = cfg.aux
+        counts = aux / "counts"
+
+        def node(name, module, params):
+            params = {**params, **cfg.extra.get(name, {})}
+            if name != "recorder":
+                params["count_file"] = str(counts / f"{name}.json")
+            return NodeProcess(name, module, params, aux / f"{name}.log")
+
+        self.recorder = node("recorder", "cdm_ros.bag.recorder", {
+            "bag": str(cfg.bag), "published_counts_dir": str(counts),
+            "count_file": str(aux / "recorder.json")})
+        self.dob = node("dob", "cdm_ros.nodes.dob_node", {})
+        cdm = {"seed": cfg.seed, "period_s": cfg.period_s, "refine": cfg.refine}
+        if cfg.model_dir:
+            cdm["model_dir"] = cfg.model_dir
+        self.cdm = node("cdm", "cdm_ros.nodes.cdm_node", cdm)
+        self.qp = node("qp_checker", "cdm_ros.nodes.qp_checker_node", {})
+        self.sim = node("sim_driver", "cdm_ros.nodes.sim_driver_node", {
+            "seed": cfg.seed, "scenarios": cfg.scenarios,
+            "real_time_factor": cfg.real_time_factor, "pause_s": cfg.pause_s,
+            "wait_for_subscribers": 4})
+        self.nodes = [self.recorder, self.dob, self.cdm, self.qp, self.sim]
+        self.status: dict[str, int | None] = {}
+
+    def _wait_graph(self, deadline: float) -> str | None:
+        """None when READY_GRAPH holds; else what is missing (or which process died)."""
+        import rclpy
+        from rclpy.context import Context
+
+        context = Context()
+        rclpy.init(context=context)
+        node = rclpy.create_node("cdm_demo_probe", context=context)
+        try:
+            while time.monotonic() < deadline:
+                dead = [p.name for p in self.nodes[:4] if not p.alive()]
+                if dead:
+                    return "exited during startup: " + ", ".join(dead)
+                missing = [t for t, subs, pubs in READY_GRAPH
+                           if node.count_subscribers(t) < subs or node.count_publishers(t) < pubs]
+                if not missing:
+                    return None
+                time.sleep(0.2)
+            return "not discovered in time: " + ", ".join(missing)
+        finally:
+            node.destroy_node()
+            rclpy.shutdown(context=context)
+
+    def start(self) -> None:
+        """Start everything; raises RuntimeError with the logs when a node fails."""
+        self.recorder.start(self.env)
+        for p in (self.dob, self.cdm, self.qp):
+            p.start(self.env)
+        problem = self._wait_graph(time.monotonic() + self.cfg.startup_timeout_s)
+        if problem:
+            raise RuntimeError(problem + "\n" + self.logs())
+        self.sim.start(self.env)
+
+    def run_for(self, seconds: float, progress: Callable[[str], None] | None = None) -> None:
+        """Wait `seconds` (or until the simulator ends); stop early if a node dies."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            dead = [p.name for p in self.nodes if p is not self.sim and not p.alive()]
+            if dead or not self.sim.alive():
+                if dead and progress:
+                    progress("exited early: " + ", ".join(dead))
+                return
+            time.sleep(0.2)
+
+    def stop(self, drain_s: float = 1.0) -> dict[str, int | None]:
+        """Stop in data-flow order, the recorder last; exit status per node."""
+        self.status["sim_driver"] = self.sim.stop()
+        time.sleep(drain_s)
+        self.status["dob"] = self.dob.stop()
+        time.sleep(drain_s)
+        self.status["cdm"] = self.cdm.stop()
+        self.status["qp_checker"] = self.qp.stop()
+        time.sleep(drain_s)
+        self.status["recorder"] = self.recorder.stop(timeout_s=60.0)
+        return self.status
+
+    def kill_all(self) -> None:
+        for p in reversed(self.nodes):
+            if p.alive():
+                p.stop(timeout_s=5.0)
+
+    def logs(self, lines: int = 15) -> str:
+        return "\n".join(f"--- {p.name} ({p.log}) ---\n{p.tail(lines)}" for p in self.nodes
+                         if p.proc is not None)
+
+
+# ------------------------------------------------------------------------- command
+def default_real_time_factor() -> float:
+    """1.0 with 4 or more CPU cores, else 0.5 (see the module docstring)."""
+    return 1.0 if (os.cpu_count() or 1) >= 4 else 0.5
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--duration",
-        type=float,
-        default=30.0,
-        help="closed-loop run length in seconds (used once the runtime lands, issue 5)",
-    )
-    parser.add_argument(
-        "--bag",
-        default=None,
-        help="record the run into this rosbag2 folder (used once the runtime lands)",
-    )
+    parser.add_argument("--duration", type=float, default=30.0,
+                        help="seconds of simulated contact scenarios (default 30)")
+    parser.add_argument("--bag", default=None,
+                        help="rosbag2 folder to record into (default bags/demo_<time>)")
+    parser.add_argument("--seed", type=int, default=0, help="scenario and sampler seed")
+    parser.add_argument("--real-time-factor", type=float, default=None,
+                        help="simulator speed, 1 = real time (default: 1.0 with >= 4 CPU "
+                        "cores, else 0.5; lower it on a loaded machine)")
+    parser.add_argument("--model-dir", default="", help="exported models (default search)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -135,22 +331,45 @@ def run(args: argparse.Namespace) -> int:
     for stage in STAGES:
         present, detail = run_stage(stage)
         print(f"  {stage.name:<10} {detail}", flush=True)
-        if not present:
-            missing.append(stage)
+        if not present and not (stage.name == "models" and args.model_dir):
+            missing.append(stage.name)
     if missing:
-        issues = sorted({s.issue for s in missing})
-        print(
-            "missing: "
-            + ", ".join(s.name for s in missing)
-            + " (issues "
-            + ", ".join(str(i) for i in issues)
-            + "); the closed-loop demo"
-            + f" (--duration {args.duration:g} s"
-            + (f", --bag {args.bag}" if args.bag else "")
-            + ") runs once they land."
-        )
-    else:
-        print(
-            "all stages present; the closed-loop demo arrives with issue 5 (runtime)."
-        )
-    return 0
+        print(f"cdm demo: cannot run the closed loop: missing {', '.join(missing)}",
+              flush=True)
+        return EXIT_NOT_AVAILABLE
+    bag = Path(args.bag) if args.bag else Path("bags") / time.strftime("demo_%Y%m%d_%H%M%S")
+    if bag.exists():
+        print(f"cdm demo: {bag} exists; rosbag2 needs a new folder", flush=True)
+        return 2
+    rtf = args.real_time_factor or default_real_time_factor()
+    cfg = PipelineConfig(bag=bag, seed=args.seed, real_time_factor=rtf,
+                         model_dir=args.model_dir)
+    pipeline = Pipeline(cfg)
+    print(f"cdm demo: recording {args.duration:g} s at real-time factor {rtf:g} into {bag} "
+          f"(ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}, logs in {cfg.aux})",
+          flush=True)
+    try:
+        pipeline.start()
+        print("cdm demo: all nodes up; simulating", flush=True)
+        pipeline.run_for(args.duration, progress=lambda s: print(f"cdm demo: {s}", flush=True))
+    except RuntimeError as err:
+        pipeline.kill_all()
+        print(f"cdm demo: startup failed: {err}", flush=True)
+        return 1
+    except KeyboardInterrupt:
+        print("cdm demo: interrupted; stopping", flush=True)
+    status = pipeline.stop()
+    print("cdm demo: exit status " + ", ".join(f"{k} {v}" for k, v in status.items()),
+          flush=True)
+    failed = {k: v for k, v in status.items() if v != 0}
+    if failed or not (bag / "metadata.yaml").is_file():
+        print(pipeline.logs(), flush=True)
+        if not (bag / "metadata.yaml").is_file():
+            print(f"cdm demo: no bag in {bag}", flush=True)
+            return 1
+    from cdm_ros.eval import score_cli
+
+    print(f"cdm demo: cdm score {bag}", flush=True)
+    score_status = score_cli.run(argparse.Namespace(
+        bag=str(bag), json=str(cfg.aux / "score.json"), seed=0))
+    return 1 if failed or score_status else 0

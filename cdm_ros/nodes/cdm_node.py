@@ -1,18 +1,255 @@
-"""CDM inference: DOB window -> /contact_samples, /contact_markers, /contact_state (62.5 Hz)."""
+"""CDM inference: the DOB window -> /contact_samples, /contact_markers, /contact_state.
+
+Thin adapter over `cdm_ros.runtime.inference.InferenceRuntime` and
+`cdm_ros.inference.engine.CDMEngine` (the paper's Algorithm 2):
+- /joint_states (q), /external_joint_torque (tau_ext) and /external_base_wrench (F_ext,
+  T_ext) are validated and joined by stamp into the 60-sample window;
+- every `period_s` (16 ms, wall clock) one cycle: no full new window -> nothing is
+  published (a skipped cycle, counted by reason); no contact in the window
+  (`cdm_ros.runtime.contact_detection`) -> /contact_state 0 and a DELETEALL marker,
+  history reset; contact -> /contact_samples (64 points), /contact_markers (one SPHERE
+  per k-means centre), /contact_state (1 or 2). All stamped with the observation time
+  (the stamp of the window's last sample);
+- /diagnostics (1 Hz): inference latency last/p50/p99, deadline misses (a cycle whose
+  inference + publishing took longer than period_s), counts, skipped cycles by reason.
+Inputs are taken by the executor (one thread); the ROS timer only wakes an inference
+thread, which runs the cycle and publishes (onnxruntime releases the GIL), so a long
+inference does not hold the input queue. A tick that arrives while the previous cycle
+still runs is merged into the next cycle (counted in `overrun_ticks`).
+
+Parameters: model_dir ('' = the default search), variant (sdf), seed (0), period_s
+(0.016), refine (true), n_samples (64), ddim_steps (10), threads (1), pair_tolerance_s
+(0), gap_threshold_s (0.005), contact_force_threshold_n, contact_torque_threshold_nm
+(defaults: `ContactDetector.from_noise()`), input_reliability, count_file.
+A missing or corrupt model file stops the node at startup with exit status 1 and a
+message naming the file.
+"""
 
 from __future__ import annotations
 
+import inspect
 import sys
+import threading
+import time
+from pathlib import Path
 
-NODE_NAME = "cdm_node"
-PLACEHOLDER = True
-"""Marks this module as the stub of issue 2; `cdm demo` reports the node as missing."""
+from geometry_msgs.msg import WrenchStamped
+from rclpy.duration import Duration
+from sensor_msgs.msg import JointState, PointCloud2
+from std_msgs.msg import Int8
+from visualization_msgs.msg import Marker, MarkerArray
+
+from cdm_ros.constants import DDIM_STEPS, LOOP_PERIOD_S, N_SAMPLES
+from cdm_ros.nodes.common import CdmNode, StartupError, cloud_msg, run_node, stamp_msg
+from cdm_ros.runtime import topics as T
+from cdm_ros.runtime.contact_detection import DEFAULT_DETECTOR, ContactDetector
+from cdm_ros.runtime.pointcloud import pack_xyz
+from cdm_ros.runtime.stats import ReasonCounter
+from cdm_ros.runtime.validation import (
+    InputRejected,
+    JointStateReader,
+    StreamClock,
+    header_stamp_ns,
+    read_wrench,
+)
+
+NODE_NAME = T.CDM_NODE
+MARKER_NS = "cdm_contacts"
+MARKER_DIAMETER_M = 0.03
+MARKER_LIFETIME_S = 0.5
+MARKER_COLORS = ((0.9, 0.1, 0.1), (0.1, 0.3, 0.9))
+"""Contact 1 red, contact 2 blue."""
 
 
-def main(args: list[str] | None = None) -> int:
-    """Entry point (placeholder until the runtime lands): exits with status 2."""
-    print(f"{NODE_NAME}: not implemented yet; see issue 5 (runtime)", file=sys.stderr)
-    sys.exit(2)
+def make_engine(node: CdmNode, model_dir: str, variant: str, seed: int, n_samples: int,
+                ddim_steps: int, threads: int, refine: bool):
+    """CDMEngine for the parameters; StartupError naming the file when a model is bad."""
+    from cdm_ros.inference.model_files import ModelFileError, ModelFiles
+
+    try:
+        files = ModelFiles.open(Path(model_dir) if model_dir else None)
+        from cdm_ros.inference.engine import CDMEngine
+
+        accepted = inspect.signature(CDMEngine).parameters
+        kwargs = dict(model_dir=files.folder, variant=variant, n_samples=n_samples,
+                      ddim_steps=ddim_steps, seed=seed, threads=threads)
+        if "refine" in accepted:
+            kwargs["refine"] = refine
+        elif refine:
+            node.get_logger().warning(
+                "refine=true requested, but CDMEngine has no refine option yet: running "
+                "UNREFINED (raw CDM samples and their k-means centres are published)")
+        engine = CDMEngine(**{k: v for k, v in kwargs.items() if k in accepted})
+    except ModelFileError as err:
+        raise StartupError(f"model files: {err}") from err
+    except ValueError as err:
+        raise StartupError(str(err)) from err
+    node.get_logger().info(f"models loaded from {files.folder} (variant {variant})")
+    return engine
+
+
+def markers_msg(stamp_ns: int, centers_base) -> MarkerArray:
+    """One SPHERE per centre (ids 0..n-1), DELETE of the unused id; DELETEALL if none."""
+    stamp = stamp_msg(stamp_ns)
+    out = MarkerArray()
+    if centers_base is None or len(centers_base) == 0:
+        m = Marker(action=Marker.DELETEALL, ns=MARKER_NS)
+        m.header.stamp, m.header.frame_id = stamp, T.BASE_FRAME
+        out.markers = [m]
+        return out
+    markers = []
+    for i, c in enumerate(centers_base):
+        m = Marker(ns=MARKER_NS, id=i, type=Marker.SPHERE, action=Marker.ADD)
+        m.header.stamp, m.header.frame_id = stamp, T.BASE_FRAME
+        m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(v) for v in c)
+        m.pose.orientation.w = 1.0
+        m.scale.x = m.scale.y = m.scale.z = MARKER_DIAMETER_M
+        r, g, b = MARKER_COLORS[i % len(MARKER_COLORS)]
+        m.color.r, m.color.g, m.color.b, m.color.a = r, g, b, 1.0
+        m.lifetime = Duration(seconds=MARKER_LIFETIME_S).to_msg()
+        markers.append(m)
+    for i in range(len(centers_base), 2):  # a centre that disappeared
+        m = Marker(ns=MARKER_NS, id=i, action=Marker.DELETE)
+        m.header.stamp, m.header.frame_id = stamp, T.BASE_FRAME
+        markers.append(m)
+    out.markers = markers
+    return out
+
+
+class CdmInferenceNode(CdmNode):
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        from cdm_ros.robot.kinematics import Kinematics
+        from cdm_ros.runtime.inference import TAU, WRENCH, InferenceRuntime, Q
+
+        self.Q, self.TAU, self.WRENCH = Q, TAU, WRENCH
+        model_dir = str(self.param("model_dir", "", "Exported model folder ('' = default)."))
+        variant = str(self.param("variant", "sdf", "Denoiser variant: sdf or nosdf."))
+        seed = int(self.param("seed", 0, "Seed of the sampler."))
+        self.period_s = float(self.param("period_s", LOOP_PERIOD_S, "Inference period (s)."))
+        refine = bool(self.param("refine", True, "Refine the samples (when available)."))
+        n_samples = int(self.param("n_samples", N_SAMPLES, "Samples per inference (n_p)."))
+        ddim_steps = int(self.param("ddim_steps", DDIM_STEPS, "DDIM denoising steps."))
+        threads = int(self.param("threads", 1, "onnxruntime threads per network."))
+        tolerance = float(self.param("pair_tolerance_s", 0.0, "Stamp pairing tolerance (s)."))
+        gap = float(self.param("gap_threshold_s", 0.005, "A larger step empties the window."))
+        force_thr = float(self.param("contact_force_threshold_n",
+                                     DEFAULT_DETECTOR.force_threshold_n,
+                                     "Contact if |F_ext| >= this (N)."))
+        torque_thr = float(self.param("contact_torque_threshold_nm",
+                                      DEFAULT_DETECTOR.torque_threshold_nm,
+                                      "Contact if any |tau_ext| >= this (N m)."))
+        if self.period_s <= 0:
+            raise StartupError(f"period_s must be > 0, got {self.period_s}")
+        engine = make_engine(self, model_dir, variant, seed, n_samples, ddim_steps, threads,
+                             refine)
+        self.runtime = InferenceRuntime(engine, Kinematics(),
+                                        ContactDetector(force_thr, torque_thr),
+                                        round(tolerance * 1e9), gap)
+        self.rejected = ReasonCounter()
+        self.joints = JointStateReader()
+        self.clocks = {s: StreamClock() for s in (Q, TAU, WRENCH)}
+        self.pub_samples = self.publisher(PointCloud2, T.CONTACT_SAMPLES)
+        self.pub_markers = self.publisher(MarkerArray, T.CONTACT_MARKERS)
+        self.pub_state = self.publisher(Int8, T.CONTACT_STATE)
+        self.subscribe(JointState, T.JOINT_STATES, self.on_joint_state)
+        self.subscribe(JointState, T.EXTERNAL_JOINT_TORQUE, self.on_tau_ext)
+        self.subscribe(WrenchStamped, T.EXTERNAL_BASE_WRENCH, self.on_base_wrench)
+        self._warned_rejections = 0
+        self._tick = threading.Event()
+        self._busy = False
+        self.overrun_ticks = 0
+        self._worker_stop = threading.Event()
+        self._worker = threading.Thread(target=self._work, name="cdm_inference", daemon=True)
+        self._worker.start()
+        self.timer = self.create_timer(self.period_s, self.on_tick)
+
+    # -- inputs
+    def _add(self, topic: str, stream: int, msg, read) -> None:
+        try:  # content first: a rejected message leaves the stream's state alone
+            value = read(msg)
+            stamp = header_stamp_ns(msg)
+            if self.clocks[stream].check(stamp):
+                self.get_logger().warning(f"{topic}: stamps jumped back: source restarted")
+                self.runtime.restart()
+                for clock in self.clocks.values():
+                    clock.reset()
+                self.clocks[stream].check(stamp)
+            self.runtime.add(stream, stamp, value)
+        except InputRejected as err:
+            self.rejected[err.reason] += 1
+            self.warn_throttled(f"{topic} {err.reason}",
+                                f"{topic}: dropped ({err.reason}): {err}")
+
+    def on_joint_state(self, msg: JointState) -> None:
+        self._add(T.JOINT_STATES.name, self.Q, msg,
+                  lambda m: self.joints.read(m, ("position",))[0])
+
+    def on_tau_ext(self, msg: JointState) -> None:
+        self._add(T.EXTERNAL_JOINT_TORQUE.name, self.TAU, msg,
+                  lambda m: self.joints.read(m, ("effort",))[0])
+
+    def on_base_wrench(self, msg: WrenchStamped) -> None:
+        self._add(T.EXTERNAL_BASE_WRENCH.name, self.WRENCH, msg, read_wrench)
+
+    # -- the 16 ms cycle
+    def on_tick(self) -> None:
+        if self._busy or self._tick.is_set():
+            self.overrun_ticks += 1
+        self._tick.set()
+
+    def _work(self) -> None:
+        while not self._worker_stop.is_set():
+            if not self._tick.wait(timeout=0.1):
+                continue
+            self._tick.clear()
+            self._busy = True
+            try:
+                self.on_cycle()
+            except Exception as err:  # report and keep the thread alive
+                self.warn_throttled("cycle_error", f"cycle failed: {err!r}")
+            finally:
+                self._busy = False
+
+    def finish(self) -> None:
+        self.destroy_timer(self.timer)
+        self._worker_stop.set()
+        self._worker.join(timeout=5.0)
+        super().finish()
+
+    def on_cycle(self) -> None:
+        t0 = time.perf_counter()
+        result = self.runtime.cycle()
+        if result.kind == "skip":
+            if result.reason in ("invalid_observation", "engine_error"):
+                self.warn_throttled(result.reason,
+                                    f"cycle skipped ({result.reason}): {result.detail}")
+            return
+        if result.kind == "none":
+            self.pub_state.publish(Int8(data=T.STATE_NONE))
+            self.pub_markers.publish(markers_msg(result.stamp_ns, None))
+        else:
+            est = result.estimate
+            self.pub_samples.publish(cloud_msg(result.stamp_ns, pack_xyz(est.samples_base)))
+            self.pub_markers.publish(markers_msg(result.stamp_ns, est.centers_base))
+            self.pub_state.publish(Int8(data=int(est.n_contacts)))
+        ms = (time.perf_counter() - t0) * 1e3
+        if self.runtime.record_cycle_time(ms, self.period_s):
+            self.warn_throttled("deadline", f"deadline missed: cycle took {ms:.1f} ms > "
+                                f"{self.period_s * 1e3:.0f} ms")
+
+    def diagnostic_values(self):
+        values = {**self.runtime.diagnostics(), "overrun_ticks": self.overrun_ticks,
+                  "rejected_inputs": self.rejected.total_count(),
+                  **{f"rejected.{k}": v for k, v in sorted(self.rejected.items())}}
+        new_rejections = self.rejected.total_count() - self._warned_rejections
+        self._warned_rejections = self.rejected.total_count()
+        level = 1 if new_rejections else 0
+        return level, "rejected inputs" if level else "ok", values
+
+
+def main(args: list[str] | None = None) -> None:
+    sys.exit(run_node(CdmInferenceNode, NODE_NAME, args))
 
 
 if __name__ == "__main__":

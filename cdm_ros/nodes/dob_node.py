@@ -1,18 +1,138 @@
-"""Disturbance observer: /joint_states + /base_ft -> external joint torque and base wrench."""
+"""Disturbance observer: /joint_states + /base_ft -> /external_joint_torque, /external_base_wrench.
+
+Thin adapter over `cdm_ros.runtime.observer.ObserverRuntime` (pairing by stamp, gap rule)
+and `cdm_ros.estimation.dob.DisturbanceObserver`:
+- /joint_states and /base_ft samples are validated (joint names, lengths, NaN/Inf,
+  frame, stamp order) and joined by stamp (exact; `pair_tolerance_s` for drivers that
+  stamp the sensors separately);
+- each joined sample updates the observer and publishes, with the joint states' stamp,
+  /external_joint_torque (sensor_msgs/JointState: joint_1..7, effort = tau_ext N m) and
+  /external_base_wrench (geometry_msgs/WrenchStamped, base_link: F_ext N, T_ext N m
+  about the base origin);
+- a step between joined stamps above `gap_threshold_s` (default 5 ms) restarts the
+  observer (its integral would be wrong across lost samples), as does a source restart.
+A rejected message is dropped with a throttled warning and counted in /diagnostics.
+
+Parameters: gain_joint, gain_base (1/s, 100), sample_period_s (0.001), pair_tolerance_s
+(0), gap_threshold_s (0.005), ft_frame_id (base_link), input_reliability, count_file.
+"""
 
 from __future__ import annotations
 
 import sys
 
-NODE_NAME = "dob_node"
-PLACEHOLDER = True
-"""Marks this module as the stub of issue 2; `cdm demo` reports the node as missing."""
+from geometry_msgs.msg import WrenchStamped
+from sensor_msgs.msg import JointState
+
+from cdm_ros.nodes.common import CdmNode, JointStateBuilder, StartupError, WrenchBuilder, run_node
+from cdm_ros.runtime import topics as T
+from cdm_ros.runtime.stats import ReasonCounter
+from cdm_ros.runtime.validation import (
+    InputRejected,
+    JointStateReader,
+    StreamClock,
+    header_stamp_ns,
+    read_wrench,
+)
+
+NODE_NAME = T.DOB_NODE
 
 
-def main(args: list[str] | None = None) -> int:
-    """Entry point (placeholder until the runtime lands): exits with status 2."""
-    print(f"{NODE_NAME}: not implemented yet; see issue 5 (runtime)", file=sys.stderr)
-    sys.exit(2)
+class DobNode(CdmNode):
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        from cdm_ros.estimation.dob import (
+            DEFAULT_GAIN_BASE,
+            DEFAULT_GAIN_JOINT,
+            DisturbanceObserver,
+        )
+        from cdm_ros.runtime.observer import ObserverRuntime
+
+        gain_joint = float(self.param("gain_joint", DEFAULT_GAIN_JOINT,
+                                      "Momentum observer gain K_J (1/s)."))
+        gain_base = float(self.param("gain_base", DEFAULT_GAIN_BASE,
+                                     "Base wrench observer gain K_B (1/s)."))
+        dt = float(self.param("sample_period_s", 0.001, "Sensor period (s)."))
+        tolerance = float(self.param("pair_tolerance_s", 0.0,
+                                     "Largest stamp difference /joint_states-/base_ft (s)."))
+        gap = float(self.param("gap_threshold_s", 0.005,
+                               "A larger step between samples restarts the observer (s)."))
+        self.ft_frame = str(self.param("ft_frame_id", T.BASE_FRAME,
+                                       "Required frame_id of /base_ft."))
+        if not (gain_joint > 0 and gain_base > 0 and dt > 0 and gain_joint * dt < 1
+                and gain_base * dt < 1):
+            raise StartupError("need gains > 0, sample_period_s > 0 and gain * period < 1")
+        if not 0 <= tolerance < dt / 2:
+            raise StartupError("pair_tolerance_s must be in [0, sample_period_s / 2)")
+        self.runtime = ObserverRuntime(DisturbanceObserver(gain_joint, gain_base, dt),
+                                       round(tolerance * 1e9), gap)
+        self.rejected = ReasonCounter()
+        self.joints = JointStateReader()
+        self.clocks = {"joint_states": StreamClock(), "base_ft": StreamClock()}
+        self.out_tau, self.out_wrench = JointStateBuilder(), WrenchBuilder()
+        self.pub_tau = self.publisher(JointState, T.EXTERNAL_JOINT_TORQUE)
+        self.pub_wrench = self.publisher(WrenchStamped, T.EXTERNAL_BASE_WRENCH)
+        self.subscribe(JointState, T.JOINT_STATES, self.on_joint_state)
+        self.subscribe(WrenchStamped, T.BASE_FT, self.on_ft)
+        self._gaps_logged = 0
+        self._warned_rejections = 0
+
+    def _reject(self, topic: str, err: InputRejected) -> None:
+        self.rejected[err.reason] += 1
+        self.warn_throttled(f"{topic} {err.reason}", f"{topic}: dropped ({err.reason}): {err}")
+
+    def _stamp(self, stream: str, msg) -> int:
+        stamp = header_stamp_ns(msg)
+        if self.clocks[stream].check(stamp):
+            self.get_logger().warning(f"/{stream}: stamps jumped back: source restarted")
+            self.runtime.restart()
+            for clock in self.clocks.values():
+                clock.reset()
+            self.clocks[stream].check(stamp)
+        return stamp
+
+    def on_joint_state(self, msg: JointState) -> None:
+        try:  # content first: a rejected message leaves the stream's state alone
+            q, qd, tau = self.joints.read(msg)
+            stamp = self._stamp("joint_states", msg)
+            outputs = self.runtime.add_joint_state(stamp, q, qd, tau)
+        except InputRejected as err:
+            self._reject("/joint_states", err)
+            return
+        self._publish(outputs)
+
+    def on_ft(self, msg: WrenchStamped) -> None:
+        try:
+            wrench = read_wrench(msg, self.ft_frame)
+            stamp = self._stamp("base_ft", msg)
+            outputs = self.runtime.add_ft(stamp, wrench)
+        except InputRejected as err:
+            self._reject("/base_ft", err)
+            return
+        self._publish(outputs)
+
+    def _publish(self, outputs) -> None:
+        for out in outputs:
+            if self.runtime.gaps > self._gaps_logged:
+                self._gaps_logged = self.runtime.gaps
+                self.warn_throttled("gap", f"gap of {self.runtime.last_gap_ns * 1e-6:.1f} ms "
+                                    "in the input stream: observer restarted")
+            self.pub_tau.publish(self.out_tau.build(out.stamp_ns, effort=out.wrench[:7]))
+            self.pub_wrench.publish(self.out_wrench.build(out.stamp_ns, out.wrench[7:13]))
+
+    def diagnostic_values(self):
+        values = {"observer_restarts": self.runtime.resets, "stream_gaps": self.runtime.gaps,
+                  "unpaired_inputs": self.runtime.joiner.unpaired,
+                  "rejected_inputs": self.rejected.total_count(),
+                  **{f"rejected.{k}": v for k, v in sorted(self.rejected.items())}}
+        new_rejections = self.rejected.total_count() - self._warned_rejections
+        self._warned_rejections = self.rejected.total_count()
+        level = 1 if new_rejections else 0
+        return level, "rejected inputs" if level else "ok", values
+
+
+def main(args: list[str] | None = None) -> None:
+    sys.exit(run_node(DobNode, NODE_NAME, args))
 
 
 if __name__ == "__main__":

@@ -1,18 +1,162 @@
-"""QP checker: refines contact samples against the external wrench (friction-cone QP)."""
+"""QP checker: scores every /contact_samples cloud against the DOB estimate at its stamp.
+
+Thin adapter over `cdm_ros.runtime.qp_runtime.QPRuntime`, which calls the QP library
+(`cdm_ros.qp.scoring.score_samples`: eq. (2) with the friction cone, k-means clusters and
+best of samples):
+- /joint_states (q), /external_joint_torque and /external_base_wrench are validated,
+  joined by stamp and kept for `buffer_s` (2 s);
+- each /contact_samples cloud is joined by stamp with its /contact_markers (the number
+  of SPHERE markers is cdm_node's n_c) and scored with q and W_ext_hat at that stamp;
+- /contact_score (diagnostic_msgs/DiagnosticArray, stamped like the cloud): statuses
+  "clusters", "best_of_samples" and "samples" with the QP errors, the contact points and
+  the QP's contact forces (layout: `cdm_ros.runtime.qp_runtime.report`,
+  msg_conventions.md);
+- /diagnostics (1 Hz): scored clouds, dropped ones by reason, QP time p50/p99.
+
+Parameters: buffer_s (2.0), max_backlog (32 clouds: when scoring falls behind, older
+clouds are dropped, counted), top_m (8: samples per cluster in the dual best-of-samples
+search), seed (0: k-means), pair_tolerance_s (0), input_reliability, count_file.
+"""
 
 from __future__ import annotations
 
 import sys
 
-NODE_NAME = "qp_checker_node"
-PLACEHOLDER = True
-"""Marks this module as the stub of issue 2; `cdm demo` reports the node as missing."""
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import WrenchStamped
+from sensor_msgs.msg import JointState, PointCloud2
+from visualization_msgs.msg import Marker, MarkerArray
+
+from cdm_ros.nodes.common import (
+    CdmNode,
+    StartupError,
+    diagnostic_array,
+    diagnostic_status,
+    run_node,
+)
+from cdm_ros.runtime import topics as T
+from cdm_ros.runtime.pointcloud import unpack_xyz
+from cdm_ros.runtime.stats import ReasonCounter
+from cdm_ros.runtime.validation import (
+    InputRejected,
+    JointStateReader,
+    StreamClock,
+    header_stamp_ns,
+    read_wrench,
+)
+
+NODE_NAME = T.QP_CHECKER_NODE
 
 
-def main(args: list[str] | None = None) -> int:
-    """Entry point (placeholder until the runtime lands): exits with status 2."""
-    print(f"{NODE_NAME}: not implemented yet; see issue 5 (runtime)", file=sys.stderr)
-    sys.exit(2)
+class QPCheckerNode(CdmNode):
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        from cdm_ros.runtime.qp_runtime import TAU, WRENCH, Q, QPRuntime
+
+        self.Q, self.TAU, self.WRENCH = Q, TAU, WRENCH
+        buffer_s = float(self.param("buffer_s", 2.0, "History of q and W_ext_hat kept (s)."))
+        backlog = int(self.param("max_backlog", 32, "Clouds waiting at most (older: dropped)."))
+        top_m = int(self.param("top_m", 8, "Samples per cluster in the dual pair search."))
+        seed = int(self.param("seed", 0, "k-means seed."))
+        tolerance = float(self.param("pair_tolerance_s", 0.0, "Stamp pairing tolerance (s)."))
+        if buffer_s <= 0 or top_m < 1 or backlog < 1:
+            raise StartupError("buffer_s must be > 0, top_m >= 1 and max_backlog >= 1")
+        self.runtime = QPRuntime(buffer_s=buffer_s, tolerance_ns=round(tolerance * 1e9),
+                                 top_m=top_m, seed=seed, max_pending=backlog)
+        self.runtime.warm_up()
+        self.rejected = ReasonCounter()
+        self.joints = JointStateReader()
+        self.clocks = {s: StreamClock() for s in ("q", "tau", "wrench", "samples", "markers")}
+        self.pub_score = self.publisher(DiagnosticArray, T.CONTACT_SCORE)
+        self.subscribe(JointState, T.JOINT_STATES, self.on_joint_state)
+        self.subscribe(JointState, T.EXTERNAL_JOINT_TORQUE, self.on_tau_ext)
+        self.subscribe(WrenchStamped, T.EXTERNAL_BASE_WRENCH, self.on_base_wrench)
+        self.subscribe(PointCloud2, T.CONTACT_SAMPLES, self.on_samples)
+        self.subscribe(MarkerArray, T.CONTACT_MARKERS, self.on_markers)
+        self._warned_rejections = 0
+
+    def _checked(self, topic: str, clock: str, msg, read, add) -> None:
+        """read(msg) -> value (validates), then the stamp order, then add(stamp, value)."""
+        try:
+            value = read(msg)
+            stamp = header_stamp_ns(msg)
+            if self.clocks[clock].check(stamp):
+                self.get_logger().warning(f"{topic}: stamps jumped back: source restarted")
+                for c in self.clocks.values():
+                    c.reset()
+                self.clocks[clock].check(stamp)
+                self.runtime.inputs.reset()
+                self.runtime.clouds.reset()
+                self.runtime.history.clear()
+            add(stamp, value)
+        except (InputRejected, ValueError) as err:
+            reason = getattr(err, "reason", "malformed")
+            self.rejected[reason] += 1
+            self.warn_throttled(f"{topic} {reason}", f"{topic}: dropped ({reason}): {err}")
+            return
+        self._score_ready()
+
+    def on_joint_state(self, msg: JointState) -> None:
+        self._checked(T.JOINT_STATES.name, "q", msg,
+                      lambda m: self.joints.read(m, ("position",))[0],
+                      lambda s, v: self.runtime.add_input(self.Q, s, v))
+
+    def on_tau_ext(self, msg: JointState) -> None:
+        self._checked(T.EXTERNAL_JOINT_TORQUE.name, "tau", msg,
+                      lambda m: self.joints.read(m, ("effort",))[0],
+                      lambda s, v: self.runtime.add_input(self.TAU, s, v))
+
+    def on_base_wrench(self, msg: WrenchStamped) -> None:
+        self._checked(T.EXTERNAL_BASE_WRENCH.name, "wrench", msg, read_wrench,
+                      lambda s, v: self.runtime.add_input(self.WRENCH, s, v))
+
+    def on_samples(self, msg: PointCloud2) -> None:
+        def read(m: PointCloud2):
+            points = unpack_xyz(m)
+            if len(points) == 0 or not (abs(points) < 1e3).all():
+                raise InputRejected("non_finite", "empty cloud, or NaN/Inf/absurd points")
+            return points
+
+        self._checked(T.CONTACT_SAMPLES.name, "samples", msg, read, self.runtime.add_samples)
+
+    def on_markers(self, msg: MarkerArray) -> None:
+        if not msg.markers:
+            return
+        spheres = sum(1 for m in msg.markers
+                      if m.type == Marker.SPHERE and m.action == Marker.ADD)
+        self._checked(T.CONTACT_MARKERS.name, "markers", msg.markers[0], lambda m: spheres,
+                      self.runtime.add_markers)
+
+    def _score_ready(self) -> None:
+        from cdm_ros.runtime.qp_runtime import report
+
+        for req in self.runtime.ready_requests():
+            try:
+                scored = self.runtime.score(req)
+            except Exception as err:  # a failed solve must not stop the node
+                self.runtime.stats.dropped["qp_error"] += 1
+                self.warn_throttled("qp_error", f"QP failed: {err!r}")
+                continue
+            statuses = [diagnostic_status(name, values, 0, "", "kinova_gen3")
+                        for name, values in report(scored)]
+            self.pub_score.publish(diagnostic_array(req.stamp_ns, statuses, T.BASE_FRAME))
+
+    def diagnostic_values(self):
+        st = self.runtime.stats
+        values = {"scored": st.scored, "dropped_clouds": st.dropped.total_count(),
+                  **{f"dropped.{k}": v for k, v in sorted(st.dropped.items())},
+                  "pending_clouds": len(self.runtime.pending),
+                  "rejected_inputs": self.rejected.total_count(),
+                  **{f"rejected.{k}": v for k, v in sorted(self.rejected.items())},
+                  **{f"qp_time.{k}": v for k, v in st.solve.summary().items()}}
+        new_rejections = self.rejected.total_count() - self._warned_rejections
+        self._warned_rejections = self.rejected.total_count()
+        level = 1 if new_rejections else 0
+        return level, "rejected inputs" if level else "ok", values
+
+
+def main(args: list[str] | None = None) -> None:
+    sys.exit(run_node(QPCheckerNode, NODE_NAME, args))
 
 
 if __name__ == "__main__":

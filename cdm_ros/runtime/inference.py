@@ -1,0 +1,188 @@
+"""cdm_node's logic without ROS: join the inputs into a window, detect, infer.
+
+Inputs (each validated by the node's readers first) are joined by stamp into samples
+(stamp, W_ext_hat (13,), q (7,)) and appended to a `SampleWindow`. Every period the node
+calls `cycle()`, which returns what to publish:
+- "skip" (with a reason; nothing is published): no full window yet, no new sample since
+  the last cycle, an invalid observation, or an engine failure;
+- "none": no contact in the window (`ContactDetector`): publish state 0 and DELETEALL;
+  the history of Algorithm 2 is reset;
+- "contact": the engine's estimate (64 samples, n_c, k-means centres).
+The engine's history is also reset when the window is emptied by a gap or a source
+restart. Thread-safe: inputs may arrive on other threads than the cycle's; the engine
+itself runs outside the lock and only ever on the cycle's thread.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from cdm_ros.runtime.contact_detection import DEFAULT_DETECTOR, ContactDetector
+from cdm_ros.runtime.pairing import StampJoiner
+from cdm_ros.runtime.stats import LatencyStats, ReasonCounter
+from cdm_ros.runtime.window import DEFAULT_GAP_S, SampleWindow, WindowSnapshot, build_observation
+
+Q, TAU, WRENCH = 0, 1, 2
+"""Stream indices: /joint_states (reference stamp), /external_joint_torque,
+/external_base_wrench."""
+
+SKIP_REASONS = ("no_data", "window_filling", "no_new_sample", "invalid_observation",
+                "engine_error")
+
+
+class Engine(Protocol):
+    """What cdm_node needs of `cdm_ros.inference.engine.CDMEngine`."""
+
+    def step(self, obs: Any) -> Any: ...
+    def reset_history(self) -> None: ...
+
+
+@dataclass
+class CycleResult:
+    """kind: "skip", "none" or "contact"; stamp_ns: the observation time (the window's
+    last sample) for "none"/"contact"; reason for "skip"; estimate for "contact" (a
+    ContactEstimate: samples_base (64, 3) m, n_contacts, p_dual, centers_base (n_c, 3)
+    m, history_used, latency_ms)."""
+
+    kind: str
+    stamp_ns: int | None = None
+    reason: str | None = None
+    detail: str = ""
+    estimate: Any = None
+
+
+@dataclass
+class InferenceStats:
+    cycles: int = 0
+    contact_cycles: int = 0
+    no_contact_cycles: int = 0
+    skipped: ReasonCounter = field(default_factory=ReasonCounter)
+    history_resets: int = 0
+    gaps: int = 0
+    latency: LatencyStats = field(default_factory=LatencyStats)
+    """Engine step time (ms): Algorithm 2 for one window."""
+    cycle_time: LatencyStats = field(default_factory=LatencyStats)
+    """Whole cycle (ms): window, observation, engine and publishing."""
+    deadline_misses: int = 0
+    dual: int = 0
+
+
+class InferenceRuntime:
+    """Window + contact detection + engine; see the module docstring.
+
+    kin: a Kinematics (link poses for the observation); tolerance_ns: stamp pairing
+    tolerance; gap_s: largest contiguous step between samples.
+    """
+
+    def __init__(self, engine: Engine, kin, detector: ContactDetector = DEFAULT_DETECTOR,
+                 tolerance_ns: int = 0, gap_s: float = DEFAULT_GAP_S) -> None:
+        self.engine, self.kin, self.detector = engine, kin, detector
+        self.joiner = StampJoiner(3, tolerance_ns)
+        self.window = SampleWindow(gap_s=gap_s)
+        self.stats = InferenceStats()
+        self._lock = threading.Lock()
+        self._last_cycle_stamp: int | None = None
+        self._history_dirty = False  # the engine holds history that a gap invalidated
+        self._in_contact = False
+
+    # --- inputs (any thread) --------------------------------------------------------
+    def add(self, stream: int, stamp_ns: int, value: np.ndarray) -> None:
+        """One validated sample of stream Q (q (7,) rad), TAU (tau_ext (7,) N m) or
+        WRENCH ([F_ext, T_ext] (6,) N, N m); raises InputRejected('stale')."""
+        with self._lock:
+            for joined in self.joiner.add(stream, stamp_ns, value):
+                q, tau, wrench = joined.values
+                if self.window.append(joined.stamp_ns, np.concatenate([tau, wrench]), q):
+                    self.stats.gaps += 1
+                    self._history_dirty = True
+
+    def restart(self) -> None:
+        """A source restarted (its stamps jumped back): forget all samples."""
+        with self._lock:
+            self.joiner.reset()
+            self.window.reset()
+            self._last_cycle_stamp = None
+            self._history_dirty = True
+
+    # --- the periodic cycle (one thread) ----------------------------------------------
+    def _snapshot(self) -> tuple[WindowSnapshot | None, str | None, bool]:
+        with self._lock:
+            dirty, self._history_dirty = self._history_dirty, False
+            if self.window.last_stamp_ns is None and self._last_cycle_stamp is None:
+                return None, "no_data", dirty
+            if not self.window.ready:
+                return None, "window_filling", dirty
+            if self.window.last_stamp_ns == self._last_cycle_stamp:
+                return None, "no_new_sample", dirty
+            snap = self.window.snapshot()
+            self._last_cycle_stamp = snap.stamp_ns
+            return snap, None, dirty
+
+    def _reset_history(self) -> None:
+        self.engine.reset_history()
+        self.stats.history_resets += 1
+
+    def cycle(self) -> CycleResult:
+        """One period's work; the result says what the node publishes."""
+        self.stats.cycles += 1
+        snap, reason, dirty = self._snapshot()
+        if dirty:
+            self._reset_history()
+            self._in_contact = False
+        if snap is None:
+            self.stats.skipped[reason] += 1
+            return CycleResult("skip", reason=reason)
+        if not np.all(np.isfinite(snap.wrench)) or not np.all(np.isfinite(snap.q)):
+            self.stats.skipped["invalid_observation"] += 1
+            return CycleResult("skip", reason="invalid_observation", detail="NaN/Inf")
+        if not self.detector.in_contact(snap.wrench):
+            if self._in_contact:
+                self._reset_history()
+            self._in_contact = False
+            self.stats.no_contact_cycles += 1
+            return CycleResult("none", stamp_ns=snap.stamp_ns)
+        try:
+            obs = build_observation(snap, self.kin)
+        except ValueError as err:
+            self.stats.skipped["invalid_observation"] += 1
+            return CycleResult("skip", reason="invalid_observation", detail=str(err))
+        t0 = time.perf_counter()
+        try:
+            estimate = self.engine.step(obs)
+        except Exception as err:  # onnxruntime raises its own types; keep running
+            self.stats.skipped["engine_error"] += 1
+            return CycleResult("skip", reason="engine_error", detail=repr(err))
+        self.stats.latency.add((time.perf_counter() - t0) * 1e3)
+        self._in_contact = True
+        self.stats.contact_cycles += 1
+        self.stats.dual += int(estimate.n_contacts == 2)
+        return CycleResult("contact", stamp_ns=snap.stamp_ns, estimate=estimate)
+
+    def record_cycle_time(self, ms: float, period_s: float) -> bool:
+        """Account a finished cycle (work + publishing); True if it missed the deadline."""
+        self.stats.cycle_time.add(ms)
+        missed = ms > period_s * 1e3
+        self.stats.deadline_misses += int(missed)
+        return missed
+
+    def diagnostics(self) -> dict[str, Any]:
+        """Key -> value for /diagnostics and the count file."""
+        s = self.stats
+        out: dict[str, Any] = {
+            "cycles": s.cycles, "contact_cycles": s.contact_cycles,
+            "no_contact_cycles": s.no_contact_cycles, "dual_cycles": s.dual,
+            "skipped_cycles": s.skipped.total_count(), "deadline_misses": s.deadline_misses,
+            "history_resets": s.history_resets, "stream_gaps": s.gaps,
+            "unpaired_inputs": self.joiner.unpaired}
+        for reason in SKIP_REASONS:
+            out[f"skipped.{reason}"] = s.skipped.get(reason, 0)
+        for key, value in s.latency.summary().items():
+            out[f"inference_latency.{key}"] = value
+        for key, value in s.cycle_time.summary().items():
+            out[f"cycle_time.{key}"] = value
+        return out

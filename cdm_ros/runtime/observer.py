@@ -1,0 +1,85 @@
+"""dob_node's logic without ROS: pair the sensor streams, run the DOB, watch for gaps.
+
+Samples of /joint_states (q, qd, tau_joint) and /base_ft (wrench_mount) are joined by
+stamp (exact by default). Each joined sample runs one `DisturbanceObserver.update`; its
+W_ext_hat (13,) is returned with the joint states' stamp. The observer is restarted
+(`reset`, the next sample starts it from zero) when:
+- the step from the previous joined stamp exceeds `gap_s` (samples were lost: the
+  observer's integral would be wrong), or
+- a source restarted (its stamps jumped back in time, see `StreamClock`).
+The observer integrates with the nominal period `dt`, so the stream must arrive at
+1/dt (1 kHz); steps up to `gap_s` are tolerated as jitter or a lost sample.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cdm_ros.runtime.pairing import StampJoiner
+from cdm_ros.runtime.window import DEFAULT_GAP_S
+
+JOINTS, FT = 0, 1
+"""Stream indices: /joint_states (reference stamp) and /base_ft."""
+
+
+@dataclass(frozen=True)
+class ObserverOutput:
+    """stamp_ns: the input sample's stamp; wrench: (13,) W_ext_hat = [tau_ext (7) N m,
+    F_ext (3) N, T_ext (3) N m about the base origin], base_link; restarted: the
+    observer was (re)started at this sample (after a gap, a restart or at the start)."""
+
+    stamp_ns: int
+    wrench: np.ndarray
+    restarted: bool
+
+
+class ObserverRuntime:
+    """Joiner + observer + gap rule (module docstring). `observer` is a
+    `cdm_ros.estimation.dob.DisturbanceObserver` (or anything with update/reset)."""
+
+    def __init__(self, observer, tolerance_ns: int = 0, gap_s: float = DEFAULT_GAP_S) -> None:
+        self.observer = observer
+        self.joiner = StampJoiner(2, tolerance_ns)
+        self.gap_ns = round(gap_s * 1e9)
+        self.last_stamp_ns: int | None = None
+        self.resets = 0
+        self.gaps = 0
+        self.last_gap_ns = 0
+
+    def restart(self) -> None:
+        """A source restarted: drop pending samples; the next joined one restarts the DOB."""
+        self.joiner.reset()
+        self.last_stamp_ns = None
+
+    def add_joint_state(self, stamp_ns: int, q: np.ndarray, qd: np.ndarray,
+                        tau_joint: np.ndarray) -> list[ObserverOutput]:
+        """q (7,) rad, qd (7,) rad/s, measured link-side joint torques (7,) N m."""
+        return self._run(self.joiner.add(JOINTS, stamp_ns, (q, qd, tau_joint)))
+
+    def add_ft(self, stamp_ns: int, wrench_mount: np.ndarray) -> list[ObserverOutput]:
+        """wrench_mount (6,) [N, N m]: the wrench the mount exerts on base_link, at the
+        base origin, base_link axes."""
+        return self._run(self.joiner.add(FT, stamp_ns, wrench_mount))
+
+    def _run(self, joined) -> list[ObserverOutput]:
+        out = []
+        for sample in joined:
+            (q, qd, tau), wrench_mount = sample.values
+            restarted = self.last_stamp_ns is None
+            if not restarted and sample.stamp_ns - self.last_stamp_ns > self.gap_ns:
+                self.gaps += 1
+                self.last_gap_ns = sample.stamp_ns - self.last_stamp_ns
+                restarted = True
+            if restarted:
+                self.observer.reset()
+                self.resets += 1
+            self.last_stamp_ns = sample.stamp_ns
+            w = np.asarray(self.observer.update(q, qd, tau, wrench_mount), dtype=float)
+            if not np.all(np.isfinite(w)):  # never publish garbage; start over
+                self.observer.reset()
+                self.last_stamp_ns = None
+                continue
+            out.append(ObserverOutput(sample.stamp_ns, w, restarted))
+        return out

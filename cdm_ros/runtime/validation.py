@@ -1,0 +1,143 @@
+"""Validation of incoming sensor messages, before anything reaches the observer or model.
+
+Every check raises `InputRejected` with a short machine-readable `reason` (counted in
+/diagnostics, see `REASONS`) and a human message (logged, throttled). A rejected message
+produces no output: the nodes never publish what they computed from bad input.
+
+Readers are duck-typed: `msg.name`, `msg.position`, ... as in sensor_msgs/JointState and
+geometry_msgs/WrenchStamped, from rclpy or from rosbags.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from cdm_ros.runtime.stamps import stamp_to_ns
+from cdm_ros.runtime.topics import BASE_FRAME, JOINT_NAMES
+
+REASONS: tuple[str, ...] = (
+    "non_finite",      # NaN or Inf in a used field
+    "joint_names",     # a required joint missing, or duplicated
+    "field_length",    # a used array's length differs from name's
+    "frame_id",        # wrench in another frame than base_link
+    "out_of_order",    # stamp not newer than the stream's previous one
+    "stale",           # stamp older than the newest sample already processed
+    "zero_stamp",      # header.stamp not set
+)
+
+
+class InputRejected(ValueError):
+    """A message that must not be used. `reason` is one of REASONS."""
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+def _finite(values: np.ndarray, what: str) -> np.ndarray:
+    if not np.all(np.isfinite(values)):
+        raise InputRejected("non_finite", f"{what} contains NaN or Inf")
+    return values
+
+
+def header_stamp_ns(msg) -> int:
+    """msg.header.stamp in ns; a zero stamp (never set by the driver) is rejected."""
+    ns = stamp_to_ns(msg.header.stamp)
+    if ns <= 0:
+        raise InputRejected("zero_stamp", "header.stamp is zero (not set by the publisher)")
+    return ns
+
+
+class JointStateReader:
+    """Reads the 7 arm joints of a JointState by name, in `joint_names` order.
+
+    Extra joints (e.g. a gripper's) are ignored; a missing or duplicated arm joint, an
+    array whose length differs from `name`'s, or a non-finite value rejects the message.
+    Index maps are cached per name list, so a driver with a fixed order costs one tuple
+    comparison per message.
+    """
+
+    def __init__(self, joint_names: Sequence[str] = JOINT_NAMES) -> None:
+        self.joint_names = tuple(joint_names)
+        self._cache: dict[tuple[str, ...], np.ndarray] = {}
+
+    def index(self, names: Sequence[str]) -> np.ndarray:
+        """Positions (7,) of `joint_names` within the message's `names`."""
+        key = tuple(names)
+        idx = self._cache.get(key)
+        if idx is not None:
+            return idx
+        if len(set(key)) != len(key):
+            raise InputRejected("joint_names", f"duplicated joint names in {list(key)}")
+        missing = [n for n in self.joint_names if n not in key]
+        if missing:
+            raise InputRejected(
+                "joint_names", f"joints {missing} missing (got {list(key)}, expected "
+                f"{list(self.joint_names)})")
+        idx = np.array([key.index(n) for n in self.joint_names], dtype=int)
+        if len(self._cache) < 16:
+            self._cache[key] = idx
+        return idx
+
+    def read(self, msg, fields: Sequence[str] = ("position", "velocity", "effort")
+             ) -> tuple[np.ndarray, ...]:
+        """The requested fields, each (7,) float64 in `joint_names` order.
+
+        Units as in sensor_msgs/JointState: position rad, velocity rad/s, effort N m.
+        """
+        idx = self.index(msg.name)
+        n = len(msg.name)
+        out = []
+        for field in fields:
+            values = np.asarray(getattr(msg, field), dtype=float)
+            if values.shape != (n,):
+                raise InputRejected(
+                    "field_length", f"JointState.{field} has {values.size} values for "
+                    f"{n} names")
+            out.append(_finite(values[idx], f"JointState.{field}"))
+        return tuple(out)
+
+
+def read_wrench(msg, frame_id: str = BASE_FRAME) -> np.ndarray:
+    """(6,) [force x y z (N), torque x y z (N m)] of a WrenchStamped in `frame_id`."""
+    if msg.header.frame_id != frame_id:
+        raise InputRejected("frame_id", f"wrench in frame {msg.header.frame_id!r}, "
+                            f"expected {frame_id!r}")
+    f, t = msg.wrench.force, msg.wrench.torque
+    values = np.array([f.x, f.y, f.z, t.x, t.y, t.z], dtype=float)
+    return _finite(values, "WrenchStamped.wrench")
+
+
+class StreamClock:
+    """Per-stream stamp order: each new stamp must be newer than the stream's last one.
+
+    A stamp more than `restart_s` older than the last one is not an out-of-order sample
+    but a restarted source (a driver or bag replay started again): the clock accepts it,
+    and `check` returns True so the caller can drop its state (the "jump back in time"
+    of tf). Smaller steps back are rejected as out of order.
+    """
+
+    def __init__(self, restart_s: float = 1.0) -> None:
+        self.restart_ns = int(restart_s * 1e9)
+        self.last_ns: int | None = None
+
+    def check(self, stamp_ns: int) -> bool:
+        """Accept stamp_ns (and remember it); True when it restarts the stream.
+
+        Raises InputRejected('out_of_order') for a stamp not after the previous one.
+        """
+        last = self.last_ns
+        if last is not None and stamp_ns <= last:
+            if last - stamp_ns > self.restart_ns:
+                self.last_ns = stamp_ns
+                return True
+            raise InputRejected(
+                "out_of_order", f"stamp {stamp_ns * 1e-9:.6f} s is not after the previous "
+                f"one ({last * 1e-9:.6f} s)")
+        self.last_ns = stamp_ns
+        return False
+
+    def reset(self) -> None:
+        self.last_ns = None

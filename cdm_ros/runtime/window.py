@@ -1,0 +1,103 @@
+"""The 60 ms observation window of cdm_node: the last T samples of a contiguous stream.
+
+Samples are (stamp, W_ext_hat (13,), q (7,)) joined by stamp from /external_joint_torque,
+/external_base_wrench and /joint_states. The window holds T = WINDOW_STEPS consecutive
+samples; a step between two stamps larger than `gap_s` (a lost stretch of the stream,
+or the DOB restarting) empties it, so a window never spans a gap. The model was
+trained on 1 kHz windows, so the stream must be 1 kHz (msg_conventions.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cdm_ros.constants import N_JOINTS, WINDOW_STEPS
+from cdm_ros.observation import Observation
+from cdm_ros.robot.contact_wrench import WRENCH_DIM
+from cdm_ros.runtime.stamps import seconds_to_ns
+
+DEFAULT_GAP_S = 0.005
+"""Largest step between consecutive stamps (s) that still counts as contiguous."""
+
+
+@dataclass(frozen=True)
+class WindowSnapshot:
+    """A full window. stamp_ns: its last sample's stamp (the observation time t);
+    wrench: (T, 13) W_ext_hat, oldest first [tau_ext N m, F_ext N, T_ext N m], base_link;
+    q: (7,) joint angles (rad) at t; first_stamp_ns: the oldest sample's stamp."""
+
+    stamp_ns: int
+    first_stamp_ns: int
+    wrench: np.ndarray
+    q: np.ndarray
+
+
+class SampleWindow:
+    """Ring buffer of the last `length` contiguous samples."""
+
+    def __init__(self, length: int = WINDOW_STEPS, gap_s: float = DEFAULT_GAP_S) -> None:
+        self.length = length
+        self.gap_ns = seconds_to_ns(gap_s)
+        self._wrench = np.zeros((length, WRENCH_DIM))
+        self._stamps = np.zeros(length, dtype=np.int64)
+        self._q = np.zeros(N_JOINTS)
+        self.count = 0
+        """Samples appended since the last reset."""
+        self.last_stamp_ns: int | None = None
+        self.gaps = 0
+        """Gaps seen (each emptied the window)."""
+
+    def reset(self) -> None:
+        self.count = 0
+        self.last_stamp_ns = None
+
+    def append(self, stamp_ns: int, wrench: np.ndarray, q: np.ndarray) -> bool:
+        """Add a sample (stamps increasing); True when a gap emptied the window first.
+
+        A stamp not after the last one is a caller error (validate order first).
+        """
+        gap = False
+        if self.last_stamp_ns is not None:
+            step = stamp_ns - self.last_stamp_ns
+            if step <= 0:
+                raise ValueError(f"stamps must increase ({stamp_ns} after {self.last_stamp_ns})")
+            if step > self.gap_ns:
+                self.reset()
+                self.gaps += 1
+                gap = True
+        slot = self.count % self.length
+        self._wrench[slot] = wrench
+        self._stamps[slot] = stamp_ns
+        self._q[:] = q
+        self.count += 1
+        self.last_stamp_ns = stamp_ns
+        return gap
+
+    @property
+    def ready(self) -> bool:
+        """True once `length` contiguous samples are in."""
+        return self.count >= self.length
+
+    def snapshot(self) -> WindowSnapshot:
+        """The current full window (copies); raises if not `ready`."""
+        if not self.ready:
+            raise RuntimeError(f"window has {self.count} of {self.length} samples")
+        start = self.count % self.length  # the oldest sample's slot
+        order = np.r_[start:self.length, 0:start]
+        return WindowSnapshot(int(self._stamps[order[-1]]), int(self._stamps[order[0]]),
+                              self._wrench[order].copy(), self._q.copy())
+
+
+def build_observation(window: WindowSnapshot, kin) -> Observation:
+    """The model's input for a window: link poses from forward kinematics at q(t).
+
+    kin: a `cdm_ros.robot.kinematics.Kinematics`. Raises ValueError (from Observation)
+    on a wrong shape or a non-finite value.
+    """
+    from cdm_ros.dataset.segments import quat_wxyz
+
+    kin.update(window.q)
+    pos, rot = kin.link_poses()
+    return Observation(window.wrench, window.q, pos, quat_wxyz(rot))

@@ -1,0 +1,45 @@
+"""`cdm demo`: arguments, and a node that cannot start (bad model folder) is reported.
+
+The closed loop itself (the same `Pipeline`) runs in test_integration_nodes.py.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+
+from cdm_ros import demo
+
+
+def test_arguments_and_defaults() -> None:
+    parser = argparse.ArgumentParser()
+    demo.add_arguments(parser)
+    args = parser.parse_args([])
+    assert args.duration == 30.0 and args.bag is None and args.seed == 0
+    assert args.real_time_factor is None
+    assert demo.default_real_time_factor() in (0.5, 1.0)
+    args = parser.parse_args(["--duration", "5", "--bag", "b", "--seed", "3",
+                              "--real-time-factor", "0.25"])
+    assert (args.duration, args.bag, args.seed, args.real_time_factor) == (5.0, "b", 3, 0.25)
+    cfg = demo.PipelineConfig(bag=demo.Path("/tmp/x/run1"))
+    assert cfg.aux == demo.Path("/tmp/x/run1.logs")
+    pipeline = demo.Pipeline(cfg)
+    assert [p.name for p in pipeline.nodes] == ["recorder", "dob", "cdm", "qp_checker",
+                                                "sim_driver"]
+    assert "wait_for_subscribers:=4" in " ".join(pipeline.sim.command())
+
+
+def test_demo_reports_a_node_that_cannot_start(tmp_path) -> None:
+    empty = tmp_path / "no_models"
+    empty.mkdir()
+    bag = tmp_path / "bag"
+    proc = subprocess.run(
+        [sys.executable, "-m", "cdm_ros.cli", "demo", "--duration", "1", "--bag", str(bag),
+         "--model-dir", str(empty)], capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert "cdm demo: pipeline stages in this checkout" in proc.stdout
+    assert "startup failed: exited during startup: cdm" in proc.stdout
+    assert f"{empty / 'model_card.json'}: missing" in proc.stdout
+    left = subprocess.run(["pgrep", "-f", f"bag:={bag}"], capture_output=True, text=True)
+    assert left.returncode == 1, f"processes left running: {left.stdout}"

@@ -1,0 +1,108 @@
+"""The four real nodes (separate processes) and the recorder over DDS on localhost.
+
+A few seconds of simulated contact (3 scenarios, real-time factor 0.25 so the run
+stays meaningful on a loaded 2-core machine), then:
+- /contact_samples arrive at about 62.5 Hz: the median interval between consecutive
+  clouds (recorder receive times) must be under 25 ms, i.e. >= 40 Hz under load;
+- the k-means markers land near the true contacts: median, over every marker array
+  with a true contact at its stamp, of the distance from each true contact to the
+  nearest marker < 10 cm. Why 10 cm: a briefly (CPU, minutes) trained model reaches a
+  few cm of M-RMSE (shared/design/MEASUREMENTS.md: 2.3-4.7 cm) and its centres are
+  coarser than its best sample, while a broken frame, unit or stamp pairing puts the
+  markers tens of cm away (the arm spans about 1 m);
+- the recorded bag scores: `cdm score` gives every row and key, and no message lost.
+Needs exported models (the briefly trained export in /tmp/cdm_try_models when present,
+else whatever `default_model_dir()` finds); skips, saying so, when there are none.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from cdm_ros.bag.reader import BagReader
+from cdm_ros.demo import Pipeline, PipelineConfig
+from cdm_ros.eval.score import ROW_KEYS, RUNTIME_KEYS, STATE_ROWS, lost_messages, score_bag
+from cdm_ros.nodes.testing import find_models
+from cdm_ros.runtime import topics as T
+from cdm_ros.runtime.pointcloud import unpack
+from cdm_ros.runtime.stamps import stamp_to_ns
+
+RTF = 0.25
+MIN_RATE_HZ = 40.0
+MAX_MEDIAN_DISTANCE_M = 0.10
+
+
+def model_dir() -> str:
+    folder, why_not = find_models()
+    if folder is None:
+        pytest.skip(why_not)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    models = model_dir()
+    bag = tmp_path_factory.mktemp("integration") / "bag"
+    cfg = PipelineConfig(bag=bag, seed=2, real_time_factor=RTF, scenarios=3, pause_s=0.2,
+                         model_dir=models, startup_timeout_s=90.0)
+    pipeline = Pipeline(cfg)
+    try:
+        pipeline.start()
+        pipeline.run_for(60.0)  # returns when the simulator has played its 3 scenarios
+        status = pipeline.stop()
+    except BaseException:
+        pipeline.kill_all()
+        raise
+    assert all(v == 0 for v in status.values()), (status, pipeline.logs(40))
+    return bag, pipeline
+
+
+def test_samples_arrive_at_about_62_5_hz(run) -> None:
+    bag, pipeline = run
+    with BagReader(bag) as reader:
+        times = np.array([m.timestamp_ns for m in reader.messages([T.CONTACT_SAMPLES.name])])
+    assert len(times) > 50, pipeline.logs(40)
+    rate = 1e9 / np.median(np.diff(times))
+    assert rate >= MIN_RATE_HZ, f"{rate:.1f} Hz\n{pipeline.logs(40)}"
+
+
+def test_markers_land_near_the_true_contacts(run) -> None:
+    bag, _ = run
+    truth, distances = {}, []
+    with BagReader(bag) as reader:
+        for m in reader.messages([T.CONTACT_TRUTH.name]):
+            cols = unpack(m.msg)
+            truth[stamp_to_ns(m.msg.header.stamp)] = np.stack([cols[k] for k in "xyz"], 1)
+        for m in reader.messages([T.CONTACT_MARKERS.name]):
+            spheres = [mk for mk in m.msg.markers if mk.type == 2 and mk.action == 0]
+            if not spheres:
+                continue
+            assert all(mk.header.frame_id == "base_link" for mk in spheres)
+            points = truth.get(stamp_to_ns(spheres[0].header.stamp))
+            if points is None or not len(points):
+                continue
+            centres = np.array([[mk.pose.position.x, mk.pose.position.y,
+                                 mk.pose.position.z] for mk in spheres])
+            d = np.linalg.norm(points[:, None] - centres[None], axis=2).min(axis=1)
+            distances.extend(d.tolist())
+    assert len(distances) > 20
+    median = float(np.median(distances))
+    assert median < MAX_MEDIAN_DISTANCE_M, f"median distance {median * 100:.1f} cm"
+
+
+def test_bag_scores(run) -> None:
+    bag, pipeline = run
+    report = score_bag(bag)
+    assert set(report["rows"]) == set(STATE_ROWS)
+    for row in report["rows"].values():
+        assert set(row) == set(ROW_KEYS)
+    assert set(report["runtime"]) == set(RUNTIME_KEYS)
+    assert report["rows"]["all"]["windows"] > 20
+    assert report["runtime"]["latency_p50_ms"] > 0
+    assert set(report["topics"]) == {t.name for t in T.ALL_TOPICS}
+    assert lost_messages(report) == {}, json.dumps(report["topics"], indent=1)
+    assert os.path.isfile(pipeline.cfg.aux / "counts" / "cdm.json")

@@ -1,0 +1,107 @@
+"""cdm_node's cycle logic with a stand-in engine: skips, no contact, contact, history."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cdm_ros.constants import WINDOW_STEPS
+from cdm_ros.robot.kinematics import Kinematics
+from cdm_ros.runtime.contact_detection import ContactDetector
+from cdm_ros.runtime.inference import TAU, WRENCH, InferenceRuntime, Q
+
+MS = 1_000_000
+
+
+@dataclass
+class Estimate:
+    samples_base: np.ndarray
+    n_contacts: int
+    p_dual: float
+    centers_base: np.ndarray
+    history_used: bool
+    latency_ms: float
+
+
+class FakeEngine:
+    """Records calls; mimics Algorithm 2's history flag."""
+
+    def __init__(self, fail: bool = False) -> None:
+        self.steps, self.resets, self.informed, self.fail = 0, 0, False, fail
+
+    def step(self, obs) -> Estimate:
+        if self.fail:
+            raise RuntimeError("onnx failure")
+        assert obs.wrench.shape == (WINDOW_STEPS, 13)
+        self.steps += 1
+        used, self.informed = self.informed, True
+        pts = np.zeros((64, 3))
+        return Estimate(pts, 1, 0.1, pts[:1], used, 1.0)
+
+    def reset_history(self) -> None:
+        self.resets += 1
+        self.informed = False
+
+
+def feed(rt: InferenceRuntime, start: int, n: int, force: float) -> None:
+    for k in range(start, start + n):
+        wrench = np.zeros(6)
+        wrench[2] = force
+        for stream, value in ((TAU, np.zeros(7)), (WRENCH, wrench), (Q, np.zeros(7))):
+            rt.add(stream, k * MS, value)
+
+
+def runtime(engine=None) -> InferenceRuntime:
+    return InferenceRuntime(engine or FakeEngine(), Kinematics(), ContactDetector(1.0, 0.2))
+
+
+def test_cycle_kinds_and_history() -> None:
+    engine = FakeEngine()
+    rt = runtime(engine)
+    assert rt.cycle().reason == "no_data"
+    feed(rt, 1, 30, 0.0)
+    assert rt.cycle().reason == "window_filling"
+    feed(rt, 31, 40, 0.0)
+    res = rt.cycle()
+    assert res.kind == "none" and res.stamp_ns == 70 * MS
+    assert rt.cycle().reason == "no_new_sample"
+    feed(rt, 71, 10, 15.0)  # contact
+    res = rt.cycle()
+    assert res.kind == "contact" and res.stamp_ns == 80 * MS and not res.estimate.history_used
+    feed(rt, 81, 16, 15.0)
+    assert rt.cycle().estimate.history_used  # Algorithm 2: the history is kept
+    resets = engine.resets
+    feed(rt, 97, 16, 0.0)  # contact ended
+    assert rt.cycle().kind == "none" and engine.resets == resets + 1
+    feed(rt, 113, 16, 15.0)
+    assert not rt.cycle().estimate.history_used  # starts from N(0, I) again
+    s = rt.diagnostics()
+    assert s["contact_cycles"] == 3 and s["no_contact_cycles"] == 2
+    assert s["skipped.no_data"] == 1 and s["skipped.window_filling"] == 1
+    assert s["skipped.no_new_sample"] == 1 and s["inference_latency.count"] == 3
+
+
+def test_gap_empties_the_window_and_resets_the_history() -> None:
+    engine = FakeEngine()
+    rt = runtime(engine)
+    feed(rt, 1, 70, 15.0)
+    assert rt.cycle().kind == "contact"
+    feed(rt, 100, 10, 15.0)  # 30 ms gap
+    resets = engine.resets
+    assert rt.cycle().reason == "window_filling" and engine.resets == resets + 1
+    assert rt.diagnostics()["stream_gaps"] == 1
+    feed(rt, 110, 60, 15.0)
+    res = rt.cycle()
+    assert res.kind == "contact" and not res.estimate.history_used
+
+
+def test_engine_error_and_deadline_accounting() -> None:
+    rt = runtime(FakeEngine(fail=True))
+    feed(rt, 1, 70, 15.0)
+    res = rt.cycle()
+    assert res.kind == "skip" and res.reason == "engine_error" and "onnx" in res.detail
+    assert rt.record_cycle_time(20.0, 0.016) and not rt.record_cycle_time(5.0, 0.016)
+    d = rt.diagnostics()
+    assert d["deadline_misses"] == 1 and d["cycle_time.count"] == 2
+    assert d["skipped.engine_error"] == 1

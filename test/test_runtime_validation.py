@@ -1,0 +1,88 @@
+"""Input validation of the nodes (ROS-free): names, lengths, NaN/Inf, frames, stamp order."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace as NS
+
+import numpy as np
+import pytest
+
+from cdm_ros.runtime.topics import JOINT_NAMES
+from cdm_ros.runtime.validation import (
+    REASONS,
+    InputRejected,
+    JointStateReader,
+    StreamClock,
+    header_stamp_ns,
+    read_wrench,
+)
+
+
+def joint_state(names=JOINT_NAMES, position=None, velocity=None, effort=None, sec=1, nsec=0):
+    n = len(names)
+    return NS(header=NS(stamp=NS(sec=sec, nanosec=nsec), frame_id=""), name=list(names),
+              position=np.arange(n, dtype=float) if position is None else position,
+              velocity=np.zeros(n) if velocity is None else velocity,
+              effort=np.ones(n) if effort is None else effort)
+
+
+def wrench(frame="base_link", values=(1.0, 2.0, 3.0, 0.1, 0.2, 0.3)):
+    f = NS(x=values[0], y=values[1], z=values[2])
+    t = NS(x=values[3], y=values[4], z=values[5])
+    return NS(header=NS(stamp=NS(sec=1, nanosec=5), frame_id=frame), wrench=NS(force=f, torque=t))
+
+
+def rejected(reason: str, fn, *args):
+    with pytest.raises(InputRejected) as info:
+        fn(*args)
+    assert info.value.reason == reason and reason in REASONS
+    return info.value
+
+
+def test_joint_state_read_in_canonical_order() -> None:
+    reader = JointStateReader()
+    q, qd, tau = reader.read(joint_state())
+    np.testing.assert_array_equal(q, np.arange(7.0))
+    np.testing.assert_array_equal(qd, np.zeros(7))
+    np.testing.assert_array_equal(tau, np.ones(7))
+    # Reordered names (and an extra gripper joint) are matched by name.
+    names = ["gripper", *reversed(JOINT_NAMES)]
+    msg = joint_state(names, position=np.array([9.0, *range(6, -1, -1)]))
+    np.testing.assert_array_equal(reader.read(msg, ("position",))[0], np.arange(7.0))
+
+
+def test_joint_state_bad_names_lengths_and_values() -> None:
+    reader = JointStateReader()
+    err = rejected("joint_names", reader.read, joint_state(JOINT_NAMES[:6]))
+    assert "joint_7" in str(err)
+    rejected("joint_names", reader.read, joint_state([*JOINT_NAMES[:6], "joint_1"]))
+    rejected("joint_names", reader.read, joint_state([f"j{i}" for i in range(7)]))
+    rejected("field_length", reader.read, joint_state(effort=np.ones(6)))
+    rejected("field_length", reader.read, joint_state(velocity=np.zeros(0)))
+    for bad in (np.nan, np.inf, -np.inf):
+        q = np.zeros(7)
+        q[3] = bad
+        rejected("non_finite", reader.read, joint_state(position=q))
+    # Only the fields asked for are checked (cdm_node needs positions only).
+    assert reader.read(joint_state(effort=np.full(7, np.nan)), ("position",))[0].shape == (7,)
+
+
+def test_wrench_frame_and_values() -> None:
+    np.testing.assert_array_equal(read_wrench(wrench()), [1, 2, 3, 0.1, 0.2, 0.3])
+    rejected("frame_id", read_wrench, wrench("ft_sensor_link"))
+    rejected("non_finite", read_wrench, wrench(values=(1, np.nan, 3, 0, 0, 0)))
+
+
+def test_stamps() -> None:
+    assert header_stamp_ns(joint_state(sec=2, nsec=7)) == 2_000_000_007
+    rejected("zero_stamp", header_stamp_ns, joint_state(sec=0, nsec=0))
+    clock = StreamClock(restart_s=1.0)
+    assert clock.check(10_000_000) is False
+    assert clock.check(11_000_000) is False
+    rejected("out_of_order", clock.check, 11_000_000)  # duplicate
+    rejected("out_of_order", clock.check, 5_000_000)  # 6 ms back
+    assert clock.last_ns == 11_000_000
+    # A jump back of more than restart_s is a restarted source, accepted.
+    assert clock.check(11_000_000 + 5_000_000_000) is False
+    assert clock.check(1_000_000) is True
+    assert clock.check(2_000_000) is False

@@ -1,0 +1,56 @@
+"""The observation window: contiguity, gaps, order, and the observation it builds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cdm_ros.constants import WINDOW_STEPS
+from cdm_ros.observation import Observation
+from cdm_ros.robot.kinematics import Kinematics
+from cdm_ros.runtime.window import SampleWindow, build_observation
+
+MS = 1_000_000
+
+
+def fill(window: SampleWindow, start: int, n: int) -> None:
+    for k in range(start, start + n):
+        window.append(k * MS, np.full(13, float(k)), np.full(7, 0.01 * k))
+
+
+def test_window_keeps_the_last_T_samples_oldest_first() -> None:
+    w = SampleWindow()
+    fill(w, 1, WINDOW_STEPS - 1)
+    assert not w.ready
+    with pytest.raises(RuntimeError):
+        w.snapshot()
+    fill(w, WINDOW_STEPS, 25)
+    snap = w.snapshot()
+    last = WINDOW_STEPS + 24
+    assert snap.stamp_ns == last * MS
+    assert snap.first_stamp_ns == (last - WINDOW_STEPS + 1) * MS
+    np.testing.assert_array_equal(snap.wrench[:, 0], np.arange(last - WINDOW_STEPS + 1, last + 1))
+    np.testing.assert_allclose(snap.q, 0.01 * last)
+
+
+def test_gap_empties_the_window() -> None:
+    w = SampleWindow(gap_s=0.005)
+    fill(w, 1, WINDOW_STEPS)
+    assert w.ready
+    assert w.append((WINDOW_STEPS + 5) * MS, np.zeros(13), np.zeros(7)) is False  # 5 ms: ok
+    assert w.append((WINDOW_STEPS + 11) * MS, np.zeros(13), np.zeros(7)) is True  # 6 ms
+    assert w.gaps == 1 and w.count == 1 and not w.ready
+    with pytest.raises(ValueError):
+        w.append((WINDOW_STEPS + 11) * MS, np.zeros(13), np.zeros(7))
+
+
+def test_build_observation_uses_forward_kinematics_at_the_last_q() -> None:
+    w = SampleWindow()
+    fill(w, 1, WINDOW_STEPS)
+    kin = Kinematics()
+    obs = build_observation(w.snapshot(), kin)
+    assert isinstance(obs, Observation)
+    assert obs.wrench.shape == (WINDOW_STEPS, 13) and obs.link_quat.shape == (7, 4)
+    kin.update(np.full(7, 0.01 * WINDOW_STEPS))
+    np.testing.assert_allclose(obs.link_pos, kin.link_poses()[0], atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(obs.link_quat, axis=1), 1.0, atol=1e-6)
