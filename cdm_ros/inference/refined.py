@@ -13,13 +13,14 @@ friction-cone QP of the best candidate.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from cdm_ros.clustering import kmeans
-from cdm_ros.inference.engine import ContactEstimate
+from cdm_ros.inference.engine import CDMEngine, ContactEstimate
 from cdm_ros.inference.refine import SurfaceRefiner
+from cdm_ros.observation import Observation
 from cdm_ros.qp.checker import QPChecker, QPResult, noise_weights
 from cdm_ros.qp.projection import SurfaceContacts
 from cdm_ros.sim.sensors import DEFAULT_NOISE
@@ -45,6 +46,14 @@ class RefinedEstimate:
     """Friction-cone QP of the best candidate (forces inside the cone)."""
     latency_ms: float
     """Refinement time alone."""
+    source_indices: np.ndarray
+    """(m, n_c) index of the CDM sample each refined point started from."""
+
+    def merged_cloud(self, samples_base: np.ndarray) -> np.ndarray:
+        """The n_p samples with the refined points in place of their starting samples."""
+        cloud = np.array(samples_base, dtype=float, copy=True)
+        cloud[self.source_indices.ravel()] = self.samples_base
+        return cloud
 
 
 class Refinement:
@@ -76,8 +85,8 @@ class Refinement:
         contacts = self._project(est, q)
         if est.n_contacts == 1:
             scores = self.checker.score_single(q, w_hat, contacts, self.weights)
-            pick = np.argsort(scores.objective)[: self.m]
-            links, points = contacts.links[pick, None], contacts.points[pick, None]
+            pick = np.argsort(scores.objective)[: self.m, None]  # (m, 1)
+            links, points = contacts.links[pick], contacts.points[pick]
         else:
             labels = kmeans(est.samples_base, 2, seed=0).labels
             groups = []
@@ -87,8 +96,8 @@ class Refinement:
                 order = np.argsort(np.linalg.norm(est.samples_base[idx] - centre, axis=1))
                 groups.append(idx[order])
             n = min(self.m, len(groups[0]), len(groups[1]))
-            pairs = np.stack([groups[0][:n], groups[1][:n]], axis=1)  # (n, 2)
-            links, points = contacts.links[pairs], contacts.points[pairs]
+            pick = np.stack([groups[0][:n], groups[1][:n]], axis=1)  # (n, 2)
+            links, points = contacts.links[pick], contacts.points[pick]
         kin = self.checker.kin
         kin.update(q)
         out = self.refiner.refine(kin, np.asarray(w_hat, float), links, points)
@@ -97,4 +106,27 @@ class Refinement:
                                 out.normals_base[best], self.weights)
         return RefinedEstimate(out.points_base.reshape(-1, 3), est.n_contacts,
                                out.points_base[best], out.residual, out.forces_base, qp,
-                               (time.perf_counter() - t0) * 1e3)
+                               (time.perf_counter() - t0) * 1e3, pick)
+
+
+class RefiningEngine:
+    """A CDMEngine whose published output is refined (cdm_node's `refine` parameter).
+
+    Algorithm 2's history stays the engine's own (unrefined) samples, as in the paper;
+    the returned estimate carries the n_p-sample cloud with the refined points in place
+    of the samples they started from, and the best refined candidate as the centres.
+    """
+
+    def __init__(self, engine: CDMEngine, refinement: Refinement | None = None) -> None:
+        self.engine = engine
+        self.refinement = refinement or Refinement()
+
+    def reset_history(self) -> None:
+        self.engine.reset_history()
+
+    def step(self, obs: Observation) -> ContactEstimate:
+        est = self.engine.step(obs)
+        refined = self.refinement(est, obs.q.astype(float), obs.wrench[-1].astype(float))
+        return replace(est, samples_base=refined.merged_cloud(est.samples_base),
+                       centers_base=refined.centers_base,
+                       latency_ms=est.latency_ms + refined.latency_ms)

@@ -27,7 +27,6 @@ message naming the file.
 
 from __future__ import annotations
 
-import inspect
 import sys
 import threading
 import time
@@ -70,16 +69,12 @@ def make_engine(node: CdmNode, model_dir: str, variant: str, seed: int, n_sample
         files = ModelFiles.open(Path(model_dir) if model_dir else None)
         from cdm_ros.inference.engine import CDMEngine
 
-        accepted = inspect.signature(CDMEngine).parameters
-        kwargs = dict(model_dir=files.folder, variant=variant, n_samples=n_samples,
-                      ddim_steps=ddim_steps, seed=seed, threads=threads)
-        if "refine" in accepted:
-            kwargs["refine"] = refine
-        elif refine:
-            node.get_logger().warning(
-                "refine=true requested, but CDMEngine has no refine option yet: running "
-                "UNREFINED (raw CDM samples and their k-means centres are published)")
-        engine = CDMEngine(**{k: v for k, v in kwargs.items() if k in accepted})
+        engine = CDMEngine(files.folder, variant=variant, n_samples=n_samples,
+                           ddim_steps=ddim_steps, seed=seed, threads=threads)
+        if refine:
+            from cdm_ros.inference.refined import RefiningEngine
+
+            engine = RefiningEngine(engine)
     except ModelFileError as err:
         raise StartupError(f"model files: {err}") from err
     except ValueError as err:
