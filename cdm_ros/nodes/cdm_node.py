@@ -150,7 +150,6 @@ class CdmInferenceNode(CdmNode):
         self.subscribe(JointState, T.JOINT_STATES, self.on_joint_state)
         self.subscribe(JointState, T.EXTERNAL_JOINT_TORQUE, self.on_tau_ext)
         self.subscribe(WrenchStamped, T.EXTERNAL_BASE_WRENCH, self.on_base_wrench)
-        self._warned_rejections = 0
         self._tick = threading.Event()
         self._busy = False
         self.overrun_ticks = 0
@@ -234,13 +233,8 @@ class CdmInferenceNode(CdmNode):
                                 f"{self.period_s * 1e3:.0f} ms")
 
     def diagnostic_values(self):
-        values = {**self.runtime.diagnostics(), "overrun_ticks": self.overrun_ticks,
-                  "rejected_inputs": self.rejected.total_count(),
-                  **{f"rejected.{k}": v for k, v in sorted(self.rejected.items())}}
-        new_rejections = self.rejected.total_count() - self._warned_rejections
-        self._warned_rejections = self.rejected.total_count()
-        level = 1 if new_rejections else 0
-        return level, "rejected inputs" if level else "ok", values
+        values = {**self.runtime.diagnostics(), "overrun_ticks": self.overrun_ticks}
+        return self.with_rejections(values, self.rejected)
 
 
 def main(args: list[str] | None = None) -> None:

@@ -277,6 +277,17 @@ class CdmNode(Node):
     def diagnostic_values(self) -> tuple[int, str, dict[str, Any]]:
         return 0, "", {}
 
+    def with_rejections(self, values: dict[str, Any], rejected
+                        ) -> tuple[int, str, dict[str, Any]]:
+        """A diagnostics triple: `values` plus the counts of rejected inputs (a
+        ReasonCounter); WARN level when inputs were rejected since the last report."""
+        total = rejected.total_count()
+        new = total - getattr(self, "_warned_rejections", 0)
+        self._warned_rejections = total
+        values = {**values, "rejected_inputs": total,
+                  **{f"rejected.{k}": v for k, v in sorted(rejected.items())}}
+        return (1, "rejected inputs", values) if new else (0, "ok", values)
+
     def _publish_diagnostics(self) -> None:
         self._check_qos()
         # Published only when someone listens: nothing is lost that nobody would get,

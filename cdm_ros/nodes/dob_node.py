@@ -75,7 +75,6 @@ class DobNode(CdmNode):
         self.subscribe(JointState, T.JOINT_STATES, self.on_joint_state)
         self.subscribe(WrenchStamped, T.BASE_FT, self.on_ft)
         self._gaps_logged = 0
-        self._warned_rejections = 0
 
     def _reject(self, topic: str, err: InputRejected) -> None:
         self.rejected[err.reason] += 1
@@ -122,13 +121,8 @@ class DobNode(CdmNode):
 
     def diagnostic_values(self):
         values = {"observer_restarts": self.runtime.resets, "stream_gaps": self.runtime.gaps,
-                  "unpaired_inputs": self.runtime.joiner.unpaired,
-                  "rejected_inputs": self.rejected.total_count(),
-                  **{f"rejected.{k}": v for k, v in sorted(self.rejected.items())}}
-        new_rejections = self.rejected.total_count() - self._warned_rejections
-        self._warned_rejections = self.rejected.total_count()
-        level = 1 if new_rejections else 0
-        return level, "rejected inputs" if level else "ok", values
+                  "unpaired_inputs": self.runtime.joiner.unpaired}
+        return self.with_rejections(values, self.rejected)
 
 
 def main(args: list[str] | None = None) -> None:

@@ -73,7 +73,6 @@ class QPCheckerNode(CdmNode):
         self.subscribe(WrenchStamped, T.EXTERNAL_BASE_WRENCH, self.on_base_wrench)
         self.subscribe(PointCloud2, T.CONTACT_SAMPLES, self.on_samples)
         self.subscribe(MarkerArray, T.CONTACT_MARKERS, self.on_markers)
-        self._warned_rejections = 0
 
     def _checked(self, topic: str, clock: str, msg, read, add) -> None:
         """read(msg) -> value (validates), then the stamp order, then add(stamp, value)."""
@@ -146,13 +145,8 @@ class QPCheckerNode(CdmNode):
         values = {"scored": st.scored, "dropped_clouds": st.dropped.total_count(),
                   **{f"dropped.{k}": v for k, v in sorted(st.dropped.items())},
                   "pending_clouds": len(self.runtime.pending),
-                  "rejected_inputs": self.rejected.total_count(),
-                  **{f"rejected.{k}": v for k, v in sorted(self.rejected.items())},
                   **{f"qp_time.{k}": v for k, v in st.solve.summary().items()}}
-        new_rejections = self.rejected.total_count() - self._warned_rejections
-        self._warned_rejections = self.rejected.total_count()
-        level = 1 if new_rejections else 0
-        return level, "rejected inputs" if level else "ok", values
+        return self.with_rejections(values, self.rejected)
 
 
 def main(args: list[str] | None = None) -> None:
