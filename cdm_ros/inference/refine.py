@@ -90,10 +90,17 @@ class SurfaceRefiner:
         return a_w, forces.reshape(m, n_c, 3), resid
 
     def refine(self, kin: Kinematics, w_hat: np.ndarray, link_ids: np.ndarray,
-               points_base: np.ndarray) -> Refined:
+               points_base: np.ndarray, prior_m: float | None = None) -> Refined:
         """Refine m candidates of n_c contacts: link_ids (m, n_c), points (m, n_c, 3)
         base_link (off-surface points are first projected onto their link); `kin` must
-        be at the observation's q; w_hat (13,) the DOB estimate."""
+        be at the observation's q; w_hat (13,) the DOB estimate.
+
+        prior_m: optional Gaussian prior (std, m) keeping each point near its start. Two
+        contacts are often not identifiable from these sensors (the base wrench is
+        shared and the joints proximal to both contacts repeat it, so only the joints
+        between the two links add information): along such directions the data is flat
+        and the prior keeps the points where CDM put them instead of letting them wander
+        to another exact solution."""
         links = np.asarray(link_ids, dtype=int)
         m, n_c = links.shape
         pos, rot = kin.link_poses()
@@ -102,7 +109,12 @@ class SurfaceRefiner:
                               pos, rot)
         start = p.copy()
         a_w, forces, resid = self._solve_forces(kin, w_hat, links, p.reshape(m, n_c, 3))
-        cost = (resid**2).sum(1)
+        inv_var = 0.0 if prior_m is None else 1.0 / prior_m**2
+
+        def prior_cost(points: np.ndarray) -> np.ndarray:
+            return inv_var * ((points - start) ** 2).sum(1).reshape(m, n_c).sum(1)
+
+        cost = (resid**2).sum(1) + prior_cost(p)
         damping = np.full(m, 1e-3)
         for _ in range(self.iterations):
             tangents = tangent_basis(nrm)  # (m n_c, 2, 3)
@@ -112,6 +124,11 @@ class SurfaceRefiner:
             jac = np.concatenate([d_t, a_w], axis=2)  # (m, 13, 5 n_c): d(model)/d(uv, F)
             jtj = np.einsum("mki,mkj->mij", jac, jac)
             jtr = np.einsum("mki,mk->mi", jac, resid)
+            if inv_var:  # the prior's Gauss-Newton terms on the tangent coordinates
+                uv = slice(0, 2 * n_c)
+                jtj[:, uv, uv] += inv_var * np.eye(2 * n_c)
+                pull = np.einsum("nij,nj->ni", tangents, start - p).reshape(m, 2 * n_c)
+                jtr[:, uv] += inv_var * pull
             diag = np.einsum("mii->mi", jtj)
             step = np.linalg.solve(jtj + (damping[:, None] * (diag + 1e-9))[:, :, None]
                                    * np.eye(5 * n_c), jtr[..., None])[..., 0]
@@ -125,12 +142,13 @@ class SurfaceRefiner:
             trial = start + travel * np.minimum(1.0, self.max_travel_m / np.maximum(dist, 1e-12))
             trial, trial_n = self.project(flat_links, trial, pos, rot)
             a_t, f_t, r_t = self._solve_forces(kin, w_hat, links, trial.reshape(m, n_c, 3))
-            c_t = (r_t**2).sum(1)
+            c_t = (r_t**2).sum(1) + prior_cost(trial)
             better = c_t < cost
             acc = np.repeat(better, n_c)
             p[acc], nrm[acc] = trial[acc], trial_n[acc]
             a_w[better], forces[better], resid[better] = a_t[better], f_t[better], r_t[better]
             cost = np.where(better, c_t, cost)
             damping = np.where(better, damping * 0.3, damping * 10.0)
-        return Refined(p.reshape(m, n_c, 3), links, nrm.reshape(m, n_c, 3), forces,
-                       np.sqrt(cost), np.linalg.norm(p - start, axis=1).reshape(m, n_c))
+        residual = np.sqrt(np.maximum(cost - prior_cost(p), 0.0))
+        return Refined(p.reshape(m, n_c, 3), links, nrm.reshape(m, n_c, 3), forces, residual,
+                       np.linalg.norm(p - start, axis=1).reshape(m, n_c))

@@ -26,6 +26,8 @@ from cdm_ros.qp.projection import SurfaceContacts
 from cdm_ros.sim.sensors import DEFAULT_NOISE
 
 DEFAULT_REFINED = 12
+DUAL_PRIOR_M = 0.01
+"""Pairs are refined with a 1 cm prior around CDM's points (see SurfaceRefiner.refine)."""
 """Candidates refined per inference (single) or pairs (dual)."""
 
 
@@ -100,8 +102,12 @@ class Refinement:
             links, points = contacts.links[pick], contacts.points[pick]
         kin = self.checker.kin
         kin.update(q)
-        out = self.refiner.refine(kin, np.asarray(w_hat, float), links, points)
-        best = int(np.argmin(out.residual))
+        prior = None if est.n_contacts == 1 else DUAL_PRIOR_M
+        out = self.refiner.refine(kin, np.asarray(w_hat, float), links, points, prior)
+        objective = out.residual**2
+        if prior is not None:  # rank pairs by data and prior together, as refined
+            objective = objective + (out.travel_m**2).sum(1) / prior**2
+        best = int(np.argmin(objective))
         qp = self.checker.solve(q, w_hat, out.points_base[best], out.link_ids[best],
                                 out.normals_base[best], self.weights)
         return RefinedEstimate(out.points_base.reshape(-1, 3), est.n_contacts,
