@@ -86,7 +86,9 @@ class CDMEngine:
         self.classifier = _Session(self.files, "classifier", threads)
         self.sdf = _Session(self.files, "sdf", threads)
         schedule = NoiseSchedule.from_config(self.files.card["schedule"])
-        self.sampler = DDIMSampler(schedule, ddim_steps)
+        sampler_card = self.files.card.get("sampler", {})
+        self.sampler = DDIMSampler(schedule, ddim_steps,
+                                   clip_sample=sampler_card.get("clip_sample"))
         self.n_samples = n_samples
         self.rng = np.random.default_rng(seed)
         self.reset_history()

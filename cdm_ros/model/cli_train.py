@@ -1,0 +1,166 @@
+"""`cdm train`: train the CDM networks (SDF nets, classifier, denoiser, no-SDF denoiser).
+
+Writes into OUT/:
+  normalization.json         statistics of the training windows (observation.Normalization)
+  data.json                  which data trained and validated the networks
+  <part>/ckpt.pt             checkpoint (resumed automatically with the same arguments)
+  <part>/metrics.json        held-out metrics, steps, wall-clock time
+  <part>/log.jsonl           periodic validation
+
+Parts run in the order sdf, classifier, denoiser_nosdf, denoiser (`--part all`); the
+denoiser needs OUT/sdf/. `--minutes` is the time budget of the command: with
+`--part all` it is shared out in proportion to PART_SHARES (time a part leaves unused
+goes to the next ones). `--steps` caps each part's steps (default: the part's own).
+
+Shipped models (about 1 h 45 min on 2 CPU cores): two single-threaded tracks side by
+side, which keeps both cores busy without OpenMP threads waiting on each other (on a
+shared machine `--threads 2` measured 4-18x slower than `--threads 1`):
+  cdm train --data data/train_s0 --out runs/s0 --part sdf --minutes 6 --threads 1 &&
+    cdm train --data data/train_s0 --out runs/s0 --part denoiser --minutes 95 --threads 1
+  cdm train --data data/train_s0 --out runs/s0 --part classifier --minutes 10 --threads 1 &&
+    cdm train --data data/train_s0 --out runs/s0 --part denoiser_nosdf --minutes 30 --threads 1
+or, in one process:
+  cdm train --data data/train_s0 --out runs/s0 --part all --minutes 100 --threads 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import torch
+
+from cdm_ros.diffusion import DEFAULT_SCHEDULE, NoiseSchedule
+from cdm_ros.model.data import WindowData
+from cdm_ros.model.denoiser import DenoiserConfig
+from cdm_ros.model.parts import (
+    PART_NAMES,
+    ClassifierPart,
+    DenoiserPart,
+    SdfPart,
+    TrainData,
+    load_trained,
+)
+from cdm_ros.model.train import train_part
+from cdm_ros.observation import Normalization
+from cdm_ros.robot.surface import robot_surface
+
+PART_SHARES: dict[str, float] = {"sdf": 8, "classifier": 5, "denoiser": 70,
+                                 "denoiser_nosdf": 15}
+"""Relative time budgets of the parts under `--part all --minutes M` (about 8/5/70/15 %)."""
+
+VAL_FRACTION = 0.05
+"""Share of trajectories held out for validation when no --val-data is given."""
+
+SCHEDULES = ("linear", "cosine")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", type=Path, help="training dataset folder (cdm dataset)")
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--part", choices=("all", *PART_NAMES), default="all")
+    parser.add_argument("--steps", type=int, help="steps per part (default: the part's own)")
+    parser.add_argument("--minutes", type=float,
+                        help="time budget of this command (shared out with --part all)")
+    parser.add_argument("--batch", type=int, help="batch size (default: the part's own)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    parser.add_argument("--val-data", type=Path,
+                        help=f"held-out dataset folder (default: {100 * VAL_FRACTION:.0f}%% "
+                             "of the training trajectories, by trajectory id)")
+    parser.add_argument("--schedule", choices=SCHEDULES, default=DEFAULT_SCHEDULE,
+                        help=f"noise schedule of the denoisers (default {DEFAULT_SCHEDULE})")
+    parser.add_argument("--threads", type=int, default=os.cpu_count() or 1,
+                        help="torch CPU threads (default: all cores; on a machine shared "
+                             "with other jobs 1 can be several times faster)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def make_schedule(name: str) -> NoiseSchedule:
+    """The schedule called `name`: 'linear' is the paper's (1e-6 -> 1e-3)."""
+    return NoiseSchedule.linear() if name == "linear" else NoiseSchedule.cosine()
+
+
+def load_train_data(args: argparse.Namespace) -> TrainData:
+    """Windows, train/held-out split and normalisation (computed once, then reused)."""
+    if args.data is None:
+        raise SystemExit("cdm train: --data is required for this part")
+    windows = WindowData.load(args.data)
+    if args.val_data is not None:
+        train, val = windows, WindowData.load(args.val_data)
+        val_desc = str(args.val_data)
+    else:
+        train, val = windows.split_by_trajectory(VAL_FRACTION, args.seed)
+        val_desc = f"{VAL_FRACTION:.0%} of the trajectories of --data (seed {args.seed})"
+    manifest_path = Path(args.data) / "manifest.json"
+    manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
+    source = {"folder": str(args.data), "dataset_seed": manifest.get("seed"),
+              "dataset_trajectories": manifest.get("trajectories"),
+              "dataset_samples": manifest.get("samples", len(windows)),
+              "train": train.summary(), "val": {"source": val_desc, **val.summary()}}
+    args.out.mkdir(parents=True, exist_ok=True)
+    data_json = args.out / "data.json"
+    if data_json.exists() and json.loads(data_json.read_text()) != source:
+        raise SystemExit(f"cdm train: {args.out} was trained on other data ({data_json})")
+    # Atomic writes: two `cdm train --part ...` may start side by side on one OUT (they
+    # write the same content).
+    _write_atomic(data_json, json.dumps(source, indent=2) + "\n")
+    norm_path = args.out / "normalization.json"
+    if norm_path.exists():
+        norm = Normalization.load(norm_path)
+    else:
+        norm = train.normalization(args.seed)
+        tmp = norm_path.with_name(f"{norm_path.name}.{os.getpid()}.tmp")
+        norm.save(tmp)
+        os.replace(tmp, norm_path)
+    return TrainData(train, val, norm, source)
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def build_part(name: str, args: argparse.Namespace, data: TrainData | None,
+               device: torch.device):
+    """The Part object for `name` (sizes are the defaults of each part)."""
+    batch = {} if args.batch is None else {"batch": args.batch}
+    surface = robot_surface()
+    if name == "sdf":
+        return SdfPart(surface, args.seed, device, **batch)
+    if name == "classifier":
+        return ClassifierPart(data, args.seed, device, **batch)
+    use_sdf = name == "denoiser"
+    sdf = load_trained(args.out, "sdf")[0].to(device) if use_sdf else None
+    return DenoiserPart(data, make_schedule(args.schedule), sdf, surface, args.seed,
+                        device, config=DenoiserConfig(use_sdf=use_sdf), **batch)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.device == "cuda" and not torch.cuda.is_available():
+        raise SystemExit("cdm train: --device cuda but CUDA is not available")
+    device = torch.device(args.device)
+    torch.set_num_threads(args.threads)
+    names = list(PART_NAMES) if args.part == "all" else [args.part]
+    deadline = None if args.minutes is None else time.monotonic() + 60 * args.minutes
+    data = None
+    if any(n != "sdf" for n in names):
+        data = load_train_data(args)
+        print(f"data: {data.train.summary()['samples']} training windows, "
+              f"{data.val.summary()['samples']} held out")
+    for i, name in enumerate(names):
+        minutes = None
+        if deadline is not None:  # this part's share of what is left
+            left = max(0.0, deadline - time.monotonic()) / 60
+            shares = [PART_SHARES[n] for n in names[i:]]
+            minutes = left * shares[0] / sum(shares)
+        part = build_part(name, args, data, device)
+        result = train_part(part, args.out, args.seed, steps=args.steps, minutes=minutes,
+                            show_progress=not args.quiet)
+        print(f"[{name}] {result['steps']} steps in {result['train_time_s']:.0f} s "
+              f"({result['steps_per_s']:.1f} steps/s) -> {args.out / name}")
+    return 0
