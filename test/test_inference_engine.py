@@ -1,0 +1,87 @@
+"""The ONNX inference engine: shapes, determinism, Algorithm 2's history, bad model files."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+from cdm_ros.constants import N_SAMPLES
+from cdm_ros.dataset.generate import trajectory_rng
+from cdm_ros.dataset.segments import TrajectoryGenerator
+from cdm_ros.eval.experiments import TABLE3_ENDS, make_window
+from cdm_ros.inference.engine import CDMEngine
+from cdm_ros.inference.model_files import ModelFileError, default_model_dir
+from cdm_ros.robot.kinematics import Kinematics
+
+
+@pytest.fixture(scope="module")
+def model_dir():
+    return default_model_dir()
+
+
+@pytest.fixture(scope="module")
+def windows():
+    gen, kin = TrajectoryGenerator(), Kinematics()
+    for j in range(20):  # a dual-contact trajectory: windows before and after 150 ms
+        scenario, rec, w_hat = gen.simulate(trajectory_rng(1998, j))
+        if len(scenario.contacts) == 2:
+            second = scenario.contacts[1].start_step
+            return [make_window(rec, w_hat, int(e), second, kin) for e in TABLE3_ENDS]
+    pytest.fail("no dual-contact scenario drawn")
+
+
+def test_step_returns_samples_centres_and_state(model_dir, windows):
+    engine = CDMEngine(model_dir, seed=0)
+    est = engine.step(windows[0].obs)
+    assert est.samples_base.shape == (N_SAMPLES, 3)
+    assert np.all(np.isfinite(est.samples_base))
+    assert est.n_contacts in (1, 2) and 0.0 <= est.p_dual <= 1.0
+    assert est.centers_base.shape == (est.n_contacts, 3)
+    assert est.link_distance.shape == (N_SAMPLES, 7)
+    # Samples are points near the arm (within its reach), in metres.
+    assert np.linalg.norm(est.samples_base, axis=1).max() < 1.5
+
+
+def test_same_seed_same_samples(model_dir, windows):
+    a = CDMEngine(model_dir, seed=3).infer(windows[2].obs)
+    b = CDMEngine(model_dir, seed=3).infer(windows[2].obs)
+    c = CDMEngine(model_dir, seed=4).infer(windows[2].obs)
+    assert np.array_equal(a.samples_base, b.samples_base)
+    assert not np.array_equal(a.samples_base, c.samples_base)
+
+
+def test_history_follows_algorithm_2(model_dir, windows):
+    engine = CDMEngine(model_dir, seed=0)
+    assert not engine.history_informed  # starts from N(0, I)
+    first = engine.step(windows[0].obs)
+    assert not first.history_used
+    if first.p_dual < 0.5:  # single: this result becomes X_hat_Ts
+        assert engine.history_informed
+        assert np.allclose(engine.norm.denormalize_points(engine.history), first.samples_base,
+                           atol=1e-5)
+        assert engine.step(windows[1].obs).history_used
+    engine.reset_history()
+    assert not engine.history_informed
+    assert not engine.step(windows[1].obs).history_used
+
+
+def test_missing_model_file_is_named(model_dir, tmp_path):
+    broken = tmp_path / "models"
+    shutil.copytree(model_dir, broken)
+    (broken / "denoiser.onnx").unlink()
+    with pytest.raises(ModelFileError, match=r"denoiser\.onnx"):
+        CDMEngine(broken)
+
+
+def test_corrupt_model_file_is_named(model_dir, tmp_path):
+    broken = tmp_path / "models"
+    shutil.copytree(model_dir, broken)
+    (broken / "sdf.onnx").write_bytes(b"not an onnx model")
+    with pytest.raises(ModelFileError, match=r"sdf\.onnx"):
+        CDMEngine(broken)
+    (broken / "sdf.onnx").write_bytes((model_dir / "sdf.onnx").read_bytes())
+    (broken / "normalization.json").write_text("{broken")
+    with pytest.raises(ModelFileError, match=r"normalization\.json"):
+        CDMEngine(broken)
