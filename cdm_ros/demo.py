@@ -39,6 +39,17 @@ from types import ModuleType
 EXIT_NOT_AVAILABLE = 3
 
 
+def _terminate_with_parent() -> None:
+    """In the child: get SIGTERM when the demo process dies, however it dies (Linux
+    prctl PR_SET_PDEATHSIG), so a crashed demo never leaves nodes running."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the demo's own cleanup still applies
+        pass
+
+
 # ----------------------------------------------------------------- checkout stages
 @dataclass(frozen=True)
 class Stage:
@@ -152,7 +163,8 @@ class NodeProcess:
         self.log.parent.mkdir(parents=True, exist_ok=True)
         with open(self.log, "w") as out:
             self.proc = subprocess.Popen(self.command(), stdout=out, stderr=subprocess.STDOUT,
-                                         env=env, start_new_session=True)
+                                         env=env, start_new_session=True,
+                                         preexec_fn=_terminate_with_parent)
 
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None

@@ -11,8 +11,8 @@ stays meaningful on a loaded 2-core machine), then:
   coarser than its best sample, while a broken frame, unit or stamp pairing puts the
   markers tens of cm away (the arm spans about 1 m);
 - the recorded bag scores: `cdm score` gives every row and key, and no message lost.
-Needs exported models (the briefly trained export in /tmp/cdm_try_models when present,
-else whatever `default_model_dir()` finds); skips, saying so, when there are none.
+Runs the shipped models (`default_model_dir()`); skips, saying so, only when a checkout
+has none.
 """
 
 from __future__ import annotations

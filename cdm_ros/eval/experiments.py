@@ -112,7 +112,10 @@ class Evaluator:
         self._score(r.table1[name], est.samples_base, est.n_contacts, win)
         refined = self.refinement(est, win.q, win.w_hat)
         r.latency_refined.append(est.latency_ms + refined.latency_ms)
-        self._score(r.table1_refined[name], refined.samples_base, est.n_contacts, win)
+        # The refined output is what cdm_node publishes: the 64-sample cloud with the
+        # refined points in place of the samples they started from.
+        self._score(r.table1_refined[name], refined.merged_cloud(est.samples_base),
+                    est.n_contacts, win)
         r.surface["with_sdf"].append(self._surface_distance(est.samples_base, win.q))
         if self.engine_nosdf is not None:
             plain = self.engine_nosdf.infer(win.obs)
@@ -154,7 +157,8 @@ class Evaluator:
             est = self.engine.step(win.obs)
         null = self.engine.infer(last.obs)
         outputs = {"cdm_his": est.samples_base, "cdm_null": null.samples_base}
-        outputs["cdm_his_refined"] = self.refinement(est, last.q, last.w_hat).samples_base
+        outputs["cdm_his_refined"] = self.refinement(est, last.q, last.w_hat).merged_cloud(
+            est.samples_base)
         if self.pf is not None:
             self.pf.reset()
             for win in windows:

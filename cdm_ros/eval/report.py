@@ -59,7 +59,7 @@ def _example_figure(results: Results, path: Path) -> None:
             win, est, refined = results.examples[state]
             draw_robot(ax, win.q, alpha=0.12)
             draw_points(ax, est.samples_base, "tab:green", "CDM samples", 6)
-            draw_points(ax, refined.samples_base, "tab:blue", "refined", 10)
+            draw_points(ax, refined.samples_base, "tab:blue", "refined candidates", 10)
             draw_points(ax, win.points, "tab:red", "true contact", 80, "*")
         ax.set_title(state)
         ax.legend(loc="upper left", fontsize=7)

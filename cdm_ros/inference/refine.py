@@ -50,7 +50,7 @@ class SurfaceRefiner:
     """Levenberg-Marquardt along the link surfaces, vectorised over candidates."""
 
     def __init__(self, surface: RobotSurface | None = None,
-                 noise: SensorNoise = DEFAULT_NOISE, iterations: int = 6,
+                 noise: SensorNoise = DEFAULT_NOISE, iterations: int = 5,
                  max_step_m: float = 0.01, max_travel_m: float = 0.05,
                  faces_searched: int = 8) -> None:
         self.surface = surface or robot_surface()

@@ -25,7 +25,7 @@ from cdm_ros.qp.checker import QPChecker, QPResult, noise_weights
 from cdm_ros.qp.projection import SurfaceContacts
 from cdm_ros.sim.sensors import DEFAULT_NOISE
 
-DEFAULT_REFINED = 12
+DEFAULT_REFINED = 8
 DUAL_PRIOR_M = 0.01
 """Pairs are refined with a 1 cm prior around CDM's points (see SurfaceRefiner.refine)."""
 """Candidates refined per inference (single) or pairs (dual)."""

@@ -68,16 +68,10 @@ class Probe:
         rclpy.shutdown(context=self.context)
 
 
-TRY_MODELS = Path("/tmp/cdm_try_models")
-"""Where a briefly trained export may be found during development."""
-
-
 def find_models() -> tuple[str | None, str]:
     """(model folder, "") for tests that need exported models, or (None, why not):
-    the briefly trained export in /tmp/cdm_try_models when present, else whatever
-    `default_model_dir()` finds ($CDM_MODELS_DIR, the package share, models/)."""
-    if (TRY_MODELS / "model_card.json").is_file():
-        return str(TRY_MODELS), ""
+    whatever `default_model_dir()` finds ($CDM_MODELS_DIR, the package share, the
+    checkout's models/, where the shipped models are)."""
     from cdm_ros.inference.model_files import ModelFileError, default_model_dir
 
     try:

@@ -1,0 +1,52 @@
+"""`cdm eval` on a handful of held-out trajectories writes every key of its report."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from cdm_ros.cli import main
+
+STATES = ("single", "trans_dual", "steady_dual")
+TABLE1_KEYS = ("n", "m_rmse_cm", "failure_rate_pct", "qp_error", "jts_error",
+               "base_f_error", "base_t_error")
+TABLE3_KEYS = ("n", "m_rmse_cm", "c_rmse_1_cm", "c_rmse_2_cm")
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval")
+    assert main(["eval", "--seed", "1001", "--trajectories", "3", "--json",
+                 str(out / "eval.json"), "--report", str(out / "report")]) == 0
+    return out, json.loads((out / "eval.json").read_text())
+
+
+def test_every_json_key_is_present(report):
+    _, result = report
+    for table in ("table1", "table1_refined"):
+        for state in STATES:
+            row = result[table][state]
+            assert row["n"] == 0 or set(TABLE1_KEYS) <= set(row), (table, state)
+    assert set(result["surface_distance_cm"]) == {"with_sdf", "without_sdf"}
+    assert result["surface_distance_cm"]["with_sdf"] > 0
+    for method in ("cdm_his", "cdm_null", "pf", "cdm_his_refined"):
+        assert set(TABLE3_KEYS) <= set(result["table3"][method]), method
+        assert result["table3"][method]["n"] == 3
+    assert {"p50", "p99"} <= set(result["latency_ms"])
+    assert {"p50", "p99"} <= set(result["latency_refined_ms"])
+    assert {"median_bound_cm", "median_error_ratio", "median_error_ratio_refined"} <= set(
+        result["crlb"])
+
+
+def test_report_has_tables_and_figures(report):
+    out, _ = report
+    text = (out / "report" / "report.md").read_text()
+    assert "Table I" in text and "Table III" in text
+    for png in ("exp1_samples.png", "exp3_history.png", "errors.png"):
+        assert (out / "report" / png).stat().st_size > 10_000
+
+
+def test_training_seeds_are_refused():
+    with pytest.raises(SystemExit, match="reserved for training"):
+        main(["eval", "--seed", "0", "--trajectories", "1"])
