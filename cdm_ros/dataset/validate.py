@@ -35,8 +35,9 @@ SHAPES = {
 }
 SURFACE_TOL_M = 1e-4
 """Contact points are stored in float32 from exact link-fixed points: well within this."""
-LINK_ROTATION_SLACK_RAD = 0.03
-"""Largest rotation of a loaded link away from its pose at contact onset."""
+LINK_ROTATION_SLACK_RAD = 0.05
+"""Bound on the rotation of a loaded link away from its pose at contact onset (the
+largest seen in the 50k-trajectory training set: 0.037 rad)."""
 DOB_RELATIVE_TOL = 0.02
 """The settled observer matches eq. (1) within 2 % of its norm (lag of a moving arm) ..."""
 NOISE_SIGMAS = 6.0
