@@ -2,26 +2,15 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from cdm_ros.constants import WINDOW_STEPS
+from cdm_ros.inference.engine import ContactEstimate as Estimate
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.runtime.contact_detection import ContactDetector
 from cdm_ros.runtime.inference import TAU, WRENCH, InferenceRuntime, Q
 
 MS = 1_000_000
-
-
-@dataclass
-class Estimate:
-    samples_base: np.ndarray
-    n_contacts: int
-    p_dual: float
-    centers_base: np.ndarray
-    history_used: bool
-    latency_ms: float
 
 
 class FakeEngine:
