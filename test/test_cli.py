@@ -157,20 +157,3 @@ def test_console_scripts_resolve() -> None:
     }
     for ep in scripts.values():
         assert callable(ep.load()), ep
-
-
-@pytest.mark.parametrize(
-    "name", ["sim_driver_node", "dob_node", "cdm_node", "qp_checker_node"]
-)
-def test_placeholder_nodes_exit_2(
-    name: str, capsys: pytest.CaptureFixture[str]
-) -> None:
-    module = importlib.import_module(f"cdm_ros.nodes.{name}")
-    if not getattr(module, "PLACEHOLDER", False):
-        pytest.skip(f"{name} is implemented")
-    with pytest.raises(SystemExit) as exit_info:
-        module.main([])
-    assert exit_info.value.code == 2
-    assert (
-        f"{name}: not implemented yet; see issue 5 (runtime)" in capsys.readouterr().err
-    )
