@@ -15,7 +15,7 @@ from cdm_ros.estimation.dob import DisturbanceObserver
 from cdm_ros.qp.bench import DOB_ATTENUATION
 from cdm_ros.qp.checker import QPChecker, noise_weights
 from cdm_ros.qp.friction_cone import contact_frame, in_cone, pyramid
-from cdm_ros.qp.projection import SurfaceContacts, SurfaceProjector, project_to_surface
+from cdm_ros.qp.projection import SurfaceContacts, SurfaceProjector, outward_normals
 from cdm_ros.robot.contact_wrench import contact_wrench
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.surface import robot_surface, to_base
@@ -85,6 +85,16 @@ def test_pyramid_edges_and_facets_describe_the_same_inscribed_cone() -> None:
         pyramid(normals, m=6)
 
 
+def _project_exhaustive(surface, pos, rot, raw):
+    """Reference: the exact distance to every one of the seven links, the nearest wins."""
+    dist, closest, _ = surface.signed_distance_base(raw, pos, rot)
+    links = np.argmin(np.abs(dist), axis=1)
+    rows = np.arange(len(raw))
+    return SurfaceContacts(closest[rows, links], links,
+                           outward_normals(surface, pos, rot, links, raw),
+                           np.abs(dist[rows, links]))
+
+
 def test_fast_projection_equals_nearest_link_of_every_link() -> None:
     surface, kin, rng = robot_surface(), Kinematics(), np.random.default_rng(2)
     projector = SurfaceProjector(surface)
@@ -94,7 +104,7 @@ def test_fast_projection_equals_nearest_link_of_every_link() -> None:
         links, p_link, _ = surface.sample(2, rng)
         raw = (np.repeat(to_base(links, p_link, pos, rot), 12, axis=0)
                + rng.normal(0.0, spread, (24, 3)))
-        fast, ref = projector.project(pos, rot, raw), project_to_surface(surface, pos, rot, raw)
+        fast, ref = projector.project(pos, rot, raw), _project_exhaustive(surface, pos, rot, raw)
         np.testing.assert_array_equal(fast.links, ref.links)
         np.testing.assert_allclose(fast.points, ref.points, atol=1e-12)
         np.testing.assert_allclose(fast.distance, ref.distance, atol=1e-12)

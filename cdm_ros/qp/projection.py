@@ -6,13 +6,8 @@ replaced by its closest point on the nearest link surface (exact mesh distance),
 link it takes, with the outward normal of the face that holds that point. Frames:
 base_link; distances in m.
 
-`SurfaceProjector` gives exactly `RobotSurface.nearest_link`'s answer (a test holds
-them equal) at a fraction of its cost: nearest_link runs the exact distance query of
-all seven links for every point (~1-3 ms per link per call on the development
-machine), while the nearest link is almost always one of one or two candidates. So a
-link is queried for a point only if its bounding-box distance (a lower bound of the
-distance to its surface) is within the smallest nearest-vertex distance over the links
-(an upper bound of the distance to the nearest surface); the others cannot be nearest.
+The nearest link comes from `RobotSurface.nearest_link` (exact, pruned to the links
+that can be nearest); this module adds the face normals.
 """
 
 from __future__ import annotations
@@ -20,12 +15,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from cdm_ros.robot.surface import RobotSurface
-
-_SLACK_M = 1e-9
-"""Added to the upper bound so rounding of the two bounds can never prune the nearest."""
 
 
 @dataclass(slots=True)
@@ -53,45 +44,16 @@ class SurfaceContacts:
 
 
 class SurfaceProjector:
-    """Projects points onto the nearest link surface of a RobotSurface (module doc)."""
+    """Projects points onto the nearest link surface of a RobotSurface, with normals."""
 
     def __init__(self, surface: RobotSurface) -> None:
         self.surface = surface
-        verts = [m.vertices for m in surface.meshes]
-        self._lo = np.array([v.min(axis=0) for v in verts])  # (7, 3) link-frame boxes
-        self._hi = np.array([v.max(axis=0) for v in verts])
-        self._trees = [cKDTree(v) for v in verts]
-
-    def nearest(self, link_pos: np.ndarray, link_rot: np.ndarray, points_base: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Same as `RobotSurface.nearest_link`: link ids (N,), unsigned distances (N,) m
-        and projected points (N, 3) base_link, for points (N, 3) base_link and link
-        poses pos (7, 3), rot (7, 3, 3) in base_link."""
-        p = np.asarray(points_base, dtype=float).reshape(-1, 3)
-        n_links = len(self._trees)
-        local = (p[None, :, :] - link_pos[:, None, :]) @ link_rot  # (7, N, 3): R^T (x - p)
-        gap = np.maximum(np.maximum(self._lo[:, None] - local, local - self._hi[:, None]), 0)
-        lower = np.sqrt(np.sum(gap * gap, axis=2))  # (7, N) box distance <= true distance
-        upper = np.array([tree.query(x)[0] for tree, x in zip(self._trees, local)])
-        need = lower <= upper.min(axis=0) + _SLACK_M
-        dist = np.full((n_links, len(p)), np.inf)
-        closest = np.zeros((n_links, len(p), 3))
-        for link in range(n_links):
-            rows = np.flatnonzero(need[link])
-            if len(rows):
-                d, c, _ = self.surface.signed_distance_link(link, local[link, rows])
-                dist[link, rows], closest[link, rows] = np.abs(d), c
-        links = np.argmin(dist, axis=0)
-        cols = np.arange(len(p))
-        c_local = closest[links, cols]
-        projected = np.einsum("nij,nj->ni", link_rot[links], c_local) + link_pos[links]
-        return links, dist[links, cols], projected
 
     def project(self, link_pos: np.ndarray, link_rot: np.ndarray, points_base: np.ndarray
                 ) -> SurfaceContacts:
         """Points (N, 3) m, base_link, onto the nearest link surface, with normals."""
-        links, distance, projected = self.nearest(link_pos, link_rot, points_base)
         p = np.asarray(points_base, dtype=float).reshape(-1, 3)
+        links, distance, projected = self.surface.nearest_link(p, link_pos, link_rot)
         return SurfaceContacts(projected, links.astype(int),
                                outward_normals(self.surface, link_pos, link_rot, links, p),
                                distance)
@@ -113,13 +75,3 @@ def outward_normals(surface: RobotSurface, link_pos: np.ndarray, link_rot: np.nd
         local = (points_base[sel] - link_pos[link]) @ link_rot[link]
         normals[sel] = surface.outward_normal_link(int(link), local) @ link_rot[link].T
     return normals
-
-
-def project_to_surface(surface: RobotSurface, link_pos: np.ndarray, link_rot: np.ndarray,
-                       points_base: np.ndarray) -> SurfaceContacts:
-    """Reference projection through `RobotSurface.nearest_link` (all seven links)."""
-    points_base = np.asarray(points_base, dtype=float).reshape(-1, 3)
-    links, distance, projected = surface.nearest_link(points_base, link_pos, link_rot)
-    return SurfaceContacts(projected, links.astype(int),
-                           outward_normals(surface, link_pos, link_rot, links, points_base),
-                           distance)

@@ -14,6 +14,7 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from cdm_ros.robot import gen3_parameters as gp
 from cdm_ros.robot.generate import quat_to_matrix
@@ -64,6 +65,10 @@ class RobotSurface:
         self.areas = np.array([face_areas(m)[t].sum() for m, t in zip(self.meshes, self.touchable)])
         self._distance = [MeshDistance(m) for m in self.meshes]
         self._normals = [face_normals(m) for m in self.meshes]
+        # For pruning `nearest_link`: link-frame bounding boxes and vertex trees.
+        self._box_lo = np.array([m.vertices.min(axis=0) for m in self.meshes])
+        self._box_hi = np.array([m.vertices.max(axis=0) for m in self.meshes])
+        self._vertex_trees = [cKDTree(m.vertices) for m in self.meshes]
         # Sampling runs per scenario: keep each link's face distribution ready.
         self._face_cdf = []
         for m, t in zip(self.meshes, self.touchable):
@@ -120,14 +125,32 @@ class RobotSurface:
 
     def nearest_link(self, points_base: np.ndarray, pos: np.ndarray, rot: np.ndarray
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Project points (N, 3) onto the nearest link surface.
+        """Project points (N, 3) onto the nearest link surface (exact).
 
         Returns link ids (N,), unsigned distances (N,) m, projected points (N, 3) base.
+        A link's exact distance query (the costly part) runs for a point only when the
+        link's bounding box is no farther than the nearest mesh vertex of any link: the
+        box distance bounds the surface distance from below, the nearest vertex from
+        above, so the links skipped cannot be the nearest.
         """
-        dist, closest, _ = self.signed_distance_base(points_base, pos, rot)
-        link = np.argmin(np.abs(dist), axis=1)
-        rows = np.arange(len(link))
-        return link, np.abs(dist[rows, link]), closest[rows, link]
+        p = np.asarray(points_base, dtype=float).reshape(-1, 3)
+        local = (p[None, :, :] - pos[:, None, :]) @ rot  # (7, N, 3): R^T (x - p_link)
+        gap = np.maximum(np.maximum(self._box_lo[:, None] - local,
+                                    local - self._box_hi[:, None]), 0.0)
+        lower = np.sqrt(np.sum(gap * gap, axis=2))  # (7, N)
+        upper = np.array([tree.query(x)[0] for tree, x in zip(self._vertex_trees, local)])
+        need = lower <= upper.min(axis=0) + 1e-9  # slack: rounding never prunes the nearest
+        dist = np.full((self.n_links, len(p)), np.inf)
+        closest = np.zeros((self.n_links, len(p), 3))
+        for link in range(self.n_links):
+            rows = np.flatnonzero(need[link])
+            if len(rows):
+                d, c, _ = self.signed_distance_link(link, local[link, rows])
+                dist[link, rows], closest[link, rows] = np.abs(d), c
+        links = np.argmin(dist, axis=0)
+        cols = np.arange(len(p))
+        projected = np.einsum("nij,nj->ni", rot[links], closest[links, cols]) + pos[links]
+        return links, dist[links, cols], projected
 
     def outward_normal_link(self, link: int, points_link: np.ndarray) -> np.ndarray:
         """Outward unit normals (N, 3) of the faces closest to points on link `link`."""
