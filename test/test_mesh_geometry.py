@@ -16,6 +16,7 @@ import trimesh
 
 from cdm_ros.robot.mesh_geometry import (
     MeshDistance,
+    NearSurfaces,
     TriangleMesh,
     face_areas,
     face_normals,
@@ -272,6 +273,32 @@ def test_icosphere_pruned_query_equals_brute_force_all_faces(sphere, k):
     assert md.stats.n_queries == len(p) and md.stats.n_descended > 0
     if k == 32:
         assert md.stats.n_certified > 0  # both paths were exercised
+
+
+def test_near_surfaces_projects_each_point_onto_its_own_mesh_as_the_single_mesh_query(sphere):
+    # Two meshes that overlap in space: the answer must come from the mesh asked for,
+    # never the other one, and equal the exact closest point near the surface.
+    meshes = [sphere, box_mesh(np.array([-0.02, -0.03, -0.01]), np.array([0.08, 0.03, 0.04]))]
+    exact = [MeshDistance(m) for m in meshes]
+    near = NearSurfaces(exact)
+    rng = np.random.default_rng(5)
+    ids = rng.integers(0, 2, 400)
+    points = np.empty((400, 3))
+    for i, mesh in enumerate(meshes):
+        sel = ids == i
+        surf, normal, _ = sample_surface(mesh, int(sel.sum()), rng)
+        points[sel] = surf + normal * rng.uniform(-5e-4, 5e-4, (int(sel.sum()), 1))
+    closest, normals = near.closest_near(ids, points, k=16)
+    for i, md in enumerate(exact):
+        sel = ids == i
+        _, closest_ref, _ = md.query(points[sel])
+        assert np.abs(closest[sel] - closest_ref).max() < 1e-12
+        face = md.closest_face(points[sel])
+        # the normal is that of a face holding the closest point (ties: either face)
+        gap = np.einsum("ij,ij->i", closest[sel] - meshes[i].vertices[meshes[i].faces[face, 0]],
+                        normals[sel])
+        assert np.abs(gap).max() < 1e-9
+        assert np.allclose(np.linalg.norm(normals[sel], axis=1), 1.0)
 
 
 def test_results_do_not_depend_on_chunking(sphere):

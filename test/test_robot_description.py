@@ -8,7 +8,7 @@ import pytest
 from cdm_ros.robot import gen3_parameters as gp
 from cdm_ros.robot.generate import DESCRIPTION_DIR, MESH_SUBDIR, URDF_NAME, generate
 from cdm_ros.robot.mesh_geometry import is_watertight, load_obj, volume
-from cdm_ros.robot.surface import _interface_planes, robot_surface
+from cdm_ros.robot.surface import interface_planes, robot_surface
 
 BODIES = [gp.BASE.name, *(p.name for p in gp.ARM)]
 
@@ -60,6 +60,6 @@ def test_only_faces_on_joint_interface_planes_are_untouchable():
         assert 0 < (~touchable).sum() < 0.2 * len(touchable)  # some caps, mostly surface
         tri = mesh.vertices[mesh.faces[~touchable]]  # (k, 3, 3)
         on_a_plane = np.zeros(len(tri), dtype=bool)
-        for point, normal, _ in _interface_planes(index):
+        for point, normal, _ in interface_planes(index):
             on_a_plane |= np.all(np.abs((tri - point) @ normal) < 1e-6, axis=1)
         assert on_a_plane.all()

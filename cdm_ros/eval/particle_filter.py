@@ -18,7 +18,7 @@ is bounded):
 1. motion: a random walk constrained to the surface: a Gaussian step in the tangent
    plane (sigma shrinking with the set's age, `walk_sigma`; LONG_STEP_FRACTION of the
    steps at the initial sigma), re-projected onto the same link
-   (`MeshDistance.closest_near`); a step that lands on a covered joint cap, or whose
+   (`RobotSurface.closest_near_link`); a step that lands on a covered joint cap, or whose
    projection is farther than MAX_PROJECTION_M, is undone. JUMP_FRACTION of the
    particles then try a jump onto a neighbouring link near a joint, and FRESH_FRACTION
    are replaced by uniform surface samples, so the set can still find a mode it has
@@ -81,7 +81,7 @@ from cdm_ros.qp.projection import SurfaceContacts
 from cdm_ros.qp.scoring import c_rmse, m_rmse
 from cdm_ros.robot.contact_wrench import wrench_matrices
 from cdm_ros.robot.kinematics import Kinematics
-from cdm_ros.robot.surface import RobotSurface, _interface_planes, to_base
+from cdm_ros.robot.surface import RobotSurface, interface_planes, to_base
 
 if TYPE_CHECKING:  # the simulation stack is only needed to evaluate
     from cdm_ros.estimation.dob import DisturbanceObserver
@@ -280,7 +280,7 @@ class ContactParticleFilter:
         self.n_particles, self.seed = int(n_particles), int(seed)
         self.iterations, self.scale = int(iterations), float(likelihood_scale)
         self.weights = noise_weights(observer_noise_sigma() if sigma is None else sigma)
-        self._caps = [_interface_planes(i) for i in range(self.surface.n_links)]
+        self._caps = [interface_planes(i) for i in range(self.surface.n_links)]
         self._pool = _touchable_pool(self.surface)
         self.reset()
 
@@ -521,8 +521,8 @@ class ContactParticleFilter:
         it can certify it as the closest one, which is all a random walk needs. Where
         the projection lands on a covered joint cap or is farther than
         MAX_PROJECTION_M, the move is undone (old points and normals (N, 3) kept)."""
-        closest, normal, _ = self.surface._distance[link].closest_near(points_link,
-                                                                       PROJECTION_K)
+        closest, normal = self.surface.closest_near_link(np.full(len(points_link), link),
+                                                         points_link, PROJECTION_K)
         reject = (np.linalg.norm(closest - points_link, axis=1) > MAX_PROJECTION_M) | \
             self._on_cap(link, closest)
         closest[reject], normal[reject] = old_points[reject], old_normals[reject]

@@ -48,6 +48,8 @@ class ContactEstimate:
     latency_ms: float
     link_distance: np.ndarray | None = None
     """(n_p, 7) SDF-network distance (m) of each sample to each link, when computed."""
+    labels: np.ndarray | None = None
+    """(n_p,) k-means cluster of each sample (index into centers_base), when computed."""
 
 
 _ONNX_DTYPES = {"tensor(float)": np.float32, "tensor(int64)": np.int64,
@@ -156,9 +158,9 @@ class CDMEngine:
                   obs: Observation) -> ContactEstimate:
         samples = self.norm.denormalize_points(samples_norm.astype(np.float64))
         n_c = 2 if p_dual >= 0.5 else 1
-        centers = kmeans(samples, n_c, seed=0).centers
+        clusters = kmeans(samples, n_c, seed=0)
         # Which link each sample is on, for the refinement (one more cheap SDF call).
         rot = quat_to_rotation(obs.link_quat.astype(np.float32))
         distance = self.sdf(samples.astype(np.float32), obs.link_pos, rot)[0]
-        return ContactEstimate(samples, n_c, p_dual, centers, used,
-                               (time.perf_counter() - t0) * 1e3, distance)
+        return ContactEstimate(samples, n_c, p_dual, clusters.centers, used,
+                               (time.perf_counter() - t0) * 1e3, distance, clusters.labels)

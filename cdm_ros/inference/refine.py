@@ -63,16 +63,8 @@ class SurfaceRefiner:
     def project(self, link_ids: np.ndarray, points_base: np.ndarray, pos: np.ndarray,
                 rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Points (N, 3) onto their own links' surfaces: projected points, normals."""
-        out_p = np.empty_like(points_base)
-        out_n = np.empty_like(points_base)
-        for link in np.unique(link_ids):
-            sel = link_ids == link
-            local = (points_base[sel] - pos[link]) @ rot[link]
-            closest, normal, _ = self.surface._distance[link].closest_near(
-                local, self.faces_searched)
-            out_p[sel] = closest @ rot[link].T + pos[link]
-            out_n[sel] = normal @ rot[link].T
-        return out_p, out_n
+        return self.surface.closest_near_base(link_ids, points_base, pos, rot,
+                                              self.faces_searched)
 
     # --- the least-squares problem ------------------------------------------------------
     def _solve_forces(self, kin: Kinematics, w_hat: np.ndarray, links: np.ndarray,
@@ -90,10 +82,12 @@ class SurfaceRefiner:
         return a_w, forces.reshape(m, n_c, 3), resid
 
     def refine(self, kin: Kinematics, w_hat: np.ndarray, link_ids: np.ndarray,
-               points_base: np.ndarray, prior_m: float | None = None) -> Refined:
+               points_base: np.ndarray, prior_m: float | None = None,
+               normals_base: np.ndarray | None = None) -> Refined:
         """Refine m candidates of n_c contacts: link_ids (m, n_c), points (m, n_c, 3)
-        base_link (off-surface points are first projected onto their link); `kin` must
-        be at the observation's q; w_hat (13,) the DOB estimate.
+        base_link (off-surface points are first projected onto their link, unless their
+        outward normals (m, n_c, 3) are given: then they are taken as on the surface);
+        `kin` must be at the observation's q; w_hat (13,) the DOB estimate.
 
         prior_m: optional Gaussian prior (std, m) keeping each point near its start. Two
         contacts are often not identifiable from these sensors (the base wrench is
@@ -105,8 +99,11 @@ class SurfaceRefiner:
         m, n_c = links.shape
         pos, rot = kin.link_poses()
         flat_links = links.ravel()
-        p, nrm = self.project(flat_links, np.asarray(points_base, float).reshape(-1, 3),
-                              pos, rot)
+        p = np.array(points_base, dtype=float).reshape(-1, 3)
+        if normals_base is None:
+            p, nrm = self.project(flat_links, p, pos, rot)
+        else:
+            nrm = np.array(normals_base, dtype=float).reshape(-1, 3)
         start = p.copy()
         a_w, forces, resid = self._solve_forces(kin, w_hat, links, p.reshape(m, n_c, 3))
         inv_var = 0.0 if prior_m is None else 1.0 / prior_m**2

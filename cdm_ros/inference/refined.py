@@ -26,9 +26,9 @@ from cdm_ros.qp.projection import SurfaceContacts
 from cdm_ros.sim.sensors import DEFAULT_NOISE
 
 DEFAULT_REFINED = 8
+"""Candidates refined per inference (single) or pairs (dual)."""
 DUAL_PRIOR_M = 0.01
 """Pairs are refined with a 1 cm prior around CDM's points (see SurfaceRefiner.refine)."""
-"""Candidates refined per inference (single) or pairs (dual)."""
 
 
 @dataclass
@@ -90,7 +90,9 @@ class Refinement:
             pick = np.argsort(scores.objective)[: self.m, None]  # (m, 1)
             links, points = contacts.links[pick], contacts.points[pick]
         else:
-            labels = kmeans(est.samples_base, 2, seed=0).labels
+            labels = est.labels
+            if labels is None or est.centers_base.shape[0] != 2:
+                labels = kmeans(est.samples_base, 2, seed=0).labels
             groups = []
             for c in (0, 1):
                 idx = np.flatnonzero(labels == c)
@@ -103,7 +105,8 @@ class Refinement:
         kin = self.checker.kin
         kin.update(q)
         prior = None if est.n_contacts == 1 else DUAL_PRIOR_M
-        out = self.refiner.refine(kin, np.asarray(w_hat, float), links, points, prior)
+        out = self.refiner.refine(kin, np.asarray(w_hat, float), links, points, prior,
+                                  normals_base=contacts.normals[pick])
         objective = out.residual**2
         if prior is not None:  # rank pairs by data and prior together, as refined
             objective = objective + (out.travel_m**2).sum(1) / prior**2

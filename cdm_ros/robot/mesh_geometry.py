@@ -807,3 +807,46 @@ class MeshDistance:
             closest[sl] = np.stack([cx[r, j], cy[r, j], cz[r, j]], axis=1)
             normal[sl] = tris.normals[j, region[r, j]]
             face[sl] = tris.parent[j]
+
+
+class NearSurfaces:
+    """`MeshDistance.closest_near` for several meshes in one pass, each point on its own.
+
+    The face centroids of all meshes go into one cKDTree with the mesh index as a fourth
+    coordinate, scaled by `SEPARATION_M`: a point's k nearest centroids then all belong to
+    its own mesh, so one tree query and one vectorised triangle pass serve any mix of
+    meshes (the per-mesh loop's Python overhead was most of the refinement's cost).
+    """
+
+    SEPARATION_M = 1e3
+    """Far beyond any mesh's extent (and any query's distance from it)."""
+
+    def __init__(self, meshes: list[MeshDistance]) -> None:
+        tris = [m._tris for m in meshes]
+        self._data = np.ascontiguousarray(np.concatenate([t.data for t in tris], axis=1))
+        self._normals = np.concatenate([m.face_normals[t.parent]
+                                        for m, t in zip(meshes, tris)])
+        centroid = np.concatenate(
+            [np.column_stack([t.centroid, np.full(len(t), i * self.SEPARATION_M)])
+             for i, t in enumerate(tris)])
+        self._tree = cKDTree(centroid)
+        self._min_faces = min(len(t) for t in tris)
+
+    def closest_near(self, mesh_ids: np.ndarray, points: np.ndarray, k: int = 8
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """Closest points (N, 3) on mesh `mesh_ids[i]` (N,) to points (N, 3), each in its
+        mesh's frame, among the k faces with the nearest centroids, and those faces'
+        outward normals (N, 3). For points already near the surface (see
+        `MeshDistance.closest_near`)."""
+        points = np.atleast_2d(np.asarray(points, dtype=np.float64))
+        mesh_ids = np.asarray(mesh_ids)
+        k = int(min(k, self._min_faces))
+        query = np.column_stack([points, mesh_ids * self.SEPARATION_M])
+        _, idx = self._tree.query(query, k=k)
+        idx = np.asarray(idx).reshape(len(points), k)
+        cx, cy, cz, d2, _ = _closest_on_triangles(points[:, 0, None], points[:, 1, None],
+                                                  points[:, 2, None], self._data[:, idx])
+        best = np.argmin(d2, axis=1)
+        rows = np.arange(len(points))
+        closest = np.stack([cx[rows, best], cy[rows, best], cz[rows, best]], axis=1)
+        return closest, self._normals[idx[rows, best]]

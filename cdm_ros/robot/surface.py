@@ -21,6 +21,7 @@ from cdm_ros.robot.generate import quat_to_matrix
 from cdm_ros.robot.loaders import DESCRIPTION_DIR, LINK_NAMES
 from cdm_ros.robot.mesh_geometry import (
     MeshDistance,
+    NearSurfaces,
     TriangleMesh,
     face_areas,
     face_normals,
@@ -31,7 +32,7 @@ from cdm_ros.robot.mesh_geometry import (
 _PLANE_TOL = 1e-6
 
 
-def _interface_planes(index: int) -> list[tuple[np.ndarray, np.ndarray, float]]:
+def interface_planes(index: int) -> list[tuple[np.ndarray, np.ndarray, float]]:
     """(point, normal, housing radius) of the joint interface planes of arm link `index`."""
     link = gp.ARM[index]
     ez = np.array([0.0, 0.0, 1.0])
@@ -47,7 +48,7 @@ def touchable_faces(mesh: TriangleMesh, index: int) -> np.ndarray:
     """(F,) bool: faces not covered by a neighbouring link at an interface plane."""
     tri = mesh.vertices[mesh.faces]  # (F, 3, 3)
     covered = np.zeros(len(mesh.faces), dtype=bool)
-    for point, normal, radius in _interface_planes(index):
+    for point, normal, radius in interface_planes(index):
         height = (tri - point) @ normal  # (F, 3)
         centroid = tri.mean(axis=1) - point
         axial = centroid @ normal
@@ -64,6 +65,7 @@ class RobotSurface:
         self.touchable = [touchable_faces(m, i) for i, m in enumerate(self.meshes)]
         self.areas = np.array([face_areas(m)[t].sum() for m, t in zip(self.meshes, self.touchable)])
         self._distance = [MeshDistance(m) for m in self.meshes]
+        self._near = NearSurfaces(self._distance)
         self._normals = [face_normals(m) for m in self.meshes]
         # For pruning `nearest_link`: link-frame bounding boxes and vertex trees.
         self._box_lo = np.array([m.vertices.min(axis=0) for m in self.meshes])
@@ -151,6 +153,25 @@ class RobotSurface:
         cols = np.arange(len(p))
         projected = np.einsum("nij,nj->ni", rot[links], closest[links, cols]) + pos[links]
         return links, dist[links, cols], projected
+
+    def closest_near_link(self, link_ids: np.ndarray, points_link: np.ndarray, k: int = 8
+                          ) -> tuple[np.ndarray, np.ndarray]:
+        """Points (N, 3) already within a few mm of link `link_ids[i]` (N,), each in its
+        link's frame, onto that link: closest surface points and outward face normals
+        (N, 3), link frames. Fast, not certified exact (tests the k faces with the nearest
+        centroids; `NearSurfaces`): for iterative solvers that stay near the surface."""
+        return self._near.closest_near(link_ids, points_link, k)
+
+    def closest_near_base(self, link_ids: np.ndarray, points_base: np.ndarray, pos: np.ndarray,
+                          rot: np.ndarray, k: int = 8) -> tuple[np.ndarray, np.ndarray]:
+        """`closest_near_link` for points (N, 3) in base_link at link poses pos (7, 3),
+        rot (7, 3, 3): closest points and outward normals (N, 3), base_link."""
+        links = np.asarray(link_ids, dtype=int)
+        r = rot[links]
+        local = np.einsum("nji,nj->ni", r, np.asarray(points_base, float) - pos[links])
+        closest, normal = self._near.closest_near(links, local, k)
+        return (np.einsum("nij,nj->ni", r, closest) + pos[links],
+                np.einsum("nij,nj->ni", r, normal))
 
     def outward_normal_link(self, link: int, points_link: np.ndarray) -> np.ndarray:
         """Outward unit normals (N, 3) of the faces closest to points on link `link`."""
