@@ -31,8 +31,8 @@ from cdm_ros.constants import (
 from cdm_ros.dataset.generate import trajectory_rng
 from cdm_ros.dataset.segments import TrajectoryGenerator, contact_state, quat_wxyz, window_ends
 from cdm_ros.eval.crlb import location_bound
-from cdm_ros.inference.engine import CDMEngine, ContactEstimate
-from cdm_ros.inference.refined import Refinement
+from cdm_ros.inference.engine import CDMEngine
+from cdm_ros.inference.refined import Refinement, RefiningEngine
 from cdm_ros.observation import Observation
 from cdm_ros.qp.scoring import c_rmse, m_rmse
 from cdm_ros.robot.kinematics import Kinematics
@@ -89,6 +89,7 @@ class Evaluator:
         self.engine, self.engine_nosdf = engine, engine_nosdf
         self.pf = particle_filter
         self.refinement = refinement or Refinement()
+        self.refining = RefiningEngine(engine, self.refinement)
         self.checker = self.refinement.checker
         self.generator = TrajectoryGenerator()
         self.kin = Kinematics()
@@ -150,28 +151,35 @@ class Evaluator:
 
     # --- Experiment #3 ----------------------------------------------------------------
     def _table3(self, windows: list[Window]) -> None:
+        """CDM-his and CDM-his-refined from one Algorithm 2 run (the refined output keeps
+        its own history, `RefiningEngine`), CDM-null, and the PF. C-RMSE scores the
+        k-means centres of each output's samples (k = true count), except the refined
+        output, whose published centres (the best refined candidate) are scored when it
+        predicts the true count."""
         r, last = self.results, windows[-1]
-        self.engine.reset_history()
-        est: ContactEstimate | None = None
+        self.refining.reset_history()
         for win in windows:
-            est = self.engine.step(win.obs)
+            est, refined = self.refining.refine_step(win.obs)
         null = self.engine.infer(last.obs)
-        outputs = {"cdm_his": est.samples_base, "cdm_null": null.samples_base}
-        outputs["cdm_his_refined"] = self.refinement(est, last.q, last.w_hat).merged_cloud(
-            est.samples_base)
+        outputs = {"cdm_his": (est.samples_base, None),
+                   "cdm_null": (null.samples_base, None),
+                   "cdm_his_refined": (refined.merged_cloud(est.samples_base),
+                                       refined.centers_base)}
         if self.pf is not None:
             self.pf.reset()
             for win in windows:
                 pf_est = self.pf.update(win.q, win.w_hat)
-            outputs["pf"] = pf_est.points_base
-        for name, samples in outputs.items():
+            outputs["pf"] = (pf_est.points_base, None)
+        for name, (samples, centres) in outputs.items():
             table = r.table3[name]
             table["m_rmse"].append(m_rmse(samples, last.points))
             k = min(len(last.points), len(samples))
-            errors = c_rmse(_centres(samples, k), last.points)[0]
+            if centres is None or len(centres) != k:
+                centres = _centres(samples, k)
+            errors = c_rmse(centres, last.points)[0]
             table["c_rmse_1"].append(float(errors[0]))
             table["c_rmse_2"].append(float(errors[1]) if len(errors) > 1 else np.nan)
-        r.examples.setdefault("table3", (last, est, outputs))
+        r.examples.setdefault("table3", (last, est, {k: v[0] for k, v in outputs.items()}))
 
 
 def _centres(samples: np.ndarray, k: int) -> np.ndarray:

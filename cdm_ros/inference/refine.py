@@ -67,7 +67,7 @@ class SurfaceRefiner:
                                               self.faces_searched)
 
     # --- the least-squares problem ------------------------------------------------------
-    def _solve_forces(self, kin: Kinematics, w_hat: np.ndarray, links: np.ndarray,
+    def solve_forces(self, kin: Kinematics, w_hat: np.ndarray, links: np.ndarray,
                       points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Whitened A (m, 13, 3 n_c), LS forces (m, n_c, 3), residual vectors (m, 13)."""
         m, n_c = links.shape
@@ -82,19 +82,20 @@ class SurfaceRefiner:
         return a_w, forces.reshape(m, n_c, 3), resid
 
     def refine(self, kin: Kinematics, w_hat: np.ndarray, link_ids: np.ndarray,
-               points_base: np.ndarray, prior_m: float | None = None,
+               points_base: np.ndarray, prior_m: float | np.ndarray | None = None,
                normals_base: np.ndarray | None = None) -> Refined:
         """Refine m candidates of n_c contacts: link_ids (m, n_c), points (m, n_c, 3)
         base_link (off-surface points are first projected onto their link, unless their
         outward normals (m, n_c, 3) are given: then they are taken as on the surface);
         `kin` must be at the observation's q; w_hat (13,) the DOB estimate.
 
-        prior_m: optional Gaussian prior (std, m) keeping each point near its start. Two
-        contacts are often not identifiable from these sensors (the base wrench is
-        shared and the joints proximal to both contacts repeat it, so only the joints
-        between the two links add information): along such directions the data is flat
-        and the prior keeps the points where CDM put them instead of letting them wander
-        to another exact solution."""
+        prior_m: optional Gaussian prior (std, m: one for all contacts, or (n_c,) one per
+        contact, inf for none) keeping each point near its start. Two contacts are often
+        not identifiable from these sensors (the base wrench is shared and the joints
+        proximal to both contacts repeat it, so only the joints between the two links add
+        information): along such directions the data is flat and the prior keeps the
+        points where CDM (or the history) put them instead of letting them wander to
+        another exact solution."""
         links = np.asarray(link_ids, dtype=int)
         m, n_c = links.shape
         pos, rot = kin.link_poses()
@@ -105,11 +106,13 @@ class SurfaceRefiner:
         else:
             nrm = np.array(normals_base, dtype=float).reshape(-1, 3)
         start = p.copy()
-        a_w, forces, resid = self._solve_forces(kin, w_hat, links, p.reshape(m, n_c, 3))
-        inv_var = 0.0 if prior_m is None else 1.0 / prior_m**2
+        a_w, forces, resid = self.solve_forces(kin, w_hat, links, p.reshape(m, n_c, 3))
+        inv_var = np.zeros(n_c) if prior_m is None else np.broadcast_to(
+            1.0 / np.asarray(prior_m, dtype=float) ** 2, (n_c,))
+        inv_var_uv = np.repeat(inv_var, 2)  # per tangent coordinate, contact-major
 
         def prior_cost(points: np.ndarray) -> np.ndarray:
-            return inv_var * ((points - start) ** 2).sum(1).reshape(m, n_c).sum(1)
+            return ((points - start) ** 2).sum(1).reshape(m, n_c) @ inv_var
 
         cost = (resid**2).sum(1) + prior_cost(p)
         damping = np.full(m, 1e-3)
@@ -121,11 +124,11 @@ class SurfaceRefiner:
             jac = np.concatenate([d_t, a_w], axis=2)  # (m, 13, 5 n_c): d(model)/d(uv, F)
             jtj = np.einsum("mki,mkj->mij", jac, jac)
             jtr = np.einsum("mki,mk->mi", jac, resid)
-            if inv_var:  # the prior's Gauss-Newton terms on the tangent coordinates
+            if inv_var.any():  # the prior's Gauss-Newton terms on the tangent coordinates
                 uv = slice(0, 2 * n_c)
-                jtj[:, uv, uv] += inv_var * np.eye(2 * n_c)
+                jtj[:, uv, uv] += np.diag(inv_var_uv)
                 pull = np.einsum("nij,nj->ni", tangents, start - p).reshape(m, 2 * n_c)
-                jtr[:, uv] += inv_var * pull
+                jtr[:, uv] += inv_var_uv * pull
             diag = np.einsum("mii->mi", jtj)
             step = np.linalg.solve(jtj + (damping[:, None] * (diag + 1e-9))[:, :, None]
                                    * np.eye(5 * n_c), jtr[..., None])[..., 0]
@@ -138,7 +141,7 @@ class SurfaceRefiner:
             dist = np.linalg.norm(travel, axis=1, keepdims=True)
             trial = start + travel * np.minimum(1.0, self.max_travel_m / np.maximum(dist, 1e-12))
             trial, trial_n = self.project(flat_links, trial, pos, rot)
-            a_t, f_t, r_t = self._solve_forces(kin, w_hat, links, trial.reshape(m, n_c, 3))
+            a_t, f_t, r_t = self.solve_forces(kin, w_hat, links, trial.reshape(m, n_c, 3))
             c_t = (r_t**2).sum(1) + prior_cost(trial)
             better = c_t < cost
             acc = np.repeat(better, n_c)

@@ -1,0 +1,103 @@
+"""Refinement of engine estimates: the anchored dual search and the refining engine's
+history (a remembered single contact anchors the dual contact that follows)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cdm_ros.dataset.generate import trajectory_rng
+from cdm_ros.dataset.segments import TrajectoryGenerator
+from cdm_ros.eval.experiments import TABLE3_ENDS, make_window
+from cdm_ros.inference.engine import CDMEngine, ContactEstimate
+from cdm_ros.inference.refined import Anchor, Refinement, RefiningEngine
+from cdm_ros.robot.contact_wrench import contact_wrench
+from cdm_ros.robot.kinematics import Kinematics
+from cdm_ros.robot.surface import robot_surface, to_base
+from cdm_ros.sim.scenario import ScenarioSampler
+
+
+def _dual_case(min_gap: int, seed: int):
+    sampler = ScenarioSampler()
+    rng = np.random.default_rng(seed)
+    while True:
+        sc = sampler.sample(rng)
+        if len(sc.contacts) == 2 and abs(sc.contacts[0].link - sc.contacts[1].link) >= min_gap:
+            return sc
+
+
+@pytest.mark.parametrize("seed", [3, 5, 8])
+def test_anchored_dual_finds_the_second_contact_among_scattered_samples(seed):
+    """Contact 1 known from history (the anchor); the samples are a blob around contact 1
+    and points scattered over the whole robot, a few of them within 2 cm of contact 2.
+    The pair search ranks those few first and the refined pair lands on the truth."""
+    sc = _dual_case(4, seed=seed)
+    kin, surface = Kinematics(), robot_surface()
+    kin.update(sc.q0)
+    pos, rot = kin.link_poses()
+    links = np.array([c.link for c in sc.contacts])
+    points = to_base(links, np.array([c.point_link for c in sc.contacts]), pos, rot)
+    forces = np.array([c.force_base for c in sc.contacts])
+    w = contact_wrench(kin, links, points, forces)
+    rng = np.random.default_rng(0)
+    s_links, s_local, _ = surface.sample(40, rng)
+    scattered = to_base(s_links, s_local, pos, rot)
+    samples = np.concatenate([points[0] + rng.normal(0, 0.01, (20, 3)), scattered,
+                              points[1] + rng.normal(0, 0.012, (4, 3))])
+    est = ContactEstimate(samples, 2, 0.9, points.copy(), True, 0.0)
+    anchor = Anchor.from_base(kin, int(links[0]), points[0])
+    out = Refinement()(est, sc.q0, w, anchor)
+    assert np.all(out.source_indices[:, 0] == -1)  # contact 1 of every pair is the anchor
+    assert np.all(out.best_links == links)
+    assert np.linalg.norm(out.centers_base - points, axis=1).max() < 2e-3
+    # the merged cloud keeps n_p points and holds the refined pair
+    cloud = out.merged_cloud(samples)
+    assert cloud.shape == samples.shape
+    assert np.linalg.norm(cloud[:, None] - out.centers_base[None], axis=2).min(0).max() < 1e-12
+
+
+def test_anchor_moves_with_its_link():
+    kin = Kinematics()
+    q = np.zeros(7)
+    kin.update(q)
+    pos, rot = kin.link_poses()
+    point = pos[5] + rot[5] @ np.array([0.0, 0.05, -0.05])
+    anchor = Anchor.from_base(kin, 5, point)
+    q2 = q.copy()
+    q2[2] = 0.7
+    kin.update(q2)
+    pos2, rot2 = kin.link_poses()
+    expected = pos2[5] + rot2[5] @ anchor.point_link
+    assert np.allclose(expected, pos2[5] + rot2[5] @ np.array([0.0, 0.05, -0.05]))
+    assert not np.allclose(expected, point, atol=1e-3)
+
+
+@pytest.fixture(scope="module")
+def dual_windows():
+    gen, kin = TrajectoryGenerator(), Kinematics()
+    for j in range(20):
+        scenario, rec, w_hat = gen.simulate(trajectory_rng(1997, j))
+        if len(scenario.contacts) == 2:
+            second = scenario.contacts[1].start_step
+            return [make_window(rec, w_hat, int(e), second, kin) for e in TABLE3_ENDS]
+    pytest.fail("no dual-contact scenario drawn")
+
+
+def test_refining_engine_remembers_the_single_contact_and_forgets_on_reset(dual_windows):
+    engine = RefiningEngine(CDMEngine(seed=0))
+    assert engine.anchor is None
+    for win in dual_windows:
+        est, refined = engine.refine_step(win.obs)
+        if est.n_contacts == 1:  # each single estimate becomes the anchor
+            assert engine.anchor.link == refined.best_links[0]
+            kin = engine.refinement.checker.kin
+            kin.update(win.q)
+            pos, rot = kin.link_poses()
+            link = engine.anchor.link
+            assert np.allclose(rot[link] @ engine.anchor.point_link + pos[link],
+                               refined.centers_base[0])
+        elif engine.anchor is not None:  # a dual estimate pairs the anchor with a sample
+            assert np.all(refined.source_indices[:, 0] == -1)
+    assert engine.anchor is not None  # the trajectory starts with a single contact
+    engine.reset_history()
+    assert engine.anchor is None and not engine.engine.history_informed
