@@ -85,6 +85,10 @@ def kmeans(points: np.ndarray, k: int, seed: int | np.random.Generator = 0,
         raise ValueError(f"points must be (N, D) with N >= 1, got {points.shape}")
     if not 1 <= k <= len(points):
         raise ValueError(f"k must be in 1..{len(points)}, got {k}")
+    if k == 1:  # what Lloyd converges to from any start, without the restarts
+        center = points.mean(axis=0, keepdims=True)
+        inertia = float(np.square(points - center).sum())
+        return KMeansResult(center, np.zeros(len(points), dtype=int), inertia, 1)
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     best: tuple[np.ndarray, np.ndarray, float, int] | None = None
     for _ in range(max(1, n_init)):

@@ -133,9 +133,12 @@ class CDMEngine:
         z = logits - logits.max()
         return float(np.exp(z[1]) / np.exp(z).sum())
 
-    def sdf_features(self, points_base: np.ndarray, obs: Observation) -> np.ndarray:
-        """(P, 28) SDF features of points (P, 3) m in base_link at the observed poses."""
-        rot = quat_to_rotation(obs.link_quat.astype(np.float32))
+    def sdf_features(self, points_base: np.ndarray, obs: Observation,
+                     rot: np.ndarray | None = None) -> np.ndarray:
+        """(P, 28) SDF features of points (P, 3) m in base_link at the observed poses
+        (rot: the (7, 3, 3) link rotations of obs, when already computed)."""
+        if rot is None:
+            rot = quat_to_rotation(obs.link_quat.astype(np.float32))
         distance, direction = self.sdf(points_base, obs.link_pos, rot)
         return sdf_feature_vector(distance, direction)
 
@@ -144,11 +147,12 @@ class CDMEngine:
         """DDIM from N(0, I) to n_p normalised samples (P, 3)."""
         cond = self.encoder(features, history_norm[None])[0]
         x = self.rng.standard_normal((self.n_samples, 3)).astype(np.float32)
+        rot = quat_to_rotation(obs.link_quat.astype(np.float32))
         for k, k_prev in self.sampler.step_pairs():
             args = [x[None]]
             if self.use_sdf:
                 points = self.norm.denormalize_points(x).astype(np.float32)
-                args.append(self.sdf_features(points, obs)[None])
+                args.append(self.sdf_features(points, obs, rot)[None])
             args += [cond, np.array([k])]
             eps = self.denoiser(*args)[0][0]
             x = self.sampler.step(eps, k, x, k_prev).astype(np.float32)
