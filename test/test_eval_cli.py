@@ -28,8 +28,10 @@ def test_every_json_key_is_present(report):
         for state in STATES:
             row = result[table][state]
             assert row["n"] == 0 or set(TABLE1_KEYS) <= set(row), (table, state)
-    assert set(result["surface_distance_cm"]) == {"with_sdf", "without_sdf"}
+    assert set(result["surface_distance_cm"]) == {"with_sdf", "without_sdf", "published"}
     assert result["surface_distance_cm"]["with_sdf"] > 0
+    # the published cloud lies on the links (projected onto its SDF-nearest link)
+    assert result["surface_distance_cm"]["published"] < 1e-6
     for method in ("cdm_his", "cdm_null", "pf", "cdm_his_refined"):
         assert set(TABLE3_KEYS) <= set(result["table3"][method]), method
         assert result["table3"][method]["n"] == 3

@@ -54,6 +54,10 @@ def test_anchored_dual_finds_the_second_contact_among_scattered_samples(seed):
     cloud = out.merged_cloud(samples)
     assert cloud.shape == samples.shape
     assert np.linalg.norm(cloud[:, None] - out.centers_base[None], axis=2).min(0).max() < 1e-12
+    # the published cloud: every point on the robot's surface
+    assert out.cloud_base.shape == samples.shape
+    d, _, _ = surface.signed_distance_base(out.cloud_base, pos, rot)
+    assert np.abs(d).min(axis=1).max() < 1e-9
 
 
 def test_anchor_moves_with_its_link():

@@ -5,8 +5,9 @@ simulator, sensors and DOB as the dataset):
 - Experiment #1 (Table I): every dataset-style window (random stride), null-conditioned
   CDM; M-RMSE, classifier failure, QP errors per contact state; the same after the
   physics refinement; the Cramer-Rao bound on single-contact windows.
-- Experiment #2: mean distance of the samples to the robot surface, with and without the
-  SDF conditioning (the `nosdf` denoiser variant), on the same windows.
+- Experiment #2: mean distance of the raw samples to the robot surface, with and without
+  the SDF conditioning (the `nosdf` denoiser variant), and of the published cloud (the
+  refined output, samples projected onto their links), on the same windows.
 - Experiment #3 (Table III): the windows at the 16 ms rate (ends 59, 75, ..., 299)
   through Algorithm 2 (CDM-his), the last window alone with null-conditioning (CDM-null),
   and the particle filter on the same windows; metrics at the last window.
@@ -113,11 +114,11 @@ class Evaluator:
         self._score(r.table1[name], est.samples_base, est.n_contacts, win)
         refined = self.refinement(est, win.q, win.w_hat)
         r.latency_refined.append(est.latency_ms + refined.latency_ms)
-        # The refined output is what cdm_node publishes: the 64-sample cloud with the
-        # refined points in place of the samples they started from.
-        self._score(r.table1_refined[name], refined.merged_cloud(est.samples_base),
-                    est.n_contacts, win)
+        # The refined output is what cdm_node publishes: the 64 samples projected onto
+        # their links, the refined points in place of the samples they started from.
+        self._score(r.table1_refined[name], refined.cloud_base, est.n_contacts, win)
         r.surface["with_sdf"].append(self._surface_distance(est.samples_base, win.q))
+        r.surface["published"].append(self._surface_distance(refined.cloud_base, win.q))
         if self.engine_nosdf is not None:
             plain = self.engine_nosdf.infer(win.obs)
             r.surface["without_sdf"].append(self._surface_distance(plain.samples_base, win.q))
@@ -163,7 +164,7 @@ class Evaluator:
         null = self.engine.infer(last.obs)
         outputs = {"cdm_his": (est.samples_base, None),
                    "cdm_null": (null.samples_base, None),
-                   "cdm_his_refined": (refined.merged_cloud(est.samples_base),
+                   "cdm_his_refined": (refined.cloud_base,
                                        refined.centers_base)}
         if self.pf is not None:
             self.pf.reset()
@@ -218,7 +219,7 @@ def summary(results: Results) -> dict:
         "table1": table(results.table1),
         "table1_refined": table(results.table1_refined),
         "surface_distance_cm": {k: _mean(results.surface.get(k, []), 100)
-                                for k in ("with_sdf", "without_sdf")},
+                                for k in ("with_sdf", "without_sdf", "published")},
         "table3": t3,
         "latency_ms": _percentiles(results.latency),
         "latency_refined_ms": _percentiles(results.latency_refined),

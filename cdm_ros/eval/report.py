@@ -123,7 +123,8 @@ def write_report(folder: Path, summary: dict, results: Results) -> Path:
         "![samples](exp1_samples.png)", "", "![errors](errors.png)", "",
         "## Experiment #2: SDF conditioning", "",
         f"Mean distance of the samples to the robot surface: {_f(sd.get('with_sdf'), 3)} cm "
-        f"with SDF, {_f(sd.get('without_sdf'), 3)} cm without (paper: 0.29 / 0.89 cm).", "",
+        f"with SDF, {_f(sd.get('without_sdf'), 3)} cm without (paper: 0.29 / 0.89 cm); "
+        f"the published (refined) cloud: {_f(sd.get('published'), 3)} cm.", "",
         "## Experiment #3: historical conditioning (Table III), last window", "",
         *_table3_md(summary["table3"]), "", "![history](exp3_history.png)", "",
         "## Inference time and the physical limit", "",

@@ -62,6 +62,10 @@ class RefinedEstimate:
     a point from history, not a sample)."""
     best_links: np.ndarray
     """(n_c,) link of each point of the best candidate."""
+    cloud_base: np.ndarray | None = None
+    """(n_p, 3) the published cloud: every CDM sample projected onto the surface of its
+    (SDF-nearest) link, the refined points in place of the samples they started from
+    (`merged_cloud` of the projected samples)."""
 
     def merged_cloud(self, samples_base: np.ndarray) -> np.ndarray:
         """The n_p samples with the refined points in place of their starting samples;
@@ -145,10 +149,12 @@ class Refinement:
         best = int(np.argmin(objective))
         qp = self.checker.solve(q, w_hat, out.points_base[best], out.link_ids[best],
                                 out.normals_base[best], self.weights)
-        return RefinedEstimate(out.points_base.reshape(-1, 3), est.n_contacts,
-                               out.points_base[best], out.residual, out.forces_base, qp,
-                               (time.perf_counter() - t0) * 1e3, pick,
-                               out.link_ids[best])
+        refined = RefinedEstimate(out.points_base.reshape(-1, 3), est.n_contacts,
+                                  out.points_base[best], out.residual, out.forces_base, qp,
+                                  0.0, pick, out.link_ids[best])
+        refined.cloud_base = refined.merged_cloud(contacts.points)
+        refined.latency_ms = (time.perf_counter() - t0) * 1e3
+        return refined
 
     def _second_contacts(self, kin: Kinematics, w_hat: np.ndarray, link_a: int,
                          point_a: np.ndarray, contacts: SurfaceContacts) -> np.ndarray:
@@ -235,6 +241,6 @@ class RefiningEngine:
 
     def step(self, obs: Observation) -> ContactEstimate:
         est, refined = self.refine_step(obs)
-        return replace(est, samples_base=refined.merged_cloud(est.samples_base),
+        return replace(est, samples_base=refined.cloud_base,
                        centers_base=refined.centers_base,
                        latency_ms=est.latency_ms + refined.latency_ms)
