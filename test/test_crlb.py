@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from cdm_ros.eval.crlb import location_bound, tangent_basis
+from cdm_ros.eval.crlb import location_bound
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.loaders import joint_sampling_limits
 from cdm_ros.robot.surface import robot_surface, to_base
+from cdm_ros.robot.vec import tangent_basis
 from cdm_ros.sim.sensors import DEFAULT_NOISE, SensorNoise
 
 

@@ -18,18 +18,8 @@ import numpy as np
 from cdm_ros.constants import WINDOW_STEPS
 from cdm_ros.robot.contact_wrench import wrench_matrices, wrench_point_derivative
 from cdm_ros.robot.kinematics import Kinematics
-from cdm_ros.robot.vec import cross
+from cdm_ros.robot.vec import tangent_basis
 from cdm_ros.sim.sensors import DEFAULT_NOISE, SensorNoise
-
-
-def tangent_basis(normal: np.ndarray) -> np.ndarray:
-    """Orthonormal tangents (..., 2, 3) of unit normals (..., 3)."""
-    n = normal / np.linalg.norm(normal, axis=-1, keepdims=True)
-    use_y = np.abs(n[..., :1]) >= 0.9  # pick a helper axis not parallel to n
-    helper = np.where(use_y, [0.0, 1.0, 0.0], [1.0, 0.0, 0.0])
-    t1 = cross(n, helper)
-    t1 /= np.linalg.norm(t1, axis=-1, keepdims=True)
-    return np.stack([t1, cross(n, t1)], axis=-2)
 
 
 def location_bound(kin: Kinematics, link: int, point_base: np.ndarray,

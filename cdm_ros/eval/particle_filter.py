@@ -73,7 +73,6 @@ from cdm_ros.constants import (
     WINDOW_STEPS,
 )
 from cdm_ros.dataset.validate import observer_noise_sigma
-from cdm_ros.eval.crlb import tangent_basis
 from cdm_ros.qp.checker import QPChecker, noise_weights
 from cdm_ros.qp.exact import solve_single_batch
 from cdm_ros.qp.friction_cone import pyramid
@@ -82,6 +81,7 @@ from cdm_ros.qp.scoring import c_rmse, m_rmse
 from cdm_ros.robot.contact_wrench import wrench_matrices
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.surface import RobotSurface, interface_planes, to_base
+from cdm_ros.robot.vec import tangent_basis
 
 if TYPE_CHECKING:  # the simulation stack is only needed to evaluate
     from cdm_ros.estimation.dob import DisturbanceObserver

@@ -21,10 +21,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cdm_ros.eval.crlb import tangent_basis
 from cdm_ros.robot.contact_wrench import wrench_matrices, wrench_point_derivative
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.surface import RobotSurface, robot_surface
+from cdm_ros.robot.vec import tangent_basis
 from cdm_ros.sim.sensors import DEFAULT_NOISE, SensorNoise
 
 

@@ -25,3 +25,13 @@ def skew(v: np.ndarray) -> np.ndarray:
     out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
     out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
     return out
+
+
+def tangent_basis(normal: np.ndarray) -> np.ndarray:
+    """Orthonormal tangents (..., 2, 3) of unit normals (..., 3)."""
+    n = normal / np.linalg.norm(normal, axis=-1, keepdims=True)
+    use_y = np.abs(n[..., :1]) >= 0.9  # pick a helper axis not parallel to n
+    helper = np.where(use_y, [0.0, 1.0, 0.0], [1.0, 0.0, 0.0])
+    t1 = cross(n, helper)
+    t1 /= np.linalg.norm(t1, axis=-1, keepdims=True)
+    return np.stack([t1, cross(n, t1)], axis=-2)
