@@ -52,3 +52,25 @@ def test_report_has_tables_and_figures(report):
 def test_training_seeds_are_refused():
     with pytest.raises(SystemExit, match="reserved for training"):
         main(["eval", "--seed", "0", "--trajectories", "1"])
+
+
+def test_card_flag_records_the_figures_in_the_model_card_and_keeps_the_rest(tmp_path):
+    import shutil
+
+    from cdm_ros.inference.model_files import default_model_dir
+
+    models = tmp_path / "models"
+    shutil.copytree(default_model_dir(), models)
+    before = json.loads((models / "model_card.json").read_text())
+    assert main(["eval", "--seed", "1002", "--trajectories", "1", "--no-pf", "--models",
+                 str(models), "--card", "--json", str(tmp_path / "e.json")]) == 0
+    card = json.loads((models / "model_card.json").read_text())
+    result = json.loads((tmp_path / "e.json").read_text())
+    evaluation = card.pop("evaluation")
+    before.pop("evaluation", None)
+    assert card == before
+    assert evaluation["command"] == "cdm eval --seed 1002 --trajectories 1"
+    for state in STATES:
+        assert evaluation["table1"][state]["m_rmse_cm"] == result["table1"][state].get(
+            "m_rmse_cm")
+    assert evaluation["surface_distance_cm"] == result["surface_distance_cm"]

@@ -22,6 +22,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="write a markdown report with figures into this folder")
     parser.add_argument("--models", type=Path, default=None, help="model folder")
     parser.add_argument("--no-pf", action="store_true", help="skip the particle filter")
+    parser.add_argument("--card", action="store_true",
+                        help="record the headline figures in the models' model_card.json "
+                             "(key `evaluation`)")
+
+
+def card_entry(result: dict, command: str) -> dict:
+    """The model card's `evaluation` section: the headline figures of a `cdm eval`."""
+    def rows(table: dict) -> dict:
+        return {state: {k: row.get(k) for k in ("n", "m_rmse_cm", "failure_rate_pct")}
+                for state, row in table.items()}
+
+    return {"command": command, "seed": result["meta"]["seed"],
+            "trajectories": result["meta"]["trajectories"],
+            "table1": rows(result["table1"]), "table1_refined": rows(result["table1_refined"]),
+            "surface_distance_cm": result["surface_distance_cm"],
+            "table3": result["table3"],
+            "crlb_median_error_ratio": result["crlb"].get("median_error_ratio"),
+            "crlb_median_error_ratio_refined": result["crlb"].get("median_error_ratio_refined")}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -60,6 +78,15 @@ def run(args: argparse.Namespace) -> int:
     print(text)
     if args.json:
         args.json.write_text(text + "\n")
+    if args.card:
+        card_path = engine.files.folder / "model_card.json"
+        card = json.loads(card_path.read_text())
+        command = f"cdm eval --seed {args.seed} --trajectories {args.trajectories}"
+        card["evaluation"] = card_entry(result, command)
+        tmp = card_path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(card, indent=2) + "\n")
+        tmp.replace(card_path)
+        print(f"model card: {card_path} (evaluation)")
     if args.report:
         from cdm_ros.eval.report import write_report
 
