@@ -24,6 +24,7 @@ or the exported models.
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import importlib
 import os
 import pkgutil
@@ -338,6 +339,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    faulthandler.enable()  # a native crash of the parent (seen once under load) shows where
     print("cdm demo: pipeline stages in this checkout")
     missing = []
     for stage in STAGES:

@@ -22,6 +22,7 @@ publishers offer with what it requests and warns once per publisher.
 from __future__ import annotations
 
 import array
+import faulthandler
 import signal
 import sys
 import threading
@@ -328,6 +329,7 @@ class CdmNode(Node):
 
 def run_node(factory: Callable[[], CdmNode], name: str, args: list[str] | None = None) -> int:
     """Create the node with `factory`, spin until SIGINT/SIGTERM, shut down in order."""
+    faulthandler.enable()  # a crash in native code (DDS, onnxruntime) prints the stacks
     configure_local_dds()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
