@@ -105,3 +105,27 @@ def test_refining_engine_remembers_the_single_contact_and_forgets_on_reset(dual_
     assert engine.anchor is not None  # the trajectory starts with a single contact
     engine.reset_history()
     assert engine.anchor is None and not engine.engine.history_informed
+
+
+def test_residual_check_turns_an_unexplainable_single_estimate_into_a_dual_one():
+    """The classifier said single, but no single contact explains the wrench of two: with
+    `single_residual_max` the estimate is refined as dual; a true single stays single."""
+    sc = _dual_case(4, seed=5)
+    kin = Kinematics()
+    kin.update(sc.q0)
+    pos, rot = kin.link_poses()
+    links = np.array([c.link for c in sc.contacts])
+    points = to_base(links, np.array([c.point_link for c in sc.contacts]), pos, rot)
+    forces = np.array([c.force_base for c in sc.contacts])
+    rng = np.random.default_rng(1)
+    samples = np.concatenate([points[0] + rng.normal(0, 0.01, (40, 3)),
+                              points[1] + rng.normal(0, 0.01, (24, 3))])
+    as_single = ContactEstimate(samples, 1, 0.1, samples.mean(0, keepdims=True), False, 0.0)
+    checked = Refinement(single_residual_max=5.0)
+    dual = checked(as_single, sc.q0, contact_wrench(kin, links, points, forces))
+    assert Refinement()(as_single, sc.q0, contact_wrench(kin, links, points, forces)
+                        ).n_contacts == 1  # off by default: the classifier decides
+    assert dual.n_contacts == 2 and dual.centers_base.shape == (2, 3)
+    one = checked(as_single, sc.q0, contact_wrench(kin, links[:1], points[:1], forces[:1]))
+    assert one.n_contacts == 1
+    assert np.linalg.norm(one.centers_base[0] - points[0]) < 2e-3

@@ -116,7 +116,7 @@ class Evaluator:
         r.latency_refined.append(est.latency_ms + refined.latency_ms)
         # The refined output is what cdm_node publishes: the 64 samples projected onto
         # their links, the refined points in place of the samples they started from.
-        self._score(r.table1_refined[name], refined.cloud_base, est.n_contacts, win)
+        self._score(r.table1_refined[name], refined.cloud_base, refined.n_contacts, win)
         r.surface["with_sdf"].append(self._surface_distance(est.samples_base, win.q))
         r.surface["published"].append(self._surface_distance(refined.cloud_base, win.q))
         if self.engine_nosdf is not None:
@@ -131,7 +131,7 @@ class Evaluator:
                                     if est.n_contacts == 1 else np.nan)
             r.crlb["c_rmse_refined"].append(float(np.linalg.norm(refined.centers_base[0]
                                                                   - win.points[0]))
-                                            if est.n_contacts == 1 else np.nan)
+                                            if refined.n_contacts == 1 else np.nan)
         r.examples.setdefault(name, (win, est, refined))
 
     def _score(self, table: dict, samples: np.ndarray, n_pred: int, win: Window) -> None:

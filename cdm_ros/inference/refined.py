@@ -19,7 +19,7 @@ import numpy as np
 
 from cdm_ros.clustering import kmeans
 from cdm_ros.inference.engine import CDMEngine, ContactEstimate
-from cdm_ros.inference.refine import SurfaceRefiner
+from cdm_ros.inference.refine import Refined, SurfaceRefiner
 from cdm_ros.observation import Observation
 from cdm_ros.qp.checker import QPChecker, QPResult, noise_weights
 from cdm_ros.qp.projection import SurfaceContacts
@@ -82,15 +82,36 @@ class RefinedEstimate:
         return cloud
 
 
+@dataclass
+class _Candidates:
+    """Candidates to refine: m of n_c contacts each (base_link)."""
+
+    pick: np.ndarray
+    """(m, n_c) the CDM sample each point starts from (-1: the anchor)."""
+    links: np.ndarray
+    """(m, n_c)"""
+    points: np.ndarray
+    """(m, n_c, 3) m, on the surface."""
+    normals: np.ndarray
+    """(m, n_c, 3) outward unit normals."""
+    prior_m: np.ndarray | None
+    """(n_c,) prior std per contact (m), or None."""
+
+
 class Refinement:
-    """Selects candidates from a ContactEstimate and refines them."""
+    """Selects candidates from a ContactEstimate and refines them.
+
+    single_residual_max: None (default), or the residual (`Refined.residual`) above
+    which a single-contact estimate is taken to be dual and refined as such.
+    """
 
     def __init__(self, checker: QPChecker | None = None, refiner: SurfaceRefiner | None = None,
-                 m: int = DEFAULT_REFINED) -> None:
+                 m: int = DEFAULT_REFINED, single_residual_max: float | None = None) -> None:
         self.checker = checker or QPChecker()
         self.refiner = refiner or SurfaceRefiner()
         self.weights = noise_weights(DEFAULT_NOISE.sigma_wrench())
         self.m = m
+        self.single_residual_max = single_residual_max
 
     def _project(self, est: ContactEstimate, q: np.ndarray) -> SurfaceContacts:
         """Samples onto their links. With the engine's SDF distances the link is known
@@ -111,50 +132,74 @@ class Refinement:
 
         anchor: a contact known from history (the refined single contact that preceded
         this dual one). With it, a dual estimate pairs the anchor (prior ANCHOR_PRIOR_M)
-        with the samples of the cluster farther from it, instead of pairing the clusters.
+        with the samples that best explain the wrench beside it, instead of pairing the
+        two k-means clusters.
+        With `single_residual_max` set, a single estimate whose best refined residual is
+        above it is refined again as a dual one (the returned n_contacts says which).
         """
         t0 = time.perf_counter()
         contacts = self._project(est, q)
         kin = self.checker.kin
         kin.update(q)
-        prior: np.ndarray | None = None
-        if est.n_contacts == 1:
-            scores = self.checker.score_single(q, w_hat, contacts, self.weights)
-            pick = np.argsort(scores.objective)[: self.m, None]  # (m, 1)
-            links, points = contacts.links[pick], contacts.points[pick]
-            normals = contacts.normals[pick]
-        else:
-            groups = self._clusters(est)
-            prior = np.full(2, DUAL_PRIOR_M)
-            if anchor is None:
-                n = min(self.m, len(groups[0]), len(groups[1]))
-                pick = np.stack([groups[0][:n], groups[1][:n]], axis=1)  # (n, 2)
-                links, points = contacts.links[pick], contacts.points[pick]
-                normals = contacts.normals[pick]
-            else:
-                point_a, normal_a = anchor.on_surface(kin, self.refiner)
-                second = self._second_contacts(kin, w_hat, anchor.link, point_a, contacts)
-                pick = np.stack([np.full(len(second), -1), second], axis=1)  # -1: the anchor
-                links = np.stack([np.full(len(second), anchor.link), contacts.links[second]], 1)
-                points = np.stack([np.broadcast_to(point_a, (len(second), 3)),
-                                   contacts.points[second]], axis=1)
-                normals = np.stack([np.broadcast_to(normal_a, (len(second), 3)),
-                                    contacts.normals[second]], axis=1)
-                prior[:] = ANCHOR_PRIOR_M, ANCHORED_SECOND_PRIOR_M
-        out = self.refiner.refine(kin, np.asarray(w_hat, float), links, points, prior,
-                                  normals_base=normals)
-        objective = out.residual**2
-        if prior is not None:  # rank pairs by data and prior together, as refined
-            objective = objective + (out.travel_m**2 / prior**2).sum(1)
-        best = int(np.argmin(objective))
+        w_hat = np.asarray(w_hat, dtype=float)
+        n_c = est.n_contacts
+        if n_c == 1:
+            cand = self._single_candidates(q, w_hat, contacts)
+            out, best = self._refine(kin, w_hat, cand)
+            if self.single_residual_max is not None \
+                    and out.residual[best] > self.single_residual_max:
+                n_c = 2
+        if n_c == 2:
+            cand = self._dual_candidates(kin, w_hat, est, contacts, anchor)
+            out, best = self._refine(kin, w_hat, cand)
         qp = self.checker.solve(q, w_hat, out.points_base[best], out.link_ids[best],
                                 out.normals_base[best], self.weights)
-        refined = RefinedEstimate(out.points_base.reshape(-1, 3), est.n_contacts,
+        refined = RefinedEstimate(out.points_base.reshape(-1, 3), n_c,
                                   out.points_base[best], out.residual, out.forces_base, qp,
-                                  0.0, pick, out.link_ids[best])
+                                  0.0, cand.pick, out.link_ids[best])
         refined.cloud_base = refined.merged_cloud(contacts.points)
         refined.latency_ms = (time.perf_counter() - t0) * 1e3
         return refined
+
+    def _refine(self, kin: Kinematics, w_hat: np.ndarray, cand: _Candidates
+                ) -> tuple[Refined, int]:
+        """The refined candidates and the index of the best (data and prior together,
+        as refined)."""
+        out = self.refiner.refine(kin, w_hat, cand.links, cand.points, cand.prior_m,
+                                  normals_base=cand.normals)
+        objective = out.residual**2
+        if cand.prior_m is not None:
+            objective = objective + (out.travel_m**2 / cand.prior_m**2).sum(1)
+        return out, int(np.argmin(objective))
+
+    def _single_candidates(self, q: np.ndarray, w_hat: np.ndarray,
+                           contacts: SurfaceContacts) -> _Candidates:
+        """The m samples with the lowest friction-cone QP objective, each alone."""
+        scores = self.checker.score_single(q, w_hat, contacts, self.weights)
+        pick = np.argsort(scores.objective)[: self.m, None]  # (m, 1)
+        return _Candidates(pick, contacts.links[pick], contacts.points[pick],
+                           contacts.normals[pick], None)
+
+    def _dual_candidates(self, kin: Kinematics, w_hat: np.ndarray, est: ContactEstimate,
+                         contacts: SurfaceContacts, anchor: Anchor | None) -> _Candidates:
+        """Pairs: the i-th sample of one k-means cluster with the i-th of the other
+        (ordered by distance to their centres), or, with an anchor, the anchor with each
+        of the samples that best complete it."""
+        if anchor is None:
+            groups = self._clusters(est)
+            n = min(self.m, len(groups[0]), len(groups[1]))
+            pick = np.stack([groups[0][:n], groups[1][:n]], axis=1)  # (n, 2)
+            return _Candidates(pick, contacts.links[pick], contacts.points[pick],
+                               contacts.normals[pick], np.full(2, DUAL_PRIOR_M))
+        point_a, normal_a = anchor.on_surface(kin, self.refiner)
+        second = self._second_contacts(kin, w_hat, anchor.link, point_a, contacts)
+        n = len(second)
+        return _Candidates(
+            np.stack([np.full(n, -1), second], axis=1),  # -1: the anchor
+            np.stack([np.full(n, anchor.link), contacts.links[second]], axis=1),
+            np.stack([np.broadcast_to(point_a, (n, 3)), contacts.points[second]], axis=1),
+            np.stack([np.broadcast_to(normal_a, (n, 3)), contacts.normals[second]], axis=1),
+            np.array([ANCHOR_PRIOR_M, ANCHORED_SECOND_PRIOR_M]))
 
     def _second_contacts(self, kin: Kinematics, w_hat: np.ndarray, link_a: int,
                          point_a: np.ndarray, contacts: SurfaceContacts) -> np.ndarray:
@@ -231,16 +276,19 @@ class RefiningEngine:
 
     def refine_step(self, obs: Observation) -> tuple[ContactEstimate, RefinedEstimate]:
         """One Algorithm 2 step and its refinement: (the engine's estimate, refined)."""
+        history = (self.engine.history, self.engine.history_informed)
         est = self.engine.step(obs)
         q = obs.q.astype(float)
         refined = self.refinement(est, q, obs.wrench[-1].astype(float), self.anchor)
-        if est.n_contacts == 1:  # as X_hat_Ts: the latest single contact is the history
+        if refined.n_contacts == 1:  # as X_hat_Ts: the latest single contact is the history
             self.anchor = Anchor.from_base(self.refinement.checker.kin,
                                            int(refined.best_links[0]), refined.centers_base[0])
+        elif est.n_contacts == 1:  # physics says dual: this is no history for Algorithm 2
+            self.engine.history, self.engine.history_informed = history
         return est, refined
 
     def step(self, obs: Observation) -> ContactEstimate:
         est, refined = self.refine_step(obs)
-        return replace(est, samples_base=refined.cloud_base,
+        return replace(est, samples_base=refined.cloud_base, n_contacts=refined.n_contacts,
                        centers_base=refined.centers_base,
                        latency_ms=est.latency_ms + refined.latency_ms)
