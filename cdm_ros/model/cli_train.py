@@ -12,15 +12,16 @@ denoiser needs OUT/sdf/. `--minutes` is the time budget of the command: with
 `--part all` it is shared out in proportion to PART_SHARES (time a part leaves unused
 goes to the next ones). `--steps` caps each part's steps (default: the part's own).
 
-Shipped models (about 1 h 45 min on 2 CPU cores): two single-threaded tracks side by
-side, which keeps both cores busy without OpenMP threads waiting on each other (on a
-shared machine `--threads 2` measured 4-18x slower than `--threads 1`):
-  cdm train --data data/train_s0 --out runs/s0 --part sdf --minutes 6 --threads 1 &&
-    cdm train --data data/train_s0 --out runs/s0 --part denoiser --minutes 95 --threads 1
-  cdm train --data data/train_s0 --out runs/s0 --part classifier --minutes 10 --threads 1 &&
-    cdm train --data data/train_s0 --out runs/s0 --part denoiser_nosdf --minutes 30 --threads 1
-or, in one process:
-  cdm train --data data/train_s0 --out runs/s0 --part all --minutes 100 --threads 1
+Shipped models (about 1 h 46 min on 2 CPU cores, see models/model_card.json): two
+single-threaded tracks side by side, which keeps both cores busy without OpenMP threads
+waiting on each other (on a shared machine `--threads 2` measured 4-18x slower than
+`--threads 1`); nothing else should run on the machine meanwhile:
+  cdm train --data data/train_s0 --out runs/s1 --part sdf --minutes 6 --threads 1 &&
+    cdm train --data data/train_s0 --out runs/s1 --part denoiser --minutes 100 --threads 1
+  cdm train --data data/train_s0 --out runs/s1 --part denoiser_nosdf --minutes 30 --threads 1 &&
+    cdm train --data data/train_s0 --out runs/s1 --part classifier --minutes 40 --threads 1
+or, in one process (about half the steps per part):
+  cdm train --data data/train_s0 --out runs/s1 --part all --minutes 100 --threads 1
 """
 
 from __future__ import annotations
