@@ -18,8 +18,9 @@ waiting on each other (on a shared machine `--threads 2` measured 4-18x slower t
 `--threads 1`); nothing else should run on the machine meanwhile:
   cdm train --data data/train_s0 --out runs/s1 --part sdf --minutes 6 --threads 1 &&
     cdm train --data data/train_s0 --out runs/s1 --part denoiser --minutes 100 --threads 1
-  cdm train --data data/train_s0 --out runs/s1 --part denoiser_nosdf --minutes 30 --threads 1 &&
-    cdm train --data data/train_s0 --out runs/s1 --part classifier --minutes 40 --threads 1
+  cdm train --data data/train_s0 --out runs/s1 --part classifier --minutes 10 --threads 1 &&
+    cdm train --data data/train_s0 --out runs/s1 --part denoiser_nosdf --minutes 30 --threads 1
+(A 40-minute classifier overfits: 43.7k steps gave 3.1 % held-out failure, 11.4k 2.3 %.)
 or, in one process (about half the steps per part):
   cdm train --data data/train_s0 --out runs/s1 --part all --minutes 100 --threads 1
 """
