@@ -47,10 +47,14 @@ class Refined:
 
 
 class SurfaceRefiner:
-    """Levenberg-Marquardt along the link surfaces, vectorised over candidates."""
+    """Levenberg-Marquardt along the link surfaces, vectorised over candidates.
+
+    iterations: 4 by default; 5 measured the same accuracy (held-out seed 2000, 60
+    trajectories: refined single M-RMSE 0.30 vs 0.31 cm, Table III alike) for 0.45 ms more.
+    """
 
     def __init__(self, surface: RobotSurface | None = None,
-                 noise: SensorNoise = DEFAULT_NOISE, iterations: int = 5,
+                 noise: SensorNoise = DEFAULT_NOISE, iterations: int = 4,
                  max_step_m: float = 0.01, max_travel_m: float = 0.05,
                  faces_searched: int = 8) -> None:
         self.surface = surface or robot_surface()
