@@ -117,13 +117,8 @@ def test_refines_identifiable_dual_contacts_jointly():
         sc = sampler.sample(rng)
         if len(sc.contacts) < 2 or abs(sc.contacts[0].link - sc.contacts[1].link) < 4:
             continue
-        kin.update(sc.q0)
-        pos, rot = kin.link_poses()
-        links = np.array([c.link for c in sc.contacts])
-        points = to_base(links, np.array([c.point_link for c in sc.contacts]), pos, rot)
-        forces = np.array([c.force_base for c in sc.contacts])
+        links, points, normals, forces = sc.contacts_base(kin)
         w = contact_wrench(kin, links, points, forces)
-        normals = np.array([rot[c.link] @ c.normal_link for c in sc.contacts])
         start = points + np.stack([_offsets(n, 1, 0.015, rng)[0] for n in normals])
         out = refiner.refine(kin, w, links[None], start[None])
         assert out.residual[0] < 1e-3

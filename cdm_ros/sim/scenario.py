@@ -49,6 +49,19 @@ class Scenario:
     q0: np.ndarray
     contacts: tuple[ContactSpec, ...]
 
+    def contacts_base(self, kin: Kinematics
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The contacts at q0 in base_link: links (n,), points (n, 3) m, outward normals
+        (n, 3), forces (n, 3) N. Updates `kin` to q0."""
+        kin.update(self.q0)
+        pos, rot = kin.link_poses()
+        links = np.array([c.link for c in self.contacts])
+        points = to_base(links, np.array([c.point_link for c in self.contacts]), pos, rot)
+        normals = to_base(links, np.array([c.normal_link for c in self.contacts]), pos, rot,
+                          points=False)
+        forces = np.array([c.force_base for c in self.contacts])
+        return links, points, normals, forces
+
 
 def friction_cone_direction(inward: np.ndarray, mu: float, rng: np.random.Generator
                             ) -> np.ndarray:
