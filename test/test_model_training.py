@@ -141,3 +141,21 @@ def test_lr_schedule_warms_up_then_decays() -> None:
     assert all(a >= b for a, b in itertools.pairwise(lrs[10:]))
     assert lr_factor(100, 100, h) == pytest.approx(0.1)
     assert lr_factor(20, 100, h, time_fraction=1.0) == pytest.approx(0.1)
+
+
+def test_init_from_starts_a_fresh_run_at_the_finished_runs_ema(data: TrainData,
+                                                              tmp_path: Path) -> None:
+    train_part(denoiser_part(data), tmp_path / "first", seed=0, steps=6, show_progress=False)
+    first = states(tmp_path / "first", "denoiser")
+    stopped = train_part(denoiser_part(data), tmp_path / "longer", seed=0, steps=20,
+                         stop_at=0, show_progress=False, init_from=tmp_path / "first")
+    assert stopped["step"] == 0
+    started = states(tmp_path / "longer", "denoiser")
+    assert_same_weights({"model": first["ema"], "ema": first["ema"]}, started)
+    # a resume must name the same starting point
+    with pytest.raises(RuntimeError, match="other settings"):
+        train_part(denoiser_part(data), tmp_path / "longer", seed=0, steps=20,
+                   show_progress=False)
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        train_part(denoiser_part(data), tmp_path / "third", seed=0, steps=2,
+                   show_progress=False, init_from=tmp_path / "missing")

@@ -79,6 +79,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="torch CPU threads (default: all cores; on a machine shared "
                              "with other jobs 1 can be several times faster)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--init-from", type=Path,
+                        help="start the weights from this `cdm train --out` folder's "
+                             "checkpoints (a longer run on top of a finished one)")
 
 
 def make_schedule(name: str) -> NoiseSchedule:
@@ -162,7 +165,7 @@ def run(args: argparse.Namespace) -> int:
             minutes = left * shares[0] / sum(shares)
         part = build_part(name, args, data, device)
         result = train_part(part, args.out, args.seed, steps=args.steps, minutes=minutes,
-                            show_progress=not args.quiet)
+                            show_progress=not args.quiet, init_from=args.init_from)
         print(f"[{name}] {result['steps']} steps in {result['train_time_s']:.0f} s "
               f"({result['steps_per_s']:.1f} steps/s) -> {args.out / name}")
     return 0

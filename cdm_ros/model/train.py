@@ -134,12 +134,15 @@ def n_params(model: torch.nn.Module) -> int:
 
 def train_part(part: Part, out_dir: Path, seed: int, steps: int | None = None,
                minutes: float | None = None, stop_at: int | None = None,
-               show_progress: bool = True) -> dict:
+               show_progress: bool = True, init_from: Path | None = None) -> dict:
     """Train `part` into OUT/<part.name>/ (resuming from its checkpoint); returns metrics.
 
     steps: schedule length in steps (default `part.hyper.steps`, unless a time budget
     alone is given); minutes: time budget of the part, counting earlier sessions;
     stop_at: stop this session after that step without finishing (tests of resume).
+    init_from: a `cdm train --out` folder whose checkpoint of this part starts the
+    weights (its EMA, for model and EMA alike) of a fresh run: a longer run that builds
+    on a finished one, with its own optimiser, schedule and budget.
     """
     part_dir = Path(out_dir) / part.name
     part_dir.mkdir(parents=True, exist_ok=True)
@@ -159,6 +162,8 @@ def train_part(part: Part, out_dir: Path, seed: int, steps: int | None = None,
     # with (under `--part all` each part's share depends on when it starts).
     settings = {"part": part.name, "config": part.config(), "hyper": asdict(hyper),
                 "seed": seed, "steps": steps}
+    if init_from is not None:
+        settings["init_from"] = str(init_from)
     if path.exists():
         ckpt = checkpoint.load(path)
         if ckpt["settings"] != settings:
@@ -175,6 +180,15 @@ def train_part(part: Part, out_dir: Path, seed: int, steps: int | None = None,
         rng.bit_generator.state = ckpt["numpy_rng"]
         torch.set_rng_state(ckpt["torch_rng"])
         budget_s = state["budget_s"]
+    elif init_from is not None:
+        source = Path(init_from) / part.name / checkpoint.CKPT_NAME
+        if not source.exists():
+            raise FileNotFoundError(f"{source}: no checkpoint of {part.name} to start from")
+        start = checkpoint.load(source)
+        if start["settings"]["config"] != settings["config"]:
+            raise RuntimeError(f"{source} has another architecture: {start['settings']['config']}")
+        model.load_state_dict(start["ema"])
+        ema.load_state_dict(start["ema"])
 
     def save() -> None:
         checkpoint.save_atomic({"settings": settings, "model": model.state_dict(),
