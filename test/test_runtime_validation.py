@@ -13,6 +13,7 @@ from cdm_ros.runtime.validation import (
     InputRejected,
     JointStateReader,
     StreamClock,
+    StreamClocks,
     header_stamp_ns,
     read_wrench,
 )
@@ -86,3 +87,15 @@ def test_stamps() -> None:
     assert clock.check(11_000_000 + 5_000_000_000) is False
     assert clock.check(1_000_000) is True
     assert clock.check(2_000_000) is False
+
+
+def test_a_restart_of_one_stream_restarts_every_clock() -> None:
+    clocks = StreamClocks(("q", "wrench"), restart_s=1.0)
+    assert clocks.check("q", 5_000_000_000) is False
+    assert clocks.check("wrench", 5_000_000_000) is False
+    rejected("out_of_order", clocks.check, "wrench", 4_900_000_000)
+    assert clocks.check("q", 1_000_000) is True  # the source restarted
+    # the other stream's old last stamp is forgotten: its new stamps are accepted
+    assert clocks.check("wrench", 1_000_000) is False
+    rejected("out_of_order", clocks.check, "q", 1_000_000)
+

@@ -47,7 +47,7 @@ from cdm_ros.runtime.stats import ReasonCounter
 from cdm_ros.runtime.validation import (
     InputRejected,
     JointStateReader,
-    StreamClock,
+    StreamClocks,
     header_stamp_ns,
     read_wrench,
 )
@@ -143,7 +143,7 @@ class CdmInferenceNode(CdmNode):
                                         round(tolerance * 1e9), gap)
         self.rejected = ReasonCounter()
         self.joints = JointStateReader()
-        self.clocks = {s: StreamClock() for s in (Q, TAU, WRENCH)}
+        self.clocks = StreamClocks((Q, TAU, WRENCH))
         self.pub_samples = self.publisher(PointCloud2, T.CONTACT_SAMPLES)
         self.pub_markers = self.publisher(MarkerArray, T.CONTACT_MARKERS)
         self.pub_state = self.publisher(Int8, T.CONTACT_STATE)
@@ -163,12 +163,9 @@ class CdmInferenceNode(CdmNode):
         try:  # content first: a rejected message leaves the stream's state alone
             value = read(msg)
             stamp = header_stamp_ns(msg)
-            if self.clocks[stream].check(stamp):
+            if self.clocks.check(stream, stamp):
                 self.get_logger().warning(f"{topic}: stamps jumped back: source restarted")
                 self.runtime.restart()
-                for clock in self.clocks.values():
-                    clock.reset()
-                self.clocks[stream].check(stamp)
             self.runtime.add(stream, stamp, value)
         except InputRejected as err:
             self.rejected[err.reason] += 1

@@ -30,7 +30,7 @@ from cdm_ros.runtime.stats import ReasonCounter
 from cdm_ros.runtime.validation import (
     InputRejected,
     JointStateReader,
-    StreamClock,
+    StreamClocks,
     header_stamp_ns,
     read_wrench,
 )
@@ -68,7 +68,7 @@ class DobNode(CdmNode):
                                        round(tolerance * 1e9), gap)
         self.rejected = ReasonCounter()
         self.joints = JointStateReader()
-        self.clocks = {"joint_states": StreamClock(), "base_ft": StreamClock()}
+        self.clocks = StreamClocks(("joint_states", "base_ft"))
         self.out_tau, self.out_wrench = JointStateBuilder(), WrenchBuilder()
         self.pub_tau = self.publisher(JointState, T.EXTERNAL_JOINT_TORQUE)
         self.pub_wrench = self.publisher(WrenchStamped, T.EXTERNAL_BASE_WRENCH)
@@ -82,12 +82,9 @@ class DobNode(CdmNode):
 
     def _stamp(self, stream: str, msg) -> int:
         stamp = header_stamp_ns(msg)
-        if self.clocks[stream].check(stamp):
+        if self.clocks.check(stream, stamp):
             self.get_logger().warning(f"/{stream}: stamps jumped back: source restarted")
             self.runtime.restart()
-            for clock in self.clocks.values():
-                clock.reset()
-            self.clocks[stream].check(stamp)
         return stamp
 
     def on_joint_state(self, msg: JointState) -> None:

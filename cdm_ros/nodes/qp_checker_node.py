@@ -40,7 +40,7 @@ from cdm_ros.runtime.stats import ReasonCounter
 from cdm_ros.runtime.validation import (
     InputRejected,
     JointStateReader,
-    StreamClock,
+    StreamClocks,
     header_stamp_ns,
     read_wrench,
 )
@@ -66,7 +66,7 @@ class QPCheckerNode(CdmNode):
         self.runtime.warm_up()
         self.rejected = ReasonCounter()
         self.joints = JointStateReader()
-        self.clocks = {s: StreamClock() for s in ("q", "tau", "wrench", "samples", "markers")}
+        self.clocks = StreamClocks(("q", "tau", "wrench", "samples", "markers"))
         self.pub_score = self.publisher(DiagnosticArray, T.CONTACT_SCORE)
         self.subscribe(JointState, T.JOINT_STATES, self.on_joint_state)
         self.subscribe(JointState, T.EXTERNAL_JOINT_TORQUE, self.on_tau_ext)
@@ -79,14 +79,9 @@ class QPCheckerNode(CdmNode):
         try:
             value = read(msg)
             stamp = header_stamp_ns(msg)
-            if self.clocks[clock].check(stamp):
+            if self.clocks.check(clock, stamp):
                 self.get_logger().warning(f"{topic}: stamps jumped back: source restarted")
-                for c in self.clocks.values():
-                    c.reset()
-                self.clocks[clock].check(stamp)
-                self.runtime.inputs.reset()
-                self.runtime.clouds.reset()
-                self.runtime.history.clear()
+                self.runtime.restart()
             add(stamp, value)
         except (InputRejected, ValueError) as err:
             reason = getattr(err, "reason", "malformed")

@@ -71,6 +71,13 @@ class QPRuntime:
         self.top_m, self.seed = top_m, seed
         self.stats = QPStats()
 
+    def restart(self) -> None:
+        """A source restarted (its stamps jumped back): forget the pending joins and the
+        (q, W_ext_hat) history; requests already queued for scoring stay."""
+        self.inputs.reset()
+        self.clouds.reset()
+        self.history.clear()
+
     # --- inputs -----------------------------------------------------------------------
     def add_input(self, stream: int, stamp_ns: int, value: np.ndarray) -> None:
         """Q: q (7,) rad; TAU: tau_ext (7,) N m; WRENCH: [F_ext, T_ext] (6,) N, N m."""

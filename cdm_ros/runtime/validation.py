@@ -141,3 +141,21 @@ class StreamClock:
 
     def reset(self) -> None:
         self.last_ns = None
+
+
+class StreamClocks:
+    """The `StreamClock`s of a node's input streams, restarted together: a source that
+    restarts (one stream's stamps jump back) makes the others' last stamps meaningless."""
+
+    def __init__(self, streams, restart_s: float = 1.0) -> None:
+        self.clocks = {s: StreamClock(restart_s) for s in streams}
+
+    def check(self, stream, stamp_ns: int) -> bool:
+        """`StreamClock.check` on `stream`; on a restart every clock starts again from
+        this stamp's stream (True returned: the caller drops its state)."""
+        if not self.clocks[stream].check(stamp_ns):
+            return False
+        for clock in self.clocks.values():
+            clock.reset()
+        self.clocks[stream].check(stamp_ns)
+        return True
