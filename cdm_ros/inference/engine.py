@@ -107,11 +107,12 @@ class CDMEngine:
         features = self._features(obs)
         p_dual = self.classify_features(features)
         used = self.history_informed
-        samples = self._sample(features, obs, self.history)
+        rot = quat_to_rotation(obs.link_quat.astype(np.float32))
+        samples = self._sample(features, obs, rot, self.history)
         if p_dual < 0.5:  # single contact: this result is the history of what follows
             self.history = samples.copy()
             self.history_informed = True
-        return self._estimate(samples, p_dual, used, t0, obs)
+        return self._estimate(samples, p_dual, used, t0, obs, rot)
 
     def infer(self, obs: Observation, history_norm: np.ndarray | None = None
               ) -> ContactEstimate:
@@ -121,8 +122,10 @@ class CDMEngine:
         informed = history_norm is not None
         if history_norm is None:
             history_norm = self.rng.standard_normal((self.n_samples, 3)).astype(np.float32)
-        samples = self._sample(features, obs, history_norm)
-        return self._estimate(samples, self.classify_features(features), informed, t0, obs)
+        rot = quat_to_rotation(obs.link_quat.astype(np.float32))
+        samples = self._sample(features, obs, rot, history_norm)
+        return self._estimate(samples, self.classify_features(features), informed, t0, obs,
+                              rot)
 
     # --- pieces ----------------------------------------------------------------------
     def _features(self, obs: Observation) -> np.ndarray:
@@ -133,21 +136,19 @@ class CDMEngine:
         z = logits - logits.max()
         return float(np.exp(z[1]) / np.exp(z).sum())
 
-    def sdf_features(self, points_base: np.ndarray, obs: Observation,
-                     rot: np.ndarray | None = None) -> np.ndarray:
-        """(P, 28) SDF features of points (P, 3) m in base_link at the observed poses
-        (rot: the (7, 3, 3) link rotations of obs, when already computed)."""
-        if rot is None:
-            rot = quat_to_rotation(obs.link_quat.astype(np.float32))
+    def sdf_features(self, points_base: np.ndarray, obs: Observation, rot: np.ndarray
+                     ) -> np.ndarray:
+        """(P, 28) SDF features of points (P, 3) m in base_link at the observed poses;
+        rot (7, 3, 3): quat_to_rotation(obs.link_quat)."""
         distance, direction = self.sdf(points_base, obs.link_pos, rot)
         return sdf_feature_vector(distance, direction)
 
-    def _sample(self, features: np.ndarray, obs: Observation, history_norm: np.ndarray
-                ) -> np.ndarray:
-        """DDIM from N(0, I) to n_p normalised samples (P, 3)."""
+    def _sample(self, features: np.ndarray, obs: Observation, rot: np.ndarray,
+                history_norm: np.ndarray) -> np.ndarray:
+        """DDIM from N(0, I) to n_p normalised samples (P, 3); rot (7, 3, 3) the link
+        rotations of obs (`quat_to_rotation`, once per inference)."""
         cond = self.encoder(features, history_norm[None])[0]
         x = self.rng.standard_normal((self.n_samples, 3)).astype(np.float32)
-        rot = quat_to_rotation(obs.link_quat.astype(np.float32))
         for k, k_prev in self.sampler.step_pairs():
             args = [x[None]]
             if self.use_sdf:
@@ -159,12 +160,11 @@ class CDMEngine:
         return x
 
     def _estimate(self, samples_norm: np.ndarray, p_dual: float, used: bool, t0: float,
-                  obs: Observation) -> ContactEstimate:
+                  obs: Observation, rot: np.ndarray) -> ContactEstimate:
         samples = self.norm.denormalize_points(samples_norm.astype(np.float64))
         n_c = 2 if p_dual >= 0.5 else 1
         clusters = kmeans(samples, n_c, seed=0)
         # Which link each sample is on, for the refinement (one more cheap SDF call).
-        rot = quat_to_rotation(obs.link_quat.astype(np.float32))
         distance = self.sdf(samples.astype(np.float32), obs.link_pos, rot)[0]
         return ContactEstimate(samples, n_c, p_dual, clusters.centers, used,
                                (time.perf_counter() - t0) * 1e3, distance, clusters.labels)

@@ -62,7 +62,7 @@ class RefinedEstimate:
     a point from history, not a sample)."""
     best_links: np.ndarray
     """(n_c,) link of each point of the best candidate."""
-    cloud_base: np.ndarray | None = None
+    cloud_base: np.ndarray
     """(n_p, 3) the published cloud: every CDM sample projected onto the surface of its
     (SDF-nearest) link, the refined points in place of the samples they started from
     (`merged_cloud` of the projected samples)."""
@@ -70,16 +70,23 @@ class RefinedEstimate:
     def merged_cloud(self, samples_base: np.ndarray) -> np.ndarray:
         """The n_p samples with the refined points in place of their starting samples;
         refined anchor points replace the samples farthest from every refined point."""
-        cloud = np.array(samples_base, dtype=float, copy=True)
-        src = self.source_indices.ravel()
-        from_sample = src >= 0
-        cloud[src[from_sample]] = self.samples_base[from_sample]
-        extra = self.samples_base[~from_sample]
-        if len(extra):
-            gap = np.linalg.norm(cloud[:, None] - self.samples_base[None], axis=2).min(1)
-            gap[src[from_sample]] = -np.inf  # keep the refined points
-            cloud[np.argsort(gap)[::-1][: len(extra)]] = extra
-        return cloud
+        return _merged_cloud(samples_base, self.source_indices, self.samples_base)
+
+
+def _merged_cloud(samples_base: np.ndarray, source_indices: np.ndarray,
+                  refined_base: np.ndarray) -> np.ndarray:
+    """See `RefinedEstimate.merged_cloud`: samples (n_p, 3), source_indices (m, n_c),
+    refined points (m * n_c, 3), base_link."""
+    cloud = np.array(samples_base, dtype=float, copy=True)
+    src = source_indices.ravel()
+    from_sample = src >= 0
+    cloud[src[from_sample]] = refined_base[from_sample]
+    extra = refined_base[~from_sample]
+    if len(extra):
+        gap = np.linalg.norm(cloud[:, None] - refined_base[None], axis=2).min(1)
+        gap[src[from_sample]] = -np.inf  # keep the refined points
+        cloud[np.argsort(gap)[::-1][: len(extra)]] = extra
+    return cloud
 
 
 @dataclass
@@ -154,12 +161,11 @@ class Refinement:
             out, best = self._refine(kin, w_hat, cand)
         qp = self.checker.solve(q, w_hat, out.points_base[best], out.link_ids[best],
                                 out.normals_base[best], self.weights)
-        refined = RefinedEstimate(out.points_base.reshape(-1, 3), n_c,
-                                  out.points_base[best], out.residual, out.forces_base, qp,
-                                  0.0, cand.pick, out.link_ids[best])
-        refined.cloud_base = refined.merged_cloud(contacts.points)
-        refined.latency_ms = (time.perf_counter() - t0) * 1e3
-        return refined
+        points = out.points_base.reshape(-1, 3)
+        cloud = _merged_cloud(contacts.points, cand.pick, points)
+        return RefinedEstimate(points, n_c, out.points_base[best], out.residual,
+                               out.forces_base, qp, (time.perf_counter() - t0) * 1e3,
+                               cand.pick, out.link_ids[best], cloud)
 
     def _refine(self, kin: Kinematics, w_hat: np.ndarray, cand: _Candidates
                 ) -> tuple[Refined, int]:
@@ -212,7 +218,7 @@ class Refinement:
             far = np.arange(len(contacts))
         links = np.stack([np.full(len(far), link_a), contacts.links[far]], axis=1)
         points = np.stack([np.broadcast_to(point_a, (len(far), 3)), contacts.points[far]], 1)
-        _, _, resid = self.refiner.solve_forces(kin, np.asarray(w_hat, float), links, points)
+        _, _, resid = self.refiner.solve_forces(kin, w_hat, links, points)
         return far[np.argsort((resid**2).sum(1))[: self.m]]
 
     @staticmethod
@@ -278,8 +284,8 @@ class RefiningEngine:
         """One Algorithm 2 step and its refinement: (the engine's estimate, refined)."""
         history = (self.engine.history, self.engine.history_informed)
         est = self.engine.step(obs)
-        q = obs.q.astype(float)
-        refined = self.refinement(est, q, obs.wrench[-1].astype(float), self.anchor)
+        refined = self.refinement(est, obs.q.astype(float), obs.wrench[-1].astype(float),
+                                  self.anchor)
         if refined.n_contacts == 1:  # as X_hat_Ts: the latest single contact is the history
             self.anchor = Anchor.from_base(self.refinement.checker.kin,
                                            int(refined.best_links[0]), refined.centers_base[0])
