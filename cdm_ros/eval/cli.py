@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 from cdm_ros.eval.experiments import Evaluator, summary
+from cdm_ros.runtime.stats import write_json_atomic
 
 TRAINING_SEEDS = range(0, 1000)
 """Seeds reserved for training data; evaluation refuses them (held-out by construction)."""
@@ -83,9 +84,7 @@ def run(args: argparse.Namespace) -> int:
         card = json.loads(card_path.read_text())
         command = f"cdm eval --seed {args.seed} --trajectories {args.trajectories}"
         card["evaluation"] = card_entry(result, command)
-        tmp = card_path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(card, indent=2) + "\n")
-        tmp.replace(card_path)
+        write_json_atomic(card_path, card, sort_keys=False)
         print(f"model card: {card_path} (evaluation)")
     if args.report:
         from cdm_ros.eval.report import write_report

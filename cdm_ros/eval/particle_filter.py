@@ -168,7 +168,7 @@ PAIR_ROUNDS = 4
 get the full enumeration of the fixed contact's pyramid faces (exact either way; the
 rounds only save time)."""
 PROJECTION_K = 8
-"""Nearest face centroids `closest_near` tests per point."""
+"""Nearest face centroids `closest_near_link` tests per point."""
 MAX_PROJECTION_M = 0.01
 """A walk step whose projection is farther than this from the stepped point crossed a
 sharp edge or a gap (the surface bent away): undone."""
@@ -517,7 +517,7 @@ class ContactParticleFilter:
     def _project(self, link: int, points_link: np.ndarray, old_points: np.ndarray,
                  old_normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Points (N, 3) near `link` onto it: surface points and outward normals (N, 3),
-        link frame. `closest_near` answers with a point of the surface whether or not
+        link frame. `closest_near_link` answers with a point of the surface whether or not
         it can certify it as the closest one, which is all a random walk needs. Where
         the projection lands on a covered joint cap or is farther than
         MAX_PROJECTION_M, the move is undone (old points and normals (N, 3) kept)."""

@@ -618,31 +618,6 @@ class MeshDistance:
         """(N,) index of the face that holds each point's closest surface point."""
         return self.query(points, return_face=True)[3]
 
-    def closest_near(self, points: np.ndarray, k: int = 16
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Closest surface points for points (N, 3) already near the surface, fast.
-
-        Tests only the k faces with the nearest centroids (one vectorised pass, no tree
-        descent), so it is meant for iterative solvers that keep points within a few mm
-        of the surface, where the nearest face is among them. Returns closest points
-        (N, 3) m, outward normals of their faces (N, 3) and `certified` (N,) bool: True
-        where the k-nearest certificate proves the answer exact (see the class doc).
-        """
-        points = np.atleast_2d(np.asarray(points, dtype=np.float64))
-        k = int(min(k, len(self._tris)))
-        dist_c, idx = self._tree.query(points, k=k)
-        idx = np.asarray(idx).reshape(len(points), k)
-        data = self._tris.data[:, idx]  # (12, N, k)
-        cx, cy, cz, d2, _ = _closest_on_triangles(points[:, 0, None], points[:, 1, None],
-                                                  points[:, 2, None], data)
-        best = np.argmin(d2, axis=1)
-        rows = np.arange(len(points))
-        closest = np.stack([cx[rows, best], cy[rows, best], cz[rows, best]], axis=1)
-        face = self._tris.parent[idx[rows, best]]
-        kth = np.asarray(dist_c).reshape(len(points), k)[:, -1]
-        certified = np.sqrt(d2[rows, best]) <= kth - self._margin
-        return closest, self.face_normals[face], certified
-
     def contains(self, points: np.ndarray) -> np.ndarray:
         """(N,) bool: strictly inside the mesh (signed distance < 0)."""
         return self.query(points)[0] < 0
@@ -810,7 +785,13 @@ class MeshDistance:
 
 
 class NearSurfaces:
-    """`MeshDistance.closest_near` for several meshes in one pass, each point on its own.
+    """Fast closest surface points for points already near the surface, several meshes in
+    one pass, each point on its own mesh.
+
+    Tests only the k faces with the nearest centroids (one vectorised pass, no BVH
+    descent, not certified exact as `MeshDistance.query` is), so it is meant for iterative
+    solvers that keep points within a few mm of the surface, where the nearest face is
+    among them; the answer is a point of the surface either way.
 
     The face centroids of all meshes go into one cKDTree with the mesh index as a fourth
     coordinate, scaled by `SEPARATION_M`: a point's k nearest centroids then all belong to
@@ -836,8 +817,7 @@ class NearSurfaces:
                      ) -> tuple[np.ndarray, np.ndarray]:
         """Closest points (N, 3) on mesh `mesh_ids[i]` (N,) to points (N, 3), each in its
         mesh's frame, among the k faces with the nearest centroids, and those faces'
-        outward normals (N, 3). For points already near the surface (see
-        `MeshDistance.closest_near`)."""
+        outward normals (N, 3)."""
         points = np.atleast_2d(np.asarray(points, dtype=np.float64))
         mesh_ids = np.asarray(mesh_ids)
         k = int(min(k, self._min_faces))

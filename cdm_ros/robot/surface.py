@@ -170,8 +170,7 @@ class RobotSurface:
         r = rot[links]
         local = np.einsum("nji,nj->ni", r, np.asarray(points_base, float) - pos[links])
         closest, normal = self._near.closest_near(links, local, k)
-        return (np.einsum("nij,nj->ni", r, closest) + pos[links],
-                np.einsum("nij,nj->ni", r, normal))
+        return to_base(links, closest, pos, rot), to_base(links, normal, pos, rot, points=False)
 
     def outward_normal_link(self, link: int, points_link: np.ndarray) -> np.ndarray:
         """Outward unit normals (N, 3) of the faces closest to points on link `link`."""

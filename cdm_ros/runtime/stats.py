@@ -50,12 +50,13 @@ class ReasonCounter(Counter):
         return int(sum(self.values()))
 
 
-def write_json_atomic(path: str | os.PathLike, payload: dict) -> None:
-    """Write JSON via a temporary file and rename, so readers never see half a file."""
+def write_json_atomic(path: str | os.PathLike, payload: dict, sort_keys: bool = True) -> None:
+    """Write JSON via a temporary file and rename, so readers never see half a file
+    (sort_keys=False keeps the payload's own key order)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(payload, indent=2, sort_keys=True, default=float) + "\n")
+    tmp.write_text(json.dumps(payload, indent=2, sort_keys=sort_keys, default=float) + "\n")
     os.replace(tmp, path)
 
 
