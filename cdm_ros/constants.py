@@ -50,7 +50,17 @@ DIFFUSION_STEPS: int = 1000
 """K: number of training diffusion steps."""
 
 DDIM_STEPS: int = 10
-"""Denoising steps at inference (DDIM)."""
+"""Uniformly spaced denoising steps at inference (DDIM), as in the paper."""
+
+DDIM_TAIL: tuple[int, ...] = (50, 20, 5)
+"""Extra DDIM steps k below the last uniform one (100), run after it: 13 network calls
+instead of 10. The uniform chain's last step jumps from k = 100 (noise ~5 cm) to the
+clean sample in one prediction, which is what leaves samples off the surface; a few
+low-noise steps let the SDF features pull them on. Measured on 300 held-out windows of
+the training split (s1 models): mean sample-to-surface distance 0.73 -> 0.27 cm, single
+M-RMSE 0.78 -> 0.54 cm, dual 2.97 / 2.96 -> 2.81 / 2.73 cm; (60, 30, 10) gave 0.31 cm,
+(40, 10) 0.32, (70, 40, 20, 5) 0.26; 20 uniform steps 0.56 cm. `()` is the paper's
+sampler."""
 
 # --- contact states ------------------------------------------------------------
 CONTACT_STATES: tuple[str, ...] = ("single", "trans_dual", "steady_dual")

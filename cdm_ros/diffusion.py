@@ -167,24 +167,36 @@ class DDIMSampler:
     consistent with the clipped x0_hat, as in `diffusers`' DDIMScheduler). With a schedule
     whose alpha_bar_K ~ 0 (cosine) the first x0_hat divides by sqrt(alpha_bar_K) ~ 3e-5;
     the clip keeps a small eps error there from throwing points far away.
+    tail: extra steps after the uniform ones (plain DDIM when empty).
     """
 
     def __init__(self, schedule: NoiseSchedule, n_steps: int = DDIM_STEPS,
-                 clip_sample: float | None = DEFAULT_CLIP_SAMPLE) -> None:
+                 clip_sample: float | None = DEFAULT_CLIP_SAMPLE,
+                 tail: tuple[int, ...] = ()) -> None:
         if not 1 <= n_steps <= schedule.steps:
             raise ValueError(f"n_steps must be in 1..{schedule.steps}, got {n_steps}")
         self.schedule = schedule
         self.n_steps = n_steps
         self.clip_sample = clip_sample
+        self.tail = tuple(int(k) for k in tail)
+        last_uniform = int(self._uniform()[-1])
+        if any(not 1 <= k < last_uniform for k in self.tail) or any(
+                b >= a for a, b in zip(self.tail, self.tail[1:])):
+            raise ValueError(f"tail must descend strictly within 1..{last_uniform - 1} "
+                             f"(below the last uniform step), got {self.tail}")
 
-    def timesteps(self) -> np.ndarray:
-        """(n_steps,) int64 steps k, strictly descending, from K down to >= 1.
-
-        "Trailing" spacing (Lin et al. 2024): the first step is always k = K, the state
-        the sampler starts from (white noise), e.g. K = 1000, n = 10 -> 1000, 900, ..., 100.
-        """
+    def _uniform(self) -> np.ndarray:
         K, n = self.schedule.steps, self.n_steps
         return np.round(K - np.arange(n) * K / n).astype(np.int64)
+
+    def timesteps(self) -> np.ndarray:
+        """(n_steps + len(tail),) int64 steps k, strictly descending, from K down to >= 1.
+
+        "Trailing" spacing (Lin et al. 2024): the first step is always k = K, the state
+        the sampler starts from (white noise), e.g. K = 1000, n = 10 -> 1000, 900, ..., 100;
+        then the `tail` steps, e.g. (50, 20, 5) (constants.DDIM_TAIL explains why).
+        """
+        return np.concatenate([self._uniform(), np.asarray(self.tail, dtype=np.int64)])
 
     def step_pairs(self) -> list[tuple[int, int]]:
         """[(k, k_prev), ...] for the whole chain, the last k_prev being 0 (clean)."""

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from cdm_ros.constants import DDIM_STEPS, DIFFUSION_STEPS
+from cdm_ros.constants import DDIM_STEPS, DDIM_TAIL, DIFFUSION_STEPS
 from cdm_ros.diffusion import (
     DEFAULT_SCHEDULE,
     PAPER_BETA_RANGE,
@@ -105,6 +105,33 @@ def test_timesteps_descend_within_range(n_steps: int) -> None:
 def test_paper_ddim_timesteps() -> None:
     ks = DDIMSampler(NoiseSchedule.linear(), DDIM_STEPS).timesteps()
     assert ks.tolist() == [1000, 900, 800, 700, 600, 500, 400, 300, 200, 100]
+
+
+def test_tail_steps_follow_the_uniform_ones() -> None:
+    sampler = DDIMSampler(NoiseSchedule.cosine(), DDIM_STEPS, tail=DDIM_TAIL)
+    ks = sampler.timesteps().tolist()
+    assert ks[:DDIM_STEPS] == [1000, 900, 800, 700, 600, 500, 400, 300, 200, 100]
+    assert ks[DDIM_STEPS:] == list(DDIM_TAIL)
+    assert [k for k, _ in sampler.step_pairs()] == ks and sampler.step_pairs()[-1] == (ks[-1], 0)
+
+
+@pytest.mark.parametrize("tail", [(100,), (50, 50), (20, 50), (0,), (-5,)])
+def test_tail_outside_the_low_noise_range_is_refused(tail: tuple[int, ...]) -> None:
+    with pytest.raises(ValueError, match="tail"):
+        DDIMSampler(NoiseSchedule.cosine(), DDIM_STEPS, tail=tail)
+
+
+@pytest.mark.parametrize("tail", [(), DDIM_TAIL])
+def test_ddim_with_tail_and_oracle_eps_recovers_x0(tail: tuple[int, ...]) -> None:
+    schedule = NoiseSchedule.cosine()
+    rng = np.random.default_rng(3)
+    x0 = rng.uniform(-3, 3, (4, 64, 3))
+    sampler = DDIMSampler(schedule, DDIM_STEPS, clip_sample=None, tail=tail)
+    x = rng.standard_normal(x0.shape)
+    for k, k_prev in sampler.step_pairs():
+        abar = schedule.alphas_cumprod[k]
+        x = sampler.step((x - np.sqrt(abar) * x0) / np.sqrt(1 - abar), k, x, k_prev)
+    np.testing.assert_allclose(x, x0, atol=1e-6)
 
 
 @pytest.mark.parametrize("clip", [None, 5.0])

@@ -7,6 +7,8 @@ import json
 import pytest
 
 from cdm_ros.cli import main
+from cdm_ros.constants import DDIM_TAIL
+from cdm_ros.eval.cli import parse_tail
 
 STATES = ("single", "trans_dual", "steady_dual")
 TABLE1_KEYS = ("n", "m_rmse_cm", "failure_rate_pct", "qp_error", "jts_error",
@@ -47,6 +49,20 @@ def test_report_has_tables_and_figures(report):
     assert "Table I" in text and "Table III" in text
     for png in ("exp1_samples.png", "exp3_history.png", "errors.png"):
         assert (out / "report" / png).stat().st_size > 10_000
+
+
+def test_meta_records_the_sampler_timesteps(report):
+    _, result = report
+    assert result["meta"]["ddim_timesteps"] == [*range(1000, 0, -100), *DDIM_TAIL]
+
+
+def test_ddim_tail_option_parses_and_refuses_bad_tails(tmp_path):
+    assert parse_tail("50,20,5") == (50, 20, 5)
+    assert parse_tail("none") == () and parse_tail("") == ()
+    with pytest.raises(SystemExit):  # argparse: not integers
+        main(["eval", "--seed", "1001", "--trajectories", "1", "--ddim-tail", "5;2"])
+    with pytest.raises(SystemExit, match="--ddim-tail: tail must descend"):
+        main(["eval", "--seed", "1001", "--trajectories", "1", "--ddim-tail", "20,50"])
 
 
 def test_training_seeds_are_refused():

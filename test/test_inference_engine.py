@@ -7,13 +7,15 @@ import shutil
 import numpy as np
 import pytest
 
-from cdm_ros.constants import N_SAMPLES
+from cdm_ros.constants import DDIM_STEPS, DDIM_TAIL, N_SAMPLES
 from cdm_ros.dataset.generate import trajectory_rng
 from cdm_ros.dataset.segments import TrajectoryGenerator
 from cdm_ros.eval.experiments import TABLE3_ENDS, make_window
 from cdm_ros.inference.engine import CDMEngine
 from cdm_ros.inference.model_files import ModelFileError, default_model_dir
+from cdm_ros.model.features import quat_to_rotation
 from cdm_ros.robot.kinematics import Kinematics
+from cdm_ros.robot.surface import robot_surface
 
 
 @pytest.fixture(scope="module")
@@ -65,6 +67,27 @@ def test_history_follows_algorithm_2(model_dir, windows):
     engine.reset_history()
     assert not engine.history_informed
     assert not engine.step(windows[1].obs).history_used
+
+
+def test_low_noise_tail_puts_the_shipped_models_samples_closer_to_the_surface(model_dir,
+                                                                            windows):
+    """The default sampler (constants.DDIM_TAIL after the paper's 10 uniform steps) against
+    the paper's plain 10 steps, same seeds, on the fixture's windows: the exact mesh
+    distance of the samples to their nearest link shrinks."""
+    surface = robot_surface()
+
+    def mean_distance_cm(tail: tuple[int, ...]) -> float:
+        engine = CDMEngine(model_dir, seed=0, ddim_tail=tail)
+        out = []
+        for w in windows:
+            est = engine.infer(w.obs)
+            dist, _, _ = surface.signed_distance_base(
+                est.samples_base, w.obs.link_pos, quat_to_rotation(w.obs.link_quat))
+            out.append(np.abs(dist).min(axis=1).mean() * 100)
+        return float(np.mean(out))
+
+    assert len(CDMEngine(model_dir).sampler.timesteps()) == DDIM_STEPS + len(DDIM_TAIL)
+    assert mean_distance_cm(DDIM_TAIL) < 0.75 * mean_distance_cm(())
 
 
 def test_missing_model_file_is_named(model_dir, tmp_path):

@@ -15,7 +15,7 @@ import pytest
 import torch
 from test_model_fixtures import TINY_DENOISER, one_torch_thread, synthetic_windows, tiny_sdf
 
-from cdm_ros.constants import CONTACT_STATES, DDIM_STEPS, N_SAMPLES
+from cdm_ros.constants import CONTACT_STATES, DDIM_STEPS, DDIM_TAIL, N_SAMPLES
 from cdm_ros.diffusion import NoiseSchedule
 from cdm_ros.model import cli_export
 from cdm_ros.model.classifier import ClassifierConfig, ContactClassifier
@@ -157,7 +157,8 @@ def test_cdm_export_writes_a_complete_models_folder(tmp_path: Path) -> None:
     assert schedule["name"] == "cosine" and schedule["K"] == 1000
     assert {"beta_1", "beta_K", "alpha_bar_K"} <= set(schedule)
     assert card["sampler"]["steps"] == DDIM_STEPS and card["sampler"]["n_samples"] == N_SAMPLES
-    assert len(card["sampler"]["timesteps"]) == DDIM_STEPS
+    assert len(card["sampler"]["timesteps"]) == DDIM_STEPS + len(DDIM_TAIL)
+    assert card["sampler"]["tail"] == list(DDIM_TAIL)
     for part in ("sdf", "classifier", "denoiser", "denoiser_nosdf"):
         assert card["parts"][part]["params"] > 0
     for part in ("classifier", "denoiser", "denoiser_nosdf"):

@@ -7,6 +7,7 @@ import json
 import time
 from pathlib import Path
 
+from cdm_ros.constants import DDIM_TAIL
 from cdm_ros.eval.experiments import Evaluator, summary
 from cdm_ros.runtime.stats import write_json_atomic
 
@@ -23,9 +24,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="write a markdown report with figures into this folder")
     parser.add_argument("--models", type=Path, default=None, help="model folder")
     parser.add_argument("--no-pf", action="store_true", help="skip the particle filter")
+    parser.add_argument("--ddim-tail", type=parse_tail, default=DDIM_TAIL,
+                        help="low-noise DDIM steps after the 10 uniform ones, e.g. 50,20,5 "
+                             "(the default); 'none' for the paper's sampler")
     parser.add_argument("--card", action="store_true",
                         help="record the headline figures in the models' model_card.json "
                              "(key `evaluation`)")
+
+
+def parse_tail(text: str) -> tuple[int, ...]:
+    """'50,20,5' -> (50, 20, 5); 'none' or '' -> ()."""
+    if text.strip().lower() in ("", "none"):
+        return ()
+    try:
+        return tuple(int(k) for k in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected e.g. 50,20,5 or none, got {text!r}") from None
 
 
 def card_entry(result: dict, command: str) -> dict:
@@ -54,9 +68,13 @@ def run(args: argparse.Namespace) -> int:
                          "use a seed >= 1000")
     if args.trajectories <= 0:
         raise SystemExit("cdm eval: --trajectories must be positive")
-    engine = CDMEngine(args.models, seed=args.seed)
     try:
-        nosdf = CDMEngine(args.models, variant="nosdf", seed=args.seed)
+        engine = CDMEngine(args.models, seed=args.seed, ddim_tail=args.ddim_tail)
+    except ValueError as err:  # a tail the sampler refuses
+        raise SystemExit(f"cdm eval: --ddim-tail: {err}") from None
+    try:
+        nosdf = CDMEngine(args.models, variant="nosdf", seed=args.seed,
+                          ddim_tail=args.ddim_tail)
     except ModelFileError as err:
         print(f"cdm eval: no SDF ablation ({err}); surface_distance_cm.without_sdf omitted")
         nosdf = None
@@ -74,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
     result["meta"] = {"seed": args.seed, "trajectories": args.trajectories,
                       "seconds": round(time.time() - t0, 1),
                       "models": str(engine.files.folder),
+                      "ddim_timesteps": [int(k) for k in engine.sampler.timesteps()],
                       "model_card": engine.files.card.get("dataset", {})}
     text = json.dumps(result, indent=2)
     print(text)
@@ -83,6 +102,8 @@ def run(args: argparse.Namespace) -> int:
         card_path = engine.files.folder / "model_card.json"
         card = json.loads(card_path.read_text())
         command = f"cdm eval --seed {args.seed} --trajectories {args.trajectories}"
+        if args.ddim_tail != DDIM_TAIL:
+            command += " --ddim-tail " + (",".join(map(str, args.ddim_tail)) or "none")
         card["evaluation"] = card_entry(result, command)
         write_json_atomic(card_path, card, sort_keys=False)
         print(f"model card: {card_path} (evaluation)")

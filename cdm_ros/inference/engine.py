@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from cdm_ros.clustering import kmeans
-from cdm_ros.constants import DDIM_STEPS, N_SAMPLES
+from cdm_ros.constants import DDIM_STEPS, DDIM_TAIL, N_SAMPLES
 from cdm_ros.diffusion import DDIMSampler, NoiseSchedule
 from cdm_ros.inference.model_files import ModelFiles
 from cdm_ros.model.features import quat_to_rotation, sdf_feature_vector
@@ -76,7 +76,7 @@ class CDMEngine:
 
     def __init__(self, model_dir: Path | None = None, variant: str = "sdf",
                  n_samples: int = N_SAMPLES, ddim_steps: int = DDIM_STEPS, seed: int = 0,
-                 threads: int = 1) -> None:
+                 threads: int = 1, ddim_tail: tuple[int, ...] = DDIM_TAIL) -> None:
         if variant not in VARIANTS:
             raise ValueError(f"variant must be one of {sorted(VARIANTS)}")
         self.files = ModelFiles.open(model_dir)
@@ -90,7 +90,7 @@ class CDMEngine:
         schedule = NoiseSchedule.from_config(self.files.card["schedule"])
         sampler_card = self.files.card.get("sampler", {})
         self.sampler = DDIMSampler(schedule, ddim_steps,
-                                   clip_sample=sampler_card.get("clip_sample"))
+                                   clip_sample=sampler_card.get("clip_sample"), tail=ddim_tail)
         self.n_samples = n_samples
         self.rng = np.random.default_rng(seed)
         self.reset_history()

@@ -28,6 +28,7 @@ or, in one process (about half the steps per part):
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import time
@@ -68,6 +69,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--minutes", type=float,
                         help="time budget of this command (shared out with --part all)")
     parser.add_argument("--batch", type=int, help="batch size (default: the part's own)")
+    parser.add_argument("--lr", type=float,
+                        help="peak learning rate (default: the part's own; lower suits a "
+                             "run that continues a finished one, --init-from)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     parser.add_argument("--val-data", type=Path,
@@ -132,7 +136,16 @@ def _write_atomic(path: Path, text: str) -> None:
 
 def build_part(name: str, args: argparse.Namespace, data: TrainData | None,
                device: torch.device):
-    """The Part object for `name` (sizes are the defaults of each part)."""
+    """The Part object for `name` (sizes are the defaults of each part; --lr overrides
+    the peak learning rate)."""
+    part = _new_part(name, args, data, device)
+    if getattr(args, "lr", None) is not None:
+        part.hyper = dataclasses.replace(part.hyper, lr=args.lr)
+    return part
+
+
+def _new_part(name: str, args: argparse.Namespace, data: TrainData | None,
+              device: torch.device):
     batch = {} if args.batch is None else {"batch": args.batch}
     surface = robot_surface()
     if name == "sdf":

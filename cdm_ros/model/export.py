@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from cdm_ros.constants import DDIM_STEPS, N_SAMPLES, WINDOW_STEPS
+from cdm_ros.constants import DDIM_STEPS, DDIM_TAIL, N_SAMPLES, WINDOW_STEPS
 from cdm_ros.diffusion import DEFAULT_CLIP_SAMPLE, DDIMSampler, NoiseSchedule
 from cdm_ros.model.classifier import CLASS_NAMES
 from cdm_ros.model.denoiser import Denoiser
@@ -267,8 +267,8 @@ def versions() -> dict:
 
 def sampler_card(schedule: NoiseSchedule) -> dict:
     """What the runtime's DDIM sampler must use (diffusion.DDIMSampler)."""
-    sampler = DDIMSampler(schedule, DDIM_STEPS, clip_sample=DEFAULT_CLIP_SAMPLE)
-    return {"name": "ddim", "eta": 0.0, "steps": DDIM_STEPS,
+    sampler = DDIMSampler(schedule, DDIM_STEPS, clip_sample=DEFAULT_CLIP_SAMPLE, tail=DDIM_TAIL)
+    return {"name": "ddim", "eta": 0.0, "steps": DDIM_STEPS, "tail": list(DDIM_TAIL),
             "timesteps": [int(k) for k in sampler.timesteps()],
             "clip_sample": DEFAULT_CLIP_SAMPLE, "n_samples": N_SAMPLES,
             "null_history": "history ~ N(0, I), shape (B, n_samples, 3)"}

@@ -1,7 +1,8 @@
 """Held-out evaluation of a denoiser: null-conditioned DDIM sampling and its metrics.
 
 Protocol (paper, Experiment #1): no history (X_hat_Ts ~ N(0, I), Remark 1), x^[K] ~
-N(0, I) for N_SAMPLES points, DDIM_STEPS deterministic steps, then per window
+N(0, I) for N_SAMPLES points, DDIM_STEPS deterministic steps and the DDIM_TAIL ones
+(as at run time), then per window
 - M-RMSE := (1/n_c) sum_j min_i ||r_j - x_i|| (cm), reported per contact state;
 - mean distance of the samples to the robot surface (cm): |exact signed distance| to
   the nearest link (`RobotSurface`), averaged over all samples.
@@ -14,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from cdm_ros.constants import CONTACT_STATES, DDIM_STEPS, N_SAMPLES
+from cdm_ros.constants import CONTACT_STATES, DDIM_STEPS, DDIM_TAIL, N_SAMPLES
 from cdm_ros.diffusion import DEFAULT_CLIP_SAMPLE, DDIMSampler, NoiseSchedule
 from cdm_ros.model.data import WindowData
 from cdm_ros.model.denoiser import Denoiser
@@ -88,10 +89,11 @@ def surface_distance(samples: np.ndarray, link_pos: np.ndarray, link_rot: np.nda
 def evaluate(denoiser: Denoiser, sdf: LinkSDF | None, schedule: NoiseSchedule,
              data: WindowData, idx: np.ndarray, norm: Normalization, surface: RobotSurface,
              seed: int = 0, n_steps: int = DDIM_STEPS,
-             clip_sample: float | None = DEFAULT_CLIP_SAMPLE) -> dict:
+             clip_sample: float | None = DEFAULT_CLIP_SAMPLE,
+             tail: tuple[int, ...] = DDIM_TAIL) -> dict:
     """Null-conditioned metrics on windows idx: M-RMSE (cm) per state and overall, mean
     and median sample-to-surface distance (cm), window counts."""
-    sampler = DDIMSampler(schedule, n_steps, clip_sample=clip_sample)
+    sampler = DDIMSampler(schedule, n_steps, clip_sample=clip_sample, tail=tail)
     rng = np.random.default_rng(seed)
     samples = sample_points(denoiser, sdf, sampler, data, idx, norm, rng)
     a = data.arrays

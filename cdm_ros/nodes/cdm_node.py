@@ -38,7 +38,7 @@ from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import Int8
 from visualization_msgs.msg import Marker, MarkerArray
 
-from cdm_ros.constants import DDIM_STEPS, LOOP_PERIOD_S, N_SAMPLES
+from cdm_ros.constants import DDIM_STEPS, DDIM_TAIL, LOOP_PERIOD_S, N_SAMPLES
 from cdm_ros.nodes.common import CdmNode, StartupError, cloud_msg, run_node, stamp_msg
 from cdm_ros.runtime import topics as T
 from cdm_ros.runtime.contact_detection import DEFAULT_DETECTOR, ContactDetector
@@ -61,7 +61,7 @@ MARKER_COLORS = ((0.9, 0.1, 0.1), (0.1, 0.3, 0.9))
 
 
 def make_engine(node: CdmNode, model_dir: str, variant: str, seed: int, n_samples: int,
-                ddim_steps: int, threads: int, refine: bool):
+                ddim_steps: int, threads: int, refine: bool, ddim_tail: tuple[int, ...]):
     """CDMEngine for the parameters; StartupError naming the file when a model is bad."""
     from cdm_ros.inference.model_files import ModelFileError, ModelFiles
 
@@ -70,7 +70,8 @@ def make_engine(node: CdmNode, model_dir: str, variant: str, seed: int, n_sample
         from cdm_ros.inference.engine import CDMEngine
 
         engine = CDMEngine(files.folder, variant=variant, n_samples=n_samples,
-                           ddim_steps=ddim_steps, seed=seed, threads=threads)
+                           ddim_steps=ddim_steps, seed=seed, threads=threads,
+                           ddim_tail=ddim_tail)
         if refine:
             from cdm_ros.inference.refined import RefiningEngine
 
@@ -124,7 +125,11 @@ class CdmInferenceNode(CdmNode):
         self.period_s = float(self.param("period_s", LOOP_PERIOD_S, "Inference period (s)."))
         refine = bool(self.param("refine", True, "Refine the samples (when available)."))
         n_samples = int(self.param("n_samples", N_SAMPLES, "Samples per inference (n_p)."))
-        ddim_steps = int(self.param("ddim_steps", DDIM_STEPS, "DDIM denoising steps."))
+        ddim_steps = int(self.param("ddim_steps", DDIM_STEPS, "Uniform DDIM steps."))
+        # An integer array: ROS cannot type an empty list, so [0] stands for "none".
+        ddim_tail = tuple(int(k) for k in self.param(
+            "ddim_tail", list(DDIM_TAIL),
+            "Low-noise DDIM steps after the uniform ones; [0] = none (the paper's).") if k > 0)
         threads = int(self.param("threads", 1, "onnxruntime threads per network."))
         tolerance = float(self.param("pair_tolerance_s", 0.0, "Stamp pairing tolerance (s)."))
         gap = float(self.param("gap_threshold_s", 0.005, "A larger step empties the window."))
@@ -137,7 +142,7 @@ class CdmInferenceNode(CdmNode):
         if self.period_s <= 0:
             raise StartupError(f"period_s must be > 0, got {self.period_s}")
         engine = make_engine(self, model_dir, variant, seed, n_samples, ddim_steps, threads,
-                             refine)
+                             refine, ddim_tail)
         self.runtime = InferenceRuntime(engine, Kinematics(),
                                         ContactDetector(force_thr, torque_thr),
                                         round(tolerance * 1e9), gap)
