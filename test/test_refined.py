@@ -122,3 +122,27 @@ def test_residual_check_turns_an_unexplainable_single_estimate_into_a_dual_one()
     one = checked(as_single, sc.q0, contact_wrench(kin, links[:1], points[:1], forces[:1]))
     assert one.n_contacts == 1
     assert np.linalg.norm(one.centers_base[0] - points[0]) < 2e-3
+
+
+@pytest.mark.parametrize("seed", [3, 5])
+def test_single_refines_m_single_candidates_and_finds_the_contact_among_scattered_samples(
+        seed):
+    """60 samples spread over the whole robot and 4 within ~1.5 cm of the one contact:
+    the m_single best-scored samples are refined, each from its own sample, and the best
+    lands on the truth (noise-free wrench)."""
+    sc = ScenarioSampler().sample(np.random.default_rng(seed))
+    kin, surface = Kinematics(), robot_surface()
+    links, points, _, forces = sc.contacts_base(kin)
+    links, points, forces = links[:1], points[:1], forces[:1]
+    pos, rot = kin.link_poses()
+    rng = np.random.default_rng(seed)
+    s_links, s_local, _ = surface.sample(60, rng)
+    samples = np.concatenate([to_base(s_links, s_local, pos, rot),
+                              points[0] + rng.normal(0, 0.009, (4, 3))])
+    est = ContactEstimate(samples, 1, 0.1, samples.mean(0, keepdims=True), False, 0.0)
+    refinement = Refinement(m_single=16)
+    out = refinement(est, sc.q0, contact_wrench(kin, links, points, forces))
+    assert out.n_contacts == 1 and out.samples_base.shape == (16, 3)
+    assert len(np.unique(out.source_indices)) == 16
+    assert out.best_links[0] == links[0]
+    assert np.linalg.norm(out.centers_base[0] - points[0]) < 1e-3

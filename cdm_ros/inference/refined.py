@@ -1,12 +1,12 @@
 """CDM samples polished by physics: which samples to refine, and the refined output.
 
 Single contact (predicted n_c = 1): the samples are projected onto the nearest link,
-scored one by one with the friction-cone QP (noise-weighted), and the best `m` are slid
-along their links by `SurfaceRefiner`. Dual contact: k-means splits the samples into two
+scored one by one with the friction-cone QP (noise-weighted), and the best `m_single` are
+slid along their links by `SurfaceRefiner`. Dual contact: k-means splits the samples into two
 clusters; the i-th sample of one cluster (ordered by distance to its centre) is paired
 with the i-th of the other, and `m` pairs are refined jointly. Each candidate ends in its
 own local minimum, so distinct modes stay distinct. The output keeps the refined points
-as the samples (m or 2m of them), their residuals and force estimates, and the
+as the samples (m_single or 2m of them), their residuals and force estimates, and the
 friction-cone QP of the best candidate.
 """
 
@@ -27,7 +27,13 @@ from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.sim.sensors import DEFAULT_NOISE
 
 DEFAULT_REFINED = 8
-"""Candidates refined per inference (single) or pairs (dual)."""
+"""Pairs refined per dual-contact inference."""
+DEFAULT_REFINED_SINGLE = 32
+"""Candidates refined per single-contact inference. More candidates reach the true
+contact's basin when the best-scored samples sit on a neighbouring link (held-out seed
+2000, first 40 trajectories, 175 single windows: published-cloud M-RMSE 0.162 / 0.152 /
+0.131 / 0.127 cm and best-candidate error 0.31 / 0.23 / 0.23 / 0.32 cm with 8 / 16 / 32 /
+64; the 3-D refinement is vectorised, so 32 costs about as much as 8)."""
 DUAL_PRIOR_M = 0.01
 """Pairs are refined with a 1 cm prior around CDM's points (see SurfaceRefiner.refine)."""
 ANCHOR_PRIOR_M = 0.003
@@ -108,16 +114,18 @@ class _Candidates:
 class Refinement:
     """Selects candidates from a ContactEstimate and refines them.
 
+    m: pairs refined for a dual estimate; m_single: candidates for a single one.
     single_residual_max: None (default), or the residual (`Refined.residual`) above
     which a single-contact estimate is taken to be dual and refined as such.
     """
 
     def __init__(self, checker: QPChecker | None = None, refiner: SurfaceRefiner | None = None,
-                 m: int = DEFAULT_REFINED, single_residual_max: float | None = None) -> None:
+                 m: int = DEFAULT_REFINED, single_residual_max: float | None = None,
+                 m_single: int = DEFAULT_REFINED_SINGLE) -> None:
         self.checker = checker or QPChecker()
         self.refiner = refiner or SurfaceRefiner()
         self.weights = noise_weights(DEFAULT_NOISE.sigma_wrench())
-        self.m = m
+        self.m, self.m_single = m, m_single
         self.single_residual_max = single_residual_max
 
     def _project(self, est: ContactEstimate, q: np.ndarray) -> SurfaceContacts:
@@ -180,9 +188,9 @@ class Refinement:
 
     def _single_candidates(self, q: np.ndarray, w_hat: np.ndarray,
                            contacts: SurfaceContacts) -> _Candidates:
-        """The m samples with the lowest friction-cone QP objective, each alone."""
+        """The m_single samples with the lowest friction-cone QP objective, each alone."""
         scores = self.checker.score_single(q, w_hat, contacts, self.weights)
-        pick = np.argsort(scores.objective)[: self.m, None]  # (m, 1)
+        pick = np.argsort(scores.objective)[: self.m_single, None]  # (m_single, 1)
         return _Candidates(pick, contacts.links[pick], contacts.points[pick],
                            contacts.normals[pick], None)
 
