@@ -9,6 +9,7 @@ import pytest
 from cdm_ros.cli import main
 from cdm_ros.constants import DDIM_TAIL
 from cdm_ros.eval.cli import parse_tail
+from cdm_ros.inference.refined import DEFAULT_REFINED_SINGLE
 
 STATES = ("single", "trans_dual", "steady_dual")
 TABLE1_KEYS = ("n", "m_rmse_cm", "failure_rate_pct", "qp_error", "jts_error",
@@ -51,9 +52,15 @@ def test_report_has_tables_and_figures(report):
         assert (out / "report" / png).stat().st_size > 10_000
 
 
-def test_meta_records_the_sampler_timesteps(report):
+def test_meta_records_the_sampler_and_refinement_settings(report):
     _, result = report
     assert result["meta"]["ddim_timesteps"] == [*range(1000, 0, -100), *DDIM_TAIL]
+    assert result["meta"]["refined_single"] == DEFAULT_REFINED_SINGLE
+
+
+def test_refined_single_out_of_range_is_refused():
+    with pytest.raises(SystemExit, match=r"--refined-single must be in 1\.\.64"):
+        main(["eval", "--seed", "1001", "--trajectories", "1", "--refined-single", "0"])
 
 
 def test_ddim_tail_option_parses_and_refuses_bad_tails(tmp_path):
