@@ -50,6 +50,7 @@ from cdm_ros.model.parts import (
 from cdm_ros.model.train import train_part
 from cdm_ros.observation import Normalization
 from cdm_ros.robot.surface import robot_surface
+from cdm_ros.runtime.stats import write_json_atomic
 
 PART_SHARES: dict[str, float] = {"sdf": 8, "classifier": 5, "denoiser": 70,
                                  "denoiser_nosdf": 15}
@@ -116,7 +117,7 @@ def load_train_data(args: argparse.Namespace) -> TrainData:
         raise SystemExit(f"cdm train: {args.out} was trained on other data ({data_json})")
     # Atomic writes: two `cdm train --part ...` may start side by side on one OUT (they
     # write the same content).
-    _write_atomic(data_json, json.dumps(source, indent=2) + "\n")
+    write_json_atomic(data_json, source, sort_keys=False)
     norm_path = args.out / "normalization.json"
     if norm_path.exists():
         norm = Normalization.load(norm_path)
@@ -126,12 +127,6 @@ def load_train_data(args: argparse.Namespace) -> TrainData:
         norm.save(tmp)
         os.replace(tmp, norm_path)
     return TrainData(train, val, norm, source)
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def build_part(name: str, args: argparse.Namespace, data: TrainData | None,
