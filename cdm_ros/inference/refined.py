@@ -1,8 +1,8 @@
 """CDM samples polished by physics: which samples to refine, and the refined output.
 
 Single contact (predicted n_c = 1): the samples are projected onto the nearest link,
-scored one by one with the friction-cone QP (noise-weighted), and the best `m_single` are
-slid along their links by `SurfaceRefiner`. Dual contact: k-means splits the samples into two
+slid along their links by `SurfaceRefiner` (all of them by default; with `m_single` fewer,
+the best by friction-cone QP score). Dual contact: k-means splits the samples into two
 clusters; the i-th sample of one cluster (ordered by distance to its centre) is paired
 with the i-th of the other, and `m` pairs are refined jointly. Each candidate ends in its
 own local minimum, so distinct modes stay distinct. The output keeps the refined points
@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from cdm_ros.clustering import kmeans
+from cdm_ros.constants import N_SAMPLES
 from cdm_ros.inference.engine import CDMEngine, ContactEstimate
 from cdm_ros.inference.refine import Refined, SurfaceRefiner
 from cdm_ros.observation import Observation
@@ -28,12 +29,12 @@ from cdm_ros.sim.sensors import DEFAULT_NOISE
 
 DEFAULT_REFINED = 8
 """Pairs refined per dual-contact inference."""
-DEFAULT_REFINED_SINGLE = 32
-"""Candidates refined per single-contact inference. More candidates reach the true
-contact's basin when the best-scored samples sit on a neighbouring link (held-out seed
-2000, first 40 trajectories, 175 single windows: published-cloud M-RMSE 0.162 / 0.152 /
-0.131 / 0.127 cm and best-candidate error 0.31 / 0.23 / 0.23 / 0.32 cm with 8 / 16 / 32 /
-64; the 3-D refinement is vectorised, so 32 costs about as much as 8)."""
+DEFAULT_REFINED_SINGLE = N_SAMPLES
+"""Candidates refined per single-contact inference: all of them. Fewer, chosen by the QP
+score, leave the true contact's basin unvisited when the best-scored samples sit on a
+neighbouring link. Held-out seed 2000 (100 trajectories, `cdm eval --refined-single M`):
+refined single-contact M-RMSE 0.26 / 0.22 / 0.18 cm with 8 / 32 / 64 for a refinement
+of about 2.5 / 3.1 / 4.0 ms (vectorised over candidates)."""
 DUAL_PRIOR_M = 0.01
 """Pairs are refined with a 1 cm prior around CDM's points (see SurfaceRefiner.refine)."""
 ANCHOR_PRIOR_M = 0.003
@@ -188,9 +189,13 @@ class Refinement:
 
     def _single_candidates(self, q: np.ndarray, w_hat: np.ndarray,
                            contacts: SurfaceContacts) -> _Candidates:
-        """The m_single samples with the lowest friction-cone QP objective, each alone."""
-        scores = self.checker.score_single(q, w_hat, contacts, self.weights)
-        pick = np.argsort(scores.objective)[: self.m_single, None]  # (m_single, 1)
+        """The m_single samples with the lowest friction-cone QP objective, each alone
+        (every sample, unscored, when m_single covers them all)."""
+        if self.m_single >= len(contacts.points):
+            pick = np.arange(len(contacts.points))[:, None]
+        else:
+            scores = self.checker.score_single(q, w_hat, contacts, self.weights)
+            pick = np.argsort(scores.objective)[: self.m_single, None]  # (m_single, 1)
         return _Candidates(pick, contacts.links[pick], contacts.points[pick],
                            contacts.normals[pick], None)
 
