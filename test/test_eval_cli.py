@@ -9,7 +9,7 @@ import pytest
 from cdm_ros.cli import main
 from cdm_ros.constants import DDIM_TAIL
 from cdm_ros.eval.cli import parse_tail
-from cdm_ros.inference.refined import DEFAULT_REFINED_SINGLE
+from cdm_ros.inference.refined import DEFAULT_REFINED, DEFAULT_REFINED_SINGLE
 
 STATES = ("single", "trans_dual", "steady_dual")
 TABLE1_KEYS = ("n", "m_rmse_cm", "failure_rate_pct", "qp_error", "jts_error",
@@ -56,11 +56,13 @@ def test_meta_records_the_sampler_and_refinement_settings(report):
     _, result = report
     assert result["meta"]["ddim_timesteps"] == [*range(1000, 0, -100), *DDIM_TAIL]
     assert result["meta"]["refined_single"] == DEFAULT_REFINED_SINGLE
+    assert result["meta"]["refined_pairs"] == DEFAULT_REFINED
 
 
-def test_refined_single_out_of_range_is_refused():
-    with pytest.raises(SystemExit, match=r"--refined-single must be in 1\.\.64"):
-        main(["eval", "--seed", "1001", "--trajectories", "1", "--refined-single", "0"])
+@pytest.mark.parametrize("flag", ["--refined-single", "--refined-pairs"])
+def test_refined_counts_out_of_range_are_refused(flag):
+    with pytest.raises(SystemExit, match=rf"{flag} must be in 1\.\.64"):
+        main(["eval", "--seed", "1001", "--trajectories", "1", flag, "0"])
 
 
 def test_ddim_tail_option_parses_and_refuses_bad_tails(tmp_path):

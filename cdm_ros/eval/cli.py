@@ -9,7 +9,7 @@ from pathlib import Path
 
 from cdm_ros.constants import DDIM_TAIL, N_SAMPLES
 from cdm_ros.eval.experiments import Evaluator, summary
-from cdm_ros.inference.refined import DEFAULT_REFINED_SINGLE, Refinement
+from cdm_ros.inference.refined import DEFAULT_REFINED, DEFAULT_REFINED_SINGLE, Refinement
 from cdm_ros.runtime.stats import write_json_atomic
 
 TRAINING_SEEDS = range(0, 1000)
@@ -31,6 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--refined-single", type=int, default=DEFAULT_REFINED_SINGLE,
                         help="single-contact candidates refined per inference (default "
                              f"{DEFAULT_REFINED_SINGLE})")
+    parser.add_argument("--refined-pairs", type=int, default=DEFAULT_REFINED,
+                        help="dual-contact pairs refined per inference (default "
+                             f"{DEFAULT_REFINED})")
     parser.add_argument("--card", action="store_true",
                         help="record the headline figures in the models' model_card.json "
                              "(key `evaluation`)")
@@ -72,8 +75,10 @@ def run(args: argparse.Namespace) -> int:
                          "use a seed >= 1000")
     if args.trajectories <= 0:
         raise SystemExit("cdm eval: --trajectories must be positive")
-    if not 1 <= args.refined_single <= N_SAMPLES:
-        raise SystemExit(f"cdm eval: --refined-single must be in 1..{N_SAMPLES}")
+    for flag, value in (("--refined-single", args.refined_single),
+                        ("--refined-pairs", args.refined_pairs)):
+        if not 1 <= value <= N_SAMPLES:
+            raise SystemExit(f"cdm eval: {flag} must be in 1..{N_SAMPLES}")
     try:
         engine = CDMEngine(args.models, seed=args.seed, ddim_tail=args.ddim_tail)
     except ValueError as err:  # a tail the sampler refuses
@@ -89,7 +94,8 @@ def run(args: argparse.Namespace) -> int:
         from cdm_ros.eval.particle_filter import ContactParticleFilter
 
         pf = ContactParticleFilter(seed=args.seed)
-    evaluator = Evaluator(engine, nosdf, pf, Refinement(m_single=args.refined_single))
+    refinement = Refinement(m=args.refined_pairs, m_single=args.refined_single)
+    evaluator = Evaluator(engine, nosdf, pf, refinement)
     t0 = time.time()
     for j in tqdm(range(args.trajectories), desc=f"cdm eval (seed {args.seed})",
                   unit="trajectory"):
@@ -100,6 +106,7 @@ def run(args: argparse.Namespace) -> int:
                       "models": str(engine.files.folder),
                       "ddim_timesteps": [int(k) for k in engine.sampler.timesteps()],
                       "refined_single": args.refined_single,
+                      "refined_pairs": args.refined_pairs,
                       "model_card": engine.files.card.get("dataset", {})}
     text = json.dumps(result, indent=2)
     print(text)
@@ -113,6 +120,8 @@ def run(args: argparse.Namespace) -> int:
             command += " --ddim-tail " + (",".join(map(str, args.ddim_tail)) or "none")
         if args.refined_single != DEFAULT_REFINED_SINGLE:
             command += f" --refined-single {args.refined_single}"
+        if args.refined_pairs != DEFAULT_REFINED:
+            command += f" --refined-pairs {args.refined_pairs}"
         card["evaluation"] = card_entry(result, command)
         write_json_atomic(card_path, card, sort_keys=False)
         print(f"model card: {card_path} (evaluation)")

@@ -27,8 +27,13 @@ from cdm_ros.qp.projection import SurfaceContacts
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.sim.sensors import DEFAULT_NOISE
 
-DEFAULT_REFINED = 8
-"""Pairs refined per dual-contact inference."""
+DEFAULT_REFINED = 32
+"""Pairs refined per dual-contact inference (at most the smaller k-means cluster's size).
+Held-out seed 2000 (100 trajectories, `cdm eval --refined-pairs M`): Table I refined
+M-RMSE trans / steady 2.06 / 2.19 cm with 8 pairs, 1.94 / 1.99 with 32; Table III
+refined M-RMSE 1.13 -> 1.02 cm. 64 gives the same Table I and a worse Table III (1.95):
+with an anchor every pair carries a copy of it, and 64 copies crowd the samples out of
+the published cloud."""
 DEFAULT_REFINED_SINGLE = N_SAMPLES
 """Candidates refined per single-contact inference: all of them. Fewer, chosen by the QP
 score, leave the true contact's basin unvisited when the best-scored samples sit on a
