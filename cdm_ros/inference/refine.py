@@ -87,8 +87,7 @@ class SurfaceRefiner:
 
     def refine(self, kin: Kinematics, w_hat: np.ndarray, link_ids: np.ndarray,
                points_base: np.ndarray, prior_m: float | np.ndarray | None = None,
-               normals_base: np.ndarray | None = None, iterations: int | None = None
-               ) -> Refined:
+               normals_base: np.ndarray | None = None) -> Refined:
         """Refine m candidates of n_c contacts: link_ids (m, n_c), points (m, n_c, 3)
         base_link (off-surface points are first projected onto their link, unless their
         outward normals (m, n_c, 3) are given: then they are taken as on the surface);
@@ -100,8 +99,7 @@ class SurfaceRefiner:
         proximal to both contacts repeat it, so only the joints between the two links add
         information): along such directions the data is flat and the prior keeps the
         points where CDM (or the history) put them instead of letting them wander to
-        another exact solution.
-        iterations: LM iterations of this call (default: the refiner's `iterations`)."""
+        another exact solution."""
         links = np.asarray(link_ids, dtype=int)
         m, n_c = links.shape
         pos, rot = kin.link_poses()
@@ -122,7 +120,7 @@ class SurfaceRefiner:
 
         cost = (resid**2).sum(1) + prior_cost(p)
         damping = np.full(m, 1e-3)
-        for _ in range(self.iterations if iterations is None else iterations):
+        for _ in range(self.iterations):
             tangents = tangent_basis(nrm)  # (m n_c, 2, 3)
             d = wrench_point_derivative(kin, flat_links, p, forces.reshape(-1, 3))
             d_t = np.einsum("nkj,nij->nki", d, tangents) / self.sigma[None, :, None]

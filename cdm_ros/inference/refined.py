@@ -42,12 +42,6 @@ refined single-contact M-RMSE 0.26 / 0.22 / 0.18 cm with 8 / 32 / 64 for a refin
 of about 2.5 / 3.1 / 4.0 ms (vectorised over candidates)."""
 DUAL_PRIOR_M = 0.01
 """Pairs are refined with a 1 cm prior around CDM's points (see SurfaceRefiner.refine)."""
-SINGLE_ITERATIONS = 2
-"""LM iterations for single-contact candidates (pairs get the refiner's default, 4). With
-every sample refined, each starts near its own minimum: on held-out seed 2000 (first 40
-trajectories, 175 single windows) the published cloud's M-RMSE was 0.126 / 0.127 / 0.125
-cm after 4 / 3 / 2 iterations, for 3.6 / 2.9 / 2.2 ms; pairs lose 1.5 % at 3 (1.93 ->
-1.96 cm transition-dual), so they keep 4."""
 ANCHOR_PRIOR_M = 0.003
 """Prior (m) of an anchored contact 1: about the error of a refined single contact."""
 ANCHORED_SECOND_PRIOR_M = 0.03
@@ -172,7 +166,7 @@ class Refinement:
         n_c = est.n_contacts
         if n_c == 1:
             cand = self._single_candidates(q, w_hat, contacts)
-            out, best = self._refine(kin, w_hat, cand, SINGLE_ITERATIONS)
+            out, best = self._refine(kin, w_hat, cand)
             if self.single_residual_max is not None \
                     and out.residual[best] > self.single_residual_max:
                 n_c = 2
@@ -187,12 +181,12 @@ class Refinement:
                                out.forces_base, qp, (time.perf_counter() - t0) * 1e3,
                                cand.pick, out.link_ids[best], cloud)
 
-    def _refine(self, kin: Kinematics, w_hat: np.ndarray, cand: _Candidates,
-                iterations: int | None = None) -> tuple[Refined, int]:
+    def _refine(self, kin: Kinematics, w_hat: np.ndarray, cand: _Candidates
+                ) -> tuple[Refined, int]:
         """The refined candidates and the index of the best (data and prior together,
-        as refined); iterations None: the refiner's own."""
+        as refined)."""
         out = self.refiner.refine(kin, w_hat, cand.links, cand.points, cand.prior_m,
-                                  normals_base=cand.normals, iterations=iterations)
+                                  normals_base=cand.normals)
         objective = out.residual**2
         if cand.prior_m is not None:
             objective = objective + (out.travel_m**2 / cand.prior_m**2).sum(1)
