@@ -266,7 +266,9 @@ def versions() -> dict:
 
 
 def sampler_card(schedule: NoiseSchedule) -> dict:
-    """What the runtime's DDIM sampler must use (diffusion.DDIMSampler)."""
+    """The DDIM sampler of these models (diffusion.DDIMSampler): the runtime reads
+    clip_sample back; steps and tail are its defaults (constants.DDIM_STEPS, DDIM_TAIL),
+    recorded so the card says what its evaluation figures were measured with."""
     sampler = DDIMSampler(schedule, DDIM_STEPS, clip_sample=DEFAULT_CLIP_SAMPLE, tail=DDIM_TAIL)
     return {"name": "ddim", "eta": 0.0, "steps": DDIM_STEPS, "tail": list(DDIM_TAIL),
             "timesteps": [int(k) for k in sampler.timesteps()],
