@@ -47,7 +47,10 @@ class ContactEstimate:
     """True when X_hat_Ts came from an earlier single-contact result (not N(0, I))."""
     latency_ms: float
     link_distance: np.ndarray | None = None
-    """(n_p, 7) SDF-network distance (m) of each sample to each link, when computed."""
+    """(n_p, 7) SDF-network distance (m) of each sample to each link, when computed: with
+    the SDF denoiser, those of the last DDIM step's input (k = DDIM_TAIL[-1], within a few
+    mm of the sample), which the sampler has computed anyway; it serves to tell which link
+    a sample is on."""
     labels: np.ndarray | None = None
     """(n_p,) k-means cluster of each sample (index into centers_base), when computed."""
 
@@ -108,11 +111,11 @@ class CDMEngine:
         p_dual = self.classify_features(features)
         used = self.history_informed
         rot = quat_to_rotation(obs.link_quat.astype(np.float32))
-        samples = self._sample(features, obs, rot, self.history)
+        samples, distance = self._sample(features, obs, rot, self.history)
         if p_dual < 0.5:  # single contact: this result is the history of what follows
             self.history = samples.copy()
             self.history_informed = True
-        return self._estimate(samples, p_dual, used, t0, obs, rot)
+        return self._estimate(samples, p_dual, used, t0, obs, rot, distance)
 
     def infer(self, obs: Observation, history_norm: np.ndarray | None = None
               ) -> ContactEstimate:
@@ -123,9 +126,9 @@ class CDMEngine:
         if history_norm is None:
             history_norm = self.rng.standard_normal((self.n_samples, 3)).astype(np.float32)
         rot = quat_to_rotation(obs.link_quat.astype(np.float32))
-        samples = self._sample(features, obs, rot, history_norm)
+        samples, distance = self._sample(features, obs, rot, history_norm)
         return self._estimate(samples, self.classify_features(features), informed, t0, obs,
-                              rot)
+                              rot, distance)
 
     # --- pieces ----------------------------------------------------------------------
     def _features(self, obs: Observation) -> np.ndarray:
@@ -136,35 +139,32 @@ class CDMEngine:
         z = logits - logits.max()
         return float(np.exp(z[1]) / np.exp(z).sum())
 
-    def sdf_features(self, points_base: np.ndarray, obs: Observation, rot: np.ndarray
-                     ) -> np.ndarray:
-        """(P, 28) SDF features of points (P, 3) m in base_link at the observed poses;
-        rot (7, 3, 3): quat_to_rotation(obs.link_quat)."""
-        distance, direction = self.sdf(points_base, obs.link_pos, rot)
-        return sdf_feature_vector(distance, direction)
-
     def _sample(self, features: np.ndarray, obs: Observation, rot: np.ndarray,
-                history_norm: np.ndarray) -> np.ndarray:
-        """DDIM from N(0, I) to n_p normalised samples (P, 3); rot (7, 3, 3) the link
-        rotations of obs (`quat_to_rotation`, once per inference)."""
+                history_norm: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """DDIM from N(0, I) to n_p normalised samples (P, 3), and the SDF distances
+        (P, 7) m of the last step's input (None without the SDF FiLM); rot (7, 3, 3) the
+        link rotations of obs (`quat_to_rotation`, once per inference)."""
         cond = self.encoder(features, history_norm[None])[0]
         x = self.rng.standard_normal((self.n_samples, 3)).astype(np.float32)
+        distance = None
         for k, k_prev in self.sampler.step_pairs():
             args = [x[None]]
             if self.use_sdf:
                 points = self.norm.denormalize_points(x).astype(np.float32)
-                args.append(self.sdf_features(points, obs, rot)[None])
+                distance, direction = self.sdf(points, obs.link_pos, rot)
+                args.append(sdf_feature_vector(distance, direction)[None])
             args += [cond, np.array([k])]
             eps = self.denoiser(*args)[0][0]
             x = self.sampler.step(eps, k, x, k_prev).astype(np.float32)
-        return x
+        return x, distance
 
     def _estimate(self, samples_norm: np.ndarray, p_dual: float, used: bool, t0: float,
-                  obs: Observation, rot: np.ndarray) -> ContactEstimate:
+                  obs: Observation, rot: np.ndarray, distance: np.ndarray | None
+                  ) -> ContactEstimate:
         samples = self.norm.denormalize_points(samples_norm.astype(np.float64))
         n_c = 2 if p_dual >= 0.5 else 1
         clusters = kmeans(samples, n_c, seed=0)
-        # Which link each sample is on, for the refinement (one more cheap SDF call).
-        distance = self.sdf(samples.astype(np.float32), obs.link_pos, rot)[0]
+        if distance is None:  # which link each sample is on, for the refinement
+            distance = self.sdf(samples.astype(np.float32), obs.link_pos, rot)[0]
         return ContactEstimate(samples, n_c, p_dual, clusters.centers, used,
                                (time.perf_counter() - t0) * 1e3, distance, clusters.labels)
