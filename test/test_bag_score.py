@@ -28,7 +28,8 @@ OFFSET = np.array([0.01, 0.0, 0.0])
 
 def test_truth_state() -> None:
     assert truth_state(0, 1) == "none"
-    assert truth_state(1, 0) == truth_state(1, None) == "single"
+    assert truth_state(1, 1) == truth_state(1, None) == "single"
+    assert truth_state(1, 0) == truth_state(2, 0) == "onset"  # began inside the window
     assert truth_state(2, 1) == truth_state(2, None) == "trans_dual"
     assert truth_state(2, 2) == "steady_dual"
 
@@ -82,12 +83,14 @@ def test_score_bag(tmp_path) -> None:
     rows = report["rows"]
     assert set(rows) == set(STATE_ROWS) and all(set(r) == set(ROW_KEYS) for r in rows.values())
     assert set(report["runtime"]) == set(RUNTIME_KEYS)
-    # cycles at 10, 26, 42 ms: no contact; 58 .. 138: single; 154 .. 202: trans_dual
-    # (fewer than 2 contacts 59 ms before); 218 .. 298: steady_dual.
+    # cycles at 10, 26, 42 ms: no contact; 74, 90, 106: onset (no contact 59 ms before);
+    # 58 (first sample before the bag: unknown start), 122, 138: single; 154 .. 202:
+    # trans_dual (fewer than 2 contacts 59 ms before); 218 .. 298: steady_dual.
     assert report["none"] == {"windows": 3, "false_detections": 0}
-    assert rows["single"]["windows"] == 6 and rows["trans_dual"]["windows"] == 4
+    assert rows["single"]["windows"] == 3 and rows["onset"]["windows"] == 3
+    assert rows["trans_dual"]["windows"] == 4
     assert rows["steady_dual"]["windows"] == 6 and rows["all"]["windows"] == 16
-    for name in ("single", "steady_dual"):
+    for name in ("single", "onset", "steady_dual"):
         assert math.isclose(rows[name]["m_rmse_cm"], 1.0, rel_tol=1e-4)
         assert math.isclose(rows[name]["c_rmse_cm"], 1.0, rel_tol=1e-4)
         assert rows[name]["accuracy_pct"] == 100.0 and rows[name]["qp_error"] == 0.5
@@ -106,10 +109,10 @@ def test_score_cli_reports_lost_messages(tmp_path, capsys) -> None:
     assert score_cli.run(argparse.Namespace(bag=str(tmp_path / "ok"), json=str(out_json),
                                             seed=0)) == 0
     text = capsys.readouterr().out
-    for word in ("single", "trans_dual", "steady_dual", "M-RMSE", "C-RMSE", "QP error",
-                 "accuracy", "p50", "p99", "deadline misses", "/contact_state"):
+    for word in ("single", "trans_dual", "steady_dual", "onset", "M-RMSE", "C-RMSE",
+                 "QP error", "accuracy", "p50", "p99", "deadline misses", "/contact_state"):
         assert word in text
-    assert json.loads(out_json.read_text())["rows"]["single"]["windows"] == 6
+    assert json.loads(out_json.read_text())["rows"]["single"]["windows"] == 3
     make_bag(tmp_path / "lost", lose_one=True)
     assert score_cli.run(argparse.Namespace(bag=str(tmp_path / "lost"), json=None,
                                             seed=0)) == 1

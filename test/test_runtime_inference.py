@@ -41,13 +41,15 @@ def feed(rt: InferenceRuntime, start: int, n: int, force: float) -> None:
             rt.add(stream, k * MS, value)
 
 
-def runtime(engine=None) -> InferenceRuntime:
-    return InferenceRuntime(engine or FakeEngine(), Kinematics(), ContactDetector(1.0, 0.2))
+def runtime(engine=None, estimate_onsets: bool = False) -> InferenceRuntime:
+    return InferenceRuntime(engine or FakeEngine(), Kinematics(), ContactDetector(1.0, 0.2),
+                            estimate_onsets=estimate_onsets)
 
 
 def test_cycle_kinds_and_history() -> None:
+    """With estimate_onsets every contact window is estimated, the first ones too."""
     engine = FakeEngine()
-    rt = runtime(engine)
+    rt = runtime(engine, estimate_onsets=True)
     assert rt.cycle().reason == "no_data"
     feed(rt, 1, 30, 0.0)
     assert rt.cycle().reason == "window_filling"
@@ -69,6 +71,25 @@ def test_cycle_kinds_and_history() -> None:
     assert s["contact_cycles"] == 3 and s["no_contact_cycles"] == 2
     assert s["skipped.no_data"] == 1 and s["skipped.window_filling"] == 1
     assert s["skipped.no_new_sample"] == 1 and s["inference_latency.count"] == 3
+
+
+def test_onset_windows_report_the_contact_and_wait_for_a_full_window() -> None:
+    """A contact that began inside the window: "onset" (no engine call, no history kept)
+    until the window's first sample is in contact too; then the estimate."""
+    engine = FakeEngine()
+    rt = runtime(engine)
+    feed(rt, 1, 70, 0.0)
+    assert rt.cycle().kind == "none"
+    for start, end in ((71, 80), (81, 100), (101, 120)):  # contact from sample 71
+        feed(rt, start, end - start + 1, 15.0)  # window (last 60 samples) still holds 70
+        res = rt.cycle()
+        assert res.kind == "onset" and res.stamp_ns == end * MS and res.estimate is None
+    assert engine.steps == 0
+    feed(rt, 121, 10, 15.0)  # window 71..130: in contact throughout
+    res = rt.cycle()
+    assert res.kind == "contact" and not res.estimate.history_used and engine.steps == 1
+    d = rt.diagnostics()
+    assert d["onset_cycles"] == 3 and d["contact_cycles"] == 1 and d["no_contact_cycles"] == 1
 
 
 def test_gap_empties_the_window_and_resets_the_history() -> None:

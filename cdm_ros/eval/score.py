@@ -3,10 +3,13 @@
 For every cdm_node cycle in the bag (each /contact_markers message; stamp t = the
 observation time) the truth comes from /contact_truth at the same stamp (the simulator
 publishes it with every sample):
-- truth state at t: "none" (no contact at t), "single" (one contact at t), "trans_dual"
-  (two at t, fewer at the window's first sample t - 59 ms) or "steady_dual" (two over
-  the whole window), as the dataset labels windows (`dataset.segments.contact_state`);
-- detected: cdm_node published a contact (n_c >= 1) for this window;
+- truth state at t: "none" (no contact at t), "onset" (contact at t, none at the
+  window's first sample t - 59 ms: the contact began inside the window, a kind of window
+  the training data does not hold), "single" (one contact at t), "trans_dual" (two at t,
+  fewer at the first sample) or "steady_dual" (two over the whole window), as the
+  dataset labels windows (`dataset.segments.contact_state`);
+- detected: cdm_node published an estimate (n_c >= 1 marker spheres) for this window
+  (on onset windows cdm_node withholds it by default: /contact_state 1, no spheres);
 - classifier accuracy: among detected windows, predicted n_c == true number at t;
 - M-RMSE and C-RMSE (cm): `cdm_ros.qp.scoring.sample_metrics` on the 64 samples of
   /contact_samples at t against the true points (C-RMSE with k = true n_c clusters),
@@ -33,7 +36,7 @@ from cdm_ros.runtime import topics as T
 from cdm_ros.runtime.pointcloud import unpack, unpack_xyz
 from cdm_ros.runtime.stamps import stamp_to_ns
 
-STATE_ROWS: tuple[str, ...] = (*CONTACT_STATES, "all")
+STATE_ROWS: tuple[str, ...] = (*CONTACT_STATES, "onset", "all")
 """Rows of the accuracy table (contact windows); "none" windows are reported apart."""
 ROW_KEYS: tuple[str, ...] = ("windows", "detected_pct", "m_rmse_cm", "c_rmse_cm",
                              "qp_error", "best_qp_error", "accuracy_pct", "scored")
@@ -71,6 +74,8 @@ def truth_state(n_now: int, n_start: int | None) -> str:
     samples (None: first sample not in the bag, e.g. at the start of the recording)."""
     if n_now == 0:
         return "none"
+    if n_start == 0:
+        return "onset"
     if n_now == 1:
         return "single"
     return "steady_dual" if n_start is not None and n_start >= 2 else "trans_dual"

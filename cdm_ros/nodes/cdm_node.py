@@ -124,6 +124,9 @@ class CdmInferenceNode(CdmNode):
         seed = int(self.param("seed", 0, "Seed of the sampler."))
         self.period_s = float(self.param("period_s", LOOP_PERIOD_S, "Inference period (s)."))
         refine = bool(self.param("refine", True, "Refine the samples (when available)."))
+        estimate_onsets = bool(self.param(
+            "estimate_onsets", False, "Estimate windows in which the contact began too "
+            "(the shipped models never saw them)."))
         n_samples = int(self.param("n_samples", N_SAMPLES, "Samples per inference (n_p)."))
         ddim_steps = int(self.param("ddim_steps", DDIM_STEPS, "Uniform DDIM steps."))
         # An integer array: ROS cannot type an empty list, so [0] stands for "none".
@@ -145,7 +148,7 @@ class CdmInferenceNode(CdmNode):
                              refine, ddim_tail)
         self.runtime = InferenceRuntime(engine, Kinematics(),
                                         ContactDetector(force_thr, torque_thr),
-                                        round(tolerance * 1e9), gap)
+                                        round(tolerance * 1e9), gap, estimate_onsets)
         self.rejected = ReasonCounter()
         self.joints = JointStateReader()
         self.clocks = StreamClocks((Q, TAU, WRENCH))
@@ -221,8 +224,9 @@ class CdmInferenceNode(CdmNode):
                 self.warn_throttled(result.reason,
                                     f"cycle skipped ({result.reason}): {result.detail}")
             return
-        if result.kind == "none":
-            self.pub_state.publish(Int8(data=T.STATE_NONE))
+        if result.kind in ("none", "onset"):  # onset: a contact, no estimate yet
+            state = T.STATE_NONE if result.kind == "none" else T.STATE_SINGLE_CONTACT
+            self.pub_state.publish(Int8(data=state))
             self.pub_markers.publish(markers_msg(result.stamp_ns, None))
         else:
             est = result.estimate

@@ -7,6 +7,13 @@ calls `cycle()`, which returns what to publish:
   the last cycle, an invalid observation, or an engine failure;
 - "none": no contact in the window (`ContactDetector`): publish state 0 and DELETEALL;
   the history of Algorithm 2 is reset;
+- "onset": a contact began inside the window (in contact at its last sample, not at its
+  first): publish state 1 and DELETEALL, no samples, until the window is in contact
+  throughout (one window, 60 ms, plus the observer's rise time). The shipped models
+  never saw such a window (every training trajectory starts in contact) and estimate it
+  poorly: in two `cdm demo` runs, M-RMSE 3.7 / 3.8 cm and 2 / 8 % right contact counts
+  on onset windows against 0.19 / 0.12 cm and 100 % on single-contact windows in
+  contact throughout. `estimate_onsets=True` runs the engine on them anyway;
 - "contact": the engine's estimate (64 samples, n_c, k-means centres).
 The engine's history is also reset when the window is emptied by a gap or a source
 restart. Thread-safe: inputs may arrive on other threads than the cycle's; the engine
@@ -44,8 +51,8 @@ class Engine(Protocol):
 
 @dataclass
 class CycleResult:
-    """kind: "skip", "none" or "contact"; stamp_ns: the observation time (the window's
-    last sample) for "none"/"contact"; reason for "skip"; estimate for "contact" (a
+    """kind: "skip", "none", "onset" or "contact"; stamp_ns: the observation time (the
+    window's last sample) for all but "skip"; reason for "skip"; estimate for "contact" (a
     ContactEstimate: samples_base (64, 3) m, n_contacts, p_dual, centers_base (n_c, 3)
     m, history_used, latency_ms)."""
 
@@ -61,6 +68,7 @@ class InferenceStats:
     cycles: int = 0
     contact_cycles: int = 0
     no_contact_cycles: int = 0
+    onset_cycles: int = 0
     skipped: ReasonCounter = field(default_factory=ReasonCounter)
     history_resets: int = 0
     gaps: int = 0
@@ -76,12 +84,15 @@ class InferenceRuntime:
     """Window + contact detection + engine; see the module docstring.
 
     kin: a Kinematics (link poses for the observation); tolerance_ns: stamp pairing
-    tolerance; gap_s: largest contiguous step between samples.
+    tolerance; gap_s: largest contiguous step between samples; estimate_onsets: run the
+    engine on onset windows too (module docstring).
     """
 
     def __init__(self, engine: Engine, kin, detector: ContactDetector = DEFAULT_DETECTOR,
-                 tolerance_ns: int = 0, gap_s: float = DEFAULT_GAP_S) -> None:
+                 tolerance_ns: int = 0, gap_s: float = DEFAULT_GAP_S,
+                 estimate_onsets: bool = False) -> None:
         self.engine, self.kin, self.detector = engine, kin, detector
+        self.estimate_onsets = estimate_onsets
         self.joiner = StampJoiner(3, tolerance_ns)
         self.window = SampleWindow(gap_s=gap_s)
         self.stats = InferenceStats()
@@ -146,6 +157,10 @@ class InferenceRuntime:
             self._in_contact = False
             self.stats.no_contact_cycles += 1
             return CycleResult("none", stamp_ns=snap.stamp_ns)
+        self._in_contact = True
+        if not self.estimate_onsets and not self.detector.in_contact(snap.wrench[0]):
+            self.stats.onset_cycles += 1
+            return CycleResult("onset", stamp_ns=snap.stamp_ns)
         try:
             obs = build_observation(snap, self.kin)
         except ValueError as err:
@@ -158,7 +173,6 @@ class InferenceRuntime:
             self.stats.skipped["engine_error"] += 1
             return CycleResult("skip", reason="engine_error", detail=repr(err))
         self.stats.latency.add((time.perf_counter() - t0) * 1e3)
-        self._in_contact = True
         self.stats.contact_cycles += 1
         self.stats.dual += int(estimate.n_contacts == 2)
         return CycleResult("contact", stamp_ns=snap.stamp_ns, estimate=estimate)
@@ -175,7 +189,8 @@ class InferenceRuntime:
         s = self.stats
         out: dict[str, Any] = {
             "cycles": s.cycles, "contact_cycles": s.contact_cycles,
-            "no_contact_cycles": s.no_contact_cycles, "dual_cycles": s.dual,
+            "no_contact_cycles": s.no_contact_cycles, "onset_cycles": s.onset_cycles,
+            "dual_cycles": s.dual,
             "skipped_cycles": s.skipped.total_count(), "deadline_misses": s.deadline_misses,
             "history_resets": s.history_resets, "stream_gaps": s.gaps,
             "unpaired_inputs": self.joiner.unpaired}

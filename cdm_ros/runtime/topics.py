@@ -59,7 +59,8 @@ TOPICS_BY_NAME: dict[str, Topic] = {t.name: t for t in ALL_TOPICS}
 
 # /contact_state codes (std_msgs/Int8).
 STATE_NONE, STATE_SINGLE_CONTACT, STATE_DUAL_CONTACT = 0, 1, 2
-"""/contact_state: 0 no contact detected, 1 one contact, 2 two contacts (classifier)."""
+"""/contact_state: 0 no contact detected, 1 one contact, 2 two contacts (classifier); 1
+also while a contact that began inside the window awaits its first estimate."""
 
 # Node names (as in launch/cdm.launch.py); each node's /diagnostics status has its name.
 SIM_DRIVER_NODE, DOB_NODE, CDM_NODE, QP_CHECKER_NODE = "sim_driver", "dob", "cdm", "qp_checker"
