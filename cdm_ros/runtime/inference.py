@@ -11,9 +11,9 @@ calls `cycle()`, which returns what to publish:
   first): publish state 1 and DELETEALL, no samples, until the window is in contact
   throughout (one window, 60 ms, plus the observer's rise time). The shipped models
   never saw such a window (every training trajectory starts in contact) and estimate it
-  poorly: in two `cdm demo` runs, M-RMSE 3.7 / 3.8 cm and 2 / 8 % right contact counts
-  on onset windows against 0.19 / 0.12 cm and 100 % on single-contact windows in
-  contact throughout. `estimate_onsets=True` runs the engine on them anyway;
+  poorly: `cdm demo --estimate-onsets` measured M-RMSE 3.3 cm and 3 % right contact
+  counts on onset windows against 0.12 cm and 100 % on single-contact windows in
+  contact throughout (README). `estimate_onsets=True` runs the engine on them anyway;
 - "contact": the engine's estimate (64 samples, n_c, k-means centres).
 The engine's history is also reset when the window is emptied by a gap or a source
 restart. Thread-safe: inputs may arrive on other threads than the cycle's; the engine
