@@ -24,6 +24,8 @@ ARGUMENTS = (
     ('seed', '0', 'Seed of the simulated scenarios and of the CDM sampler.'),
     ('refine', 'true', 'Physics refinement of the CDM samples in cdm_node (when the '
                        'engine offers it; cdm_node logs when it does not).'),
+    ('estimate_onsets', 'false', 'cdm_node: estimate the windows in which a contact began '
+                                 '(the shipped models were not trained on them).'),
     ('use_sim', 'true', 'Start the MuJoCo sim driver; false when a real driver publishes '
                         '/joint_states and /base_ft.'),
     ('real_time_factor', '1.0', 'Simulator speed (1 = real time).'),
@@ -73,6 +75,7 @@ def generate_launch_description() -> LaunchDescription:
                 **reliability,
                 'seed': ParameterValue(arg['seed'], value_type=int),
                 'refine': ParameterValue(arg['refine'], value_type=bool),
+                'estimate_onsets': ParameterValue(arg['estimate_onsets'], value_type=bool),
                 'model_dir': ParameterValue(arg['model_dir'], value_type=str),
                 'variant': ParameterValue(arg['variant'], value_type=str),
                 'period_s': ParameterValue(arg['period_s'], value_type=float),
