@@ -116,3 +116,44 @@ def test_ray_engine_writes_the_same_shards_as_the_process_pool(dataset, tmp_path
         mine, _ = read_shard(shard_path(tmp_path, index))
         theirs, _ = read_shard(shard_path(out, index))
         assert all(np.array_equal(mine[k], theirs[k], equal_nan=True) for k in mine)
+
+
+def test_onset_dataset_holds_windows_in_which_the_contact_begins(tmp_path):
+    """--onset-fraction 1: contact 1 begins within the first 60 steps of every trajectory;
+    windows ending before it are dropped, windows straddling it are single-contact
+    samples with their onset step, and the dataset still passes the validator."""
+    manifest = generate_dataset(tmp_path, 20, seed=7, workers=1, per_shard=10,
+                                progress=False, onset_fraction=1.0)
+    assert manifest["onset_fraction"] == 1.0
+    arrays, meta = read_shard(shard_path(tmp_path, 0))
+    assert meta["onset_fraction"] == 1.0
+    onset, step = arrays["onset_step"].astype(int), arrays["step"].astype(int)
+    assert np.all(arrays["n_contacts"] >= 1) and np.all(step >= onset)
+    first = arrays["state"] != STATE_TRANS_DUAL
+    first &= arrays["n_contacts"] == 1
+    assert np.all((onset[first] >= 1) & (onset[first] <= WINDOW_STEPS))
+    straddling = first & (step - onset < WINDOW_STEPS - 1)
+    assert straddling.sum() >= 5  # windows whose first samples are contact-free
+    validate_dataset(tmp_path)
+    with pytest.raises(ValueError, match="onset fraction"):  # resume must match it
+        generate_dataset(tmp_path, 20, seed=7, workers=1, per_shard=10, progress=False)
+
+
+def test_default_dataset_records_onsets_at_0_and_150(dataset):
+    out, manifest = dataset
+    arrays, _ = read_shard(shard_path(out, 0))
+    assert manifest["onset_fraction"] == 0.0
+    expected = np.where(arrays["step"] >= 150, 150, 0)
+    expected = np.where(arrays["n_contacts"] == 2, expected, 0)
+    assert np.array_equal(arrays["onset_step"], expected)
+
+
+def test_shards_without_onset_steps_still_read(dataset, tmp_path):
+    """Datasets written before `onset_step` was recorded keep loading."""
+    out, _ = dataset
+    arrays, meta = read_shard(shard_path(out, 0))
+    del arrays["onset_step"]
+    write_shard(shard_path(tmp_path, 0), arrays, meta)
+    back, _ = read_shard(shard_path(tmp_path, 0))
+    assert "onset_step" not in back and len(back["state"]) == len(arrays["state"])
+    validate_dataset(tmp_path)

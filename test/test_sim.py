@@ -8,7 +8,7 @@ import pytest
 from cdm_ros.constants import FORCE_MAGNITUDE_RANGE_N, FRICTION_MU, SECOND_CONTACT_STEP
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.surface import robot_surface, to_base
-from cdm_ros.sim.scenario import ScenarioSampler, friction_cone_direction
+from cdm_ros.sim.scenario import ONSET_MAX_STEP, ScenarioSampler, friction_cone_direction
 from cdm_ros.sim.sensors import DEFAULT_NOISE, NOISE_FREE
 from cdm_ros.sim.simulator import Simulator, contact_truth
 
@@ -67,6 +67,26 @@ def test_scenarios_are_deterministic_by_seed(sampler):
     b = sampler.sample(np.random.default_rng([3, 7]))
     assert np.array_equal(a.q0, b.q0)
     assert all(np.array_equal(x.force_base, y.force_base) for x, y in zip(a.contacts, b.contacts))
+
+
+def test_onset_fraction_delays_the_first_contact_and_zero_is_the_default():
+    """With onsets, contact 1 begins in 1..ONSET_MAX_STEP (contact 2 still at 150);
+    onset_fraction 0 draws exactly the default sampler's scenarios, contact 1 at 0."""
+    delayed = ScenarioSampler(onset_fraction=1.0)
+    rng = np.random.default_rng(4)
+    for sc in (delayed.sample(rng) for _ in range(6)):
+        assert 1 <= sc.contacts[0].start_step <= ONSET_MAX_STEP
+        assert all(c.start_step == SECOND_CONTACT_STEP for c in sc.contacts[1:])
+    plain, zero = ScenarioSampler(), ScenarioSampler(onset_fraction=0.0)
+    a, b = plain.sample(np.random.default_rng(9)), zero.sample(np.random.default_rng(9))
+    assert np.array_equal(a.q0, b.q0) and len(a.contacts) == len(b.contacts)
+    for x, y in zip(a.contacts, b.contacts):
+        assert x.link == y.link and x.start_step == y.start_step == (0 if x is a.contacts[0]
+                                                                     else SECOND_CONTACT_STEP)
+        assert np.array_equal(x.point_link, y.point_link)
+        assert np.array_equal(x.force_base, y.force_base)
+    with pytest.raises(ValueError, match="onset_fraction"):
+        ScenarioSampler(onset_fraction=1.5)
 
 
 def test_impedance_controller_holds_the_arm_and_contacts_act(scenarios):

@@ -21,12 +21,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="trajectories per shard")
     parser.add_argument("--engine", choices=("process", "ray"), default="process",
                         help="local process pool, or Ray tasks (needs the `ray` extra)")
+    parser.add_argument("--onset-fraction", type=float, default=0.0,
+                        help="share of trajectories whose first contact begins after step "
+                             "0, so that windows in which a contact begins are in the data "
+                             "(default 0: every trajectory starts in contact, as the paper)")
 
 
 def run(args: argparse.Namespace) -> int:
     if args.trajectories <= 0:
         raise SystemExit("cdm dataset: --trajectories must be positive")
+    if not 0.0 <= args.onset_fraction <= 1.0:
+        raise SystemExit("cdm dataset: --onset-fraction must be in [0, 1]")
     manifest = generate_dataset(args.out, args.trajectories, args.seed, args.workers,
-                                args.shard_trajectories, args.engine)
+                                args.shard_trajectories, args.engine,
+                                onset_fraction=args.onset_fraction)
     print(json.dumps(manifest, indent=2))
     return 0

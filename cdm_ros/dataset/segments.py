@@ -78,9 +78,12 @@ class TrajectoryGenerator:
         return scenario, rec, w_hat
 
     def samples(self, rng: np.random.Generator, trajectory: int) -> dict[str, np.ndarray]:
-        """All windows of one new trajectory, as arrays with a leading sample axis."""
+        """All windows of one new trajectory, as arrays with a leading sample axis
+        (windows that end before contact 1 begins are dropped: no contact to locate)."""
         scenario, rec, w_hat = self.simulate(rng)
         ends = window_ends(rng)
+        ends = ends[rec.active[ends].any(axis=1)]
+        starts = np.array([c.start_step for c in scenario.contacts])
         second = scenario.contacts[1].start_step if len(scenario.contacts) > 1 else None
         n = len(ends)
         out = {
@@ -98,6 +101,8 @@ class TrajectoryGenerator:
             "state": np.zeros(n, np.int8),
             "trajectory": np.full(n, trajectory, np.int64),
             "step": ends.astype(np.int16),
+            # the latest contact onset at or before the window's end
+            "onset_step": np.array([starts[starts <= e].max() for e in ends], np.int16),
         }
         for i, e in enumerate(ends):
             out["wrench"][i] = w_hat[e - WINDOW_STEPS + 1: e + 1]
@@ -110,7 +115,7 @@ class TrajectoryGenerator:
             out["contact_forces"][i, :n_c] = forces
             out["contact_normals"][i, :n_c] = normals
             out["contact_links"][i, :n_c] = links
-            out["first_contact"][i] = points[0]  # contact 1 is active from step 0
+            out["first_contact"][i] = points[0]  # contact 1 is active in every window kept
             out["state"][i] = contact_state(int(e), second)
             out["wrench_true"][i] = contact_wrench(self.kin, links, points, forces)
         return out

@@ -39,6 +39,13 @@ SAMPLE_FIELDS: dict[str, str] = {
 }
 
 
+OPTIONAL_FIELDS: dict[str, str] = {
+    "onset_step": "(N,) int16: the latest contact onset at or before the window's end "
+                  "(absent from datasets made before it was recorded: onsets 0 and 150)",
+}
+"""Fields read when a shard has them."""
+
+
 def shard_path(folder: Path, index: int) -> Path:
     return Path(folder) / f"shard_{index:05d}.npz"
 
@@ -68,6 +75,7 @@ def read_shard(path: Path) -> tuple[dict[str, np.ndarray], dict]:
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
             arrays = {k: z[k] for k in SAMPLE_FIELDS}
+            arrays.update({k: z[k] for k in OPTIONAL_FIELDS if k in z.files})
     except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as err:
         raise ValueError(f"{path}: not a valid shard ({err})") from err
     if meta.get("format_version") != FORMAT_VERSION:
@@ -96,5 +104,6 @@ def load_dataset(folder: Path, fields: tuple[str, ...] | None = None
     if not shards:
         raise FileNotFoundError(f"no shards in {folder} (run `cdm dataset --out {folder}`)")
     parts = [read_shard(p)[0] for p in shards]
-    keys = fields or tuple(SAMPLE_FIELDS)
+    keys = fields or (*SAMPLE_FIELDS, *(k for k in OPTIONAL_FIELDS
+                                        if all(k in p for p in parts)))
     return {k: np.concatenate([p[k] for p in parts]) for k in keys}

@@ -134,8 +134,10 @@ def validate_arrays(a: dict[str, np.ndarray], where: str, kin: Kinematics,
 def _settled(a: dict[str, np.ndarray]) -> np.ndarray:
     """Windows whose end is >= SETTLED_STEPS after every contact onset before it."""
     step = a["step"].astype(int)
-    # Contact 1 starts at 0; contact 2 (if present by the end) at SECOND_CONTACT_STEP.
-    last_onset = np.where(a["n_contacts"] == 2, SECOND_CONTACT_STEP, 0)
+    if "onset_step" in a:
+        last_onset = a["onset_step"].astype(int)
+    else:  # older datasets: contact 1 at 0, contact 2 (if present by the end) at 150
+        last_onset = np.where(a["n_contacts"] == 2, SECOND_CONTACT_STEP, 0)
     return step - last_onset >= SETTLED_STEPS
 
 

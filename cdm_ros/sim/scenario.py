@@ -4,8 +4,10 @@ A scenario is a configuration q0 and one or two point contacts:
 - q0 uniform within the joint sampling limits, rejected when non-adjacent links collide
   (MuJoCo convex hulls, conservative) or when any part of the arm is below the mounting
   plane z = 0 (a table-mounted arm);
-- contact 1 at step 0; with probability 1 - single_fraction a contact 2 at step 150 on
-  another link (at most one contact per link);
+- contact 1 at step 0 (or, with probability onset_fraction, at a step uniform in
+  1..ONSET_MAX_STEP, so that the trajectory holds windows in which the contact begins);
+  with probability 1 - single_fraction a contact 2 at step 150 on another link (at most
+  one contact per link);
 - points area-uniform over the touchable surface of the seven links (the link is drawn
   in proportion to its area), rejected when inside (or within 1 mm of) another link;
 - force inside the friction cone (mu = FRICTION_MU) around the inward normal, direction
@@ -20,7 +22,12 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from cdm_ros.constants import FORCE_MAGNITUDE_RANGE_N, FRICTION_MU, SECOND_CONTACT_STEP
+from cdm_ros.constants import (
+    FORCE_MAGNITUDE_RANGE_N,
+    FRICTION_MU,
+    SECOND_CONTACT_STEP,
+    WINDOW_STEPS,
+)
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.loaders import joint_sampling_limits, load_mujoco
 from cdm_ros.robot.surface import robot_surface, to_base
@@ -31,6 +38,8 @@ CLEARANCE_M = 1e-3
 """A contact point must be at least this far outside every other link."""
 TABLE_Z = 0.0
 """Mounting plane height (m) in base_link: no link may go below it."""
+ONSET_MAX_STEP = WINDOW_STEPS
+"""Latest start of a delayed contact 1 (steps): within the first window's span."""
 
 
 @dataclass(frozen=True)
@@ -79,9 +88,12 @@ def friction_cone_direction(inward: np.ndarray, mu: float, rng: np.random.Genera
 class ScenarioSampler:
     """Draws valid scenarios; deterministic for a given rng state."""
 
-    def __init__(self, single_fraction: float = SINGLE_FRACTION, mu: float = FRICTION_MU
-                 ) -> None:
+    def __init__(self, single_fraction: float = SINGLE_FRACTION, mu: float = FRICTION_MU,
+                 onset_fraction: float = 0.0) -> None:
+        if not 0.0 <= onset_fraction <= 1.0:
+            raise ValueError(f"onset_fraction must be in [0, 1], got {onset_fraction}")
         self.single_fraction, self.mu = single_fraction, mu
+        self.onset_fraction = onset_fraction
         self.surface = robot_surface()
         self.kin = Kinematics()
         self._collision_model = load_mujoco(contacts=True)
@@ -135,7 +147,12 @@ class ScenarioSampler:
         q0 = self.sample_configuration(rng)
         self.kin.update(q0)
         pos, rot = self.kin.link_poses()
-        first = self._sample_contact(rng, pos, rot, set(), 0)
+        start = 0
+        # Drawn only when asked for: without onsets, a seed gives the scenarios it always
+        # gave (datasets and evaluation seeds stay reproducible).
+        if self.onset_fraction > 0 and rng.uniform() < self.onset_fraction:
+            start = int(rng.integers(1, ONSET_MAX_STEP + 1))
+        first = self._sample_contact(rng, pos, rot, set(), start)
         contacts = [first]
         if rng.uniform() >= self.single_fraction:
             contacts.append(self._sample_contact(rng, pos, rot, {first.link},
