@@ -1,4 +1,4 @@
-"""cdm_node with missing or corrupt model files: a startup error naming the file, exit 1."""
+"""cdm_node with missing or corrupt model files or a bad sampler: a startup error, exit 1."""
 
 from __future__ import annotations
 
@@ -37,3 +37,14 @@ def test_missing_and_corrupt_model_files(tmp_path) -> None:
         out, _ = procs[folder].communicate(timeout=120)
         assert procs[folder].returncode == 1, out
         assert "cdm: error: model files: " in out and expected in out, out
+
+
+def test_bad_ddim_tail_is_a_startup_error() -> None:
+    """A tail the sampler refuses (not below the last uniform step) stops the node with
+    the sampler's message."""
+    bad = subprocess.Popen(
+        [sys.executable, "-m", "cdm_ros.nodes.cdm_node", "--ros-args", "-p",
+         "ddim_tail:=[200, 20]"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    out, _ = bad.communicate(timeout=120)
+    assert bad.returncode == 1, out
+    assert "cdm: error: tail must descend strictly" in out, out
