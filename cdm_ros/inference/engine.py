@@ -3,8 +3,9 @@
 No rclpy, no torch. One `CDMEngine.step(observation)` is one iteration of the paper's
 Algorithm 2 (CDM-Inference):
   1. encode the observation window and the historical result X_hat_Ts (once),
-  2. denoise n_p = 64 points from N(0, I) with DDIM (10 steps), each step conditioned on
-     the SDF features of the current points (pointwise FiLM),
+  2. denoise n_p = 64 points from N(0, I) with DDIM (the paper's 10 uniform steps and
+     the low-noise tail of constants.DDIM_TAIL), each step conditioned on the SDF
+     features of the current points (pointwise FiLM),
   3. the classifier says single or dual contact; when single, X_hat_Ts <- X_hat_t,
   4. k-means centres of the samples for the predicted number of contacts.
 The history goes back to N(0, I) when the contact ends (`reset_history`, called by the
