@@ -20,8 +20,8 @@ TABLE3_KEYS = ("n", "m_rmse_cm", "c_rmse_1_cm", "c_rmse_2_cm")
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
     out = tmp_path_factory.mktemp("eval")
-    assert main(["eval", "--seed", "1001", "--trajectories", "3", "--json",
-                 str(out / "eval.json"), "--report", str(out / "report")]) == 0
+    assert main(["eval", "--seed", "1001", "--trajectories", "3", "--onset-trajectories", "2",
+                 "--json", str(out / "eval.json"), "--report", str(out / "report")]) == 0
     return out, json.loads((out / "eval.json").read_text())
 
 
@@ -50,6 +50,16 @@ def test_report_has_tables_and_figures(report):
     assert "Table I" in text and "Table III" in text
     for png in ("exp1_samples.png", "exp3_history.png", "errors.png"):
         assert (out / "report" / png).stat().st_size > 10_000
+
+
+def test_onset_windows_are_scored_apart(report):
+    """Every onset trajectory holds at least one window in which its contact begins
+    (strides <= 45 steps, a window spans 60)."""
+    _, result = report
+    onset = result["onset"]
+    assert onset["n"] >= 2 and result["meta"]["onset_trajectories"] == 2
+    assert onset["m_rmse_cm"] > 0 and onset["m_rmse_refined_cm"] > 0
+    assert 0 <= onset["failure_rate_pct"] <= 100
 
 
 def test_meta_records_the_sampler_and_refinement_settings(report):

@@ -34,6 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--refined-pairs", type=int, default=DEFAULT_REFINED,
                         help="dual-contact pairs refined per inference (default "
                              f"{DEFAULT_REFINED})")
+    parser.add_argument("--onset-trajectories", type=int, default=0,
+                        help="also this many trajectories whose contact begins after step "
+                             "0, scored on the windows in which it begins (key `onset`)")
     parser.add_argument("--card", action="store_true",
                         help="record the headline figures in the models' model_card.json "
                              "(key `evaluation`)")
@@ -75,6 +78,8 @@ def run(args: argparse.Namespace) -> int:
                          "use a seed >= 1000")
     if args.trajectories <= 0:
         raise SystemExit("cdm eval: --trajectories must be positive")
+    if args.onset_trajectories < 0:
+        raise SystemExit("cdm eval: --onset-trajectories must be >= 0")
     for flag, value in (("--refined-single", args.refined_single),
                         ("--refined-pairs", args.refined_pairs)):
         if not 1 <= value <= N_SAMPLES:
@@ -100,6 +105,9 @@ def run(args: argparse.Namespace) -> int:
     for j in tqdm(range(args.trajectories), desc=f"cdm eval (seed {args.seed})",
                   unit="trajectory"):
         evaluator.run_trajectory(args.seed, j)
+    for j in tqdm(range(args.onset_trajectories), desc=f"onsets (seed {args.seed})",
+                  unit="trajectory", disable=args.onset_trajectories == 0):
+        evaluator.run_onset_trajectory(args.seed, j)
     result = summary(evaluator.results)
     result["meta"] = {"seed": args.seed, "trajectories": args.trajectories,
                       "seconds": round(time.time() - t0, 1),
@@ -107,6 +115,7 @@ def run(args: argparse.Namespace) -> int:
                       "ddim_timesteps": [int(k) for k in engine.sampler.timesteps()],
                       "refined_single": args.refined_single,
                       "refined_pairs": args.refined_pairs,
+                      "onset_trajectories": args.onset_trajectories,
                       "model_card": engine.files.card.get("dataset", {})}
     text = json.dumps(result, indent=2)
     print(text)

@@ -11,6 +11,11 @@ simulator, sensors and DOB as the dataset):
 - Experiment #3 (Table III): the windows at the 16 ms rate (ends 59, 75, ..., 299)
   through Algorithm 2 (CDM-his), the last window alone with null-conditioning (CDM-null),
   and the particle filter on the same windows; metrics at the last window.
+- Contact onsets (beyond the paper, `run_onset_trajectory`): trajectories whose contact
+  1 begins at a step in 1..60 (`ScenarioSampler(onset_fraction=1)`), and of them the
+  windows in which it begins (in contact at the end, not at the start): what cdm_node
+  sees at every onset. Null-conditioned CDM, raw and refined M-RMSE and classifier
+  failure, as in Table I.
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ from cdm_ros.observation import Observation
 from cdm_ros.qp.scoring import c_rmse, m_rmse
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.surface import robot_surface
+from cdm_ros.sim.scenario import ScenarioSampler
 from cdm_ros.sim.simulator import contact_truth
 
 LOOP_STEPS = round(LOOP_PERIOD_S / SIM_DT)
@@ -79,6 +85,7 @@ class Results:
     latency: list = field(default_factory=list)
     latency_refined: list = field(default_factory=list)
     crlb: dict = field(default_factory=lambda: defaultdict(list))
+    onset: dict = field(default_factory=lambda: defaultdict(list))
     examples: dict = field(default_factory=dict)
 
 
@@ -93,6 +100,7 @@ class Evaluator:
         self.refining = RefiningEngine(engine, self.refinement)
         self.checker = self.refinement.checker
         self.generator = TrajectoryGenerator()
+        self._onset_generator: TrajectoryGenerator | None = None  # built when first used
         self.kin = Kinematics()
         self.surface = robot_surface()
         self.results = Results()
@@ -104,6 +112,25 @@ class Evaluator:
         for end in window_ends(rng):
             self._table1(make_window(rec, w_hat, int(end), second, self.kin))
         self._table3([make_window(rec, w_hat, int(e), second, self.kin) for e in TABLE3_ENDS])
+
+    def run_onset_trajectory(self, seed: int, index: int) -> None:
+        """The windows of one onset trajectory in which contact 1 begins (module doc)."""
+        if self._onset_generator is None:
+            self._onset_generator = TrajectoryGenerator(ScenarioSampler(onset_fraction=1.0))
+        rng = trajectory_rng(seed, index)
+        scenario, rec, w_hat = self._onset_generator.simulate(rng)
+        start = scenario.contacts[0].start_step
+        second = scenario.contacts[1].start_step if len(scenario.contacts) > 1 else None
+        r = self.results.onset
+        for end in window_ends(rng):
+            if not start <= end < start + WINDOW_STEPS - 1:
+                continue  # no contact yet, or in contact over the whole window
+            win = make_window(rec, w_hat, int(end), second, self.kin)
+            est = self.engine.infer(win.obs)
+            refined = self.refinement(est, win.q, win.w_hat)
+            r["m_rmse"].append(m_rmse(est.samples_base, win.points))
+            r["m_rmse_refined"].append(m_rmse(refined.cloud_base, win.points))
+            r["failure"].append(est.n_contacts != len(win.links))
 
     # --- Experiment #1 and #2 -----------------------------------------------------------
     def _table1(self, win: Window) -> None:
@@ -223,6 +250,10 @@ def summary(results: Results) -> dict:
         "table3": t3,
         "latency_ms": _percentiles(results.latency),
         "latency_refined_ms": _percentiles(results.latency_refined),
+        "onset": {"n": len(results.onset["m_rmse"]),
+                  "m_rmse_cm": _mean(results.onset["m_rmse"], 100),
+                  "m_rmse_refined_cm": _mean(results.onset["m_rmse_refined"], 100),
+                  "failure_rate_pct": _mean(results.onset["failure"], 100)},
         "crlb": {"n": len(bound),
                  "median_bound_cm": float(np.median(bound) * 100) if len(bound) else None,
                  "median_error_ratio": _nanmedian(ratio),
