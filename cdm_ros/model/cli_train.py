@@ -134,7 +134,7 @@ def build_part(name: str, args: argparse.Namespace, data: TrainData | None,
     """The Part object for `name` (sizes are the defaults of each part; --lr overrides
     the peak learning rate)."""
     part = _new_part(name, args, data, device)
-    if getattr(args, "lr", None) is not None:
+    if args.lr is not None:
         part.hyper = dataclasses.replace(part.hyper, lr=args.lr)
     return part
 

@@ -36,6 +36,7 @@ from cdm_ros.robot.loaders import (
     sensor_slices,
     torque_limits,
 )
+from cdm_ros.robot.surface import to_base
 from cdm_ros.robot.vec import skew
 from cdm_ros.sim.scenario import Scenario
 from cdm_ros.sim.sensors import DEFAULT_NOISE, SensorNoise
@@ -98,8 +99,8 @@ def contact_truth(rec: Recording, step: int, kin: Kinematics
     pos, rot = kin.link_poses()
     p_link = np.array([c.point_link for c in contacts]).reshape(-1, 3)
     n_link = np.array([c.normal_link for c in contacts]).reshape(-1, 3)
-    points = pos[links] + np.einsum("nij,nj->ni", rot[links], p_link)
-    normals = np.einsum("nij,nj->ni", rot[links], n_link)
+    points = to_base(links, p_link, pos, rot)
+    normals = to_base(links, n_link, pos, rot, points=False)
     forces = np.array([c.force_base for c in contacts]).reshape(-1, 3)
     return links, points, normals, forces
 
