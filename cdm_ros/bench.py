@@ -3,7 +3,8 @@
 Each section is a function ``run_bench(repeats) -> dict`` in its own module, named in
 SECTIONS by a ``"module:function"`` string and imported only when it runs. Its dict
 holds the section's own top-level keys (e.g. ``{"qp_us": {"p50": ..., "p99": ...}}``);
-the dicts are merged into one, with ``meta`` (machine, load, versions) added, printed
+the dicts are merged into one, with ``meta`` (machine, load, versions, and per section
+its wall time and the share of CPU time the hypervisor stole meanwhile) added, printed
 as JSON and written to ``--json F``.
 
 ``--only a,b`` runs those sections (default: all); ``--repeats N`` is passed to each
@@ -60,6 +61,38 @@ def merge(into: dict[str, Any], part: dict[str, Any], section: str) -> None:
         into[key] = value
 
 
+def percentiles(values: Any, digits: int = 3) -> dict[str, float]:
+    """p50 / p99 / mean / n of a 1-D sequence of timings, in the unit they come in."""
+    import numpy as np
+
+    v = np.asarray(values, dtype=float)
+    return {"p50": round(float(np.percentile(v, 50)), digits),
+            "p99": round(float(np.percentile(v, 99)), digits),
+            "mean": round(float(v.mean()), digits), "n": len(v)}
+
+
+def cpu_steal_ticks() -> tuple[int, int] | None:
+    """(steal, total) CPU ticks of the whole machine so far, from /proc/stat (Linux).
+
+    On a virtual machine, steal is time the hypervisor gave this machine's CPUs to
+    someone else; a tail latency measured while it is high says more about the host
+    than about the code. None where /proc/stat does not exist or has no steal column.
+    """
+    try:
+        fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()
+    except OSError:
+        return None
+    ticks = [int(f) for f in fields[1:9]]  # user nice system idle iowait irq softirq steal
+    return (ticks[7], sum(ticks)) if len(ticks) == 8 else None
+
+
+def steal_pct(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float | None:
+    """Share (%) of the CPU time between two `cpu_steal_ticks` readings that was stolen."""
+    if before is None or after is None or after[1] <= before[1]:
+        return None
+    return round(100.0 * (after[0] - before[0]) / (after[1] - before[1]), 2)
+
+
 def machine_info() -> dict[str, Any]:
     info: dict[str, Any] = {
         "cdm_ros": __version__,
@@ -102,11 +135,14 @@ def run(args: argparse.Namespace) -> int:
             skipped.append(name)
             continue
         print(f"cdm bench: running {name} ...", file=sys.stderr)
-        t0 = time.perf_counter()
+        t0, ticks0 = time.perf_counter(), cpu_steal_ticks()
         part = func() if args.repeats is None else func(repeats=args.repeats)
         merge(results, part, name)
-        results["meta"].setdefault("section_seconds", {})[name] = round(
-            time.perf_counter() - t0, 2)
+        meta = results["meta"]
+        meta.setdefault("section_seconds", {})[name] = round(time.perf_counter() - t0, 2)
+        stolen = steal_pct(ticks0, cpu_steal_ticks())
+        if stolen is not None:
+            meta.setdefault("section_steal_pct", {})[name] = stolen
     if skipped:
         results["meta"]["skipped"] = skipped
     text = json.dumps(results, indent=2, sort_keys=False)

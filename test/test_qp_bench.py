@@ -62,3 +62,17 @@ def test_qp_section_reports_latency_percentiles() -> None:
     assert result["qp_us"]["n"] == 8
     assert result["qp_us"]["nc1"]["n"] == result["qp_us"]["nc2"]["n"] == 4
     assert bench.SECTIONS["qp"] == "cdm_ros.qp.bench:run_bench"
+
+
+def test_steal_share_is_the_stolen_fraction_of_the_ticks_between_readings() -> None:
+    assert bench.steal_pct((10, 1000), (35, 1100)) == 25.0
+    assert bench.steal_pct(None, (35, 1100)) is None
+    assert bench.steal_pct((10, 1000), (10, 1000)) is None  # no time passed
+    ticks = bench.cpu_steal_ticks()
+    if ticks is not None:  # Linux
+        assert 0 <= ticks[0] <= ticks[1]
+
+
+def test_percentiles_of_known_values() -> None:
+    stats = bench.percentiles(list(range(1, 102)), digits=2)
+    assert stats == {"p50": 51.0, "p99": 100.0, "mean": 51.0, "n": 101}

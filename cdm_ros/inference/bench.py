@@ -2,14 +2,16 @@
 
 Observations come from fresh simulated trajectories (seed 1999, never used in training),
 cycled through; every inference is timed as the node would see it (one `step`).
+Wall time is what the 16 ms loop sees; the thread's CPU time beside it (`*_cpu_ms`)
+excludes time the thread was not running (preempted, or its CPU stolen by the
+hypervisor), so a p99 far above its CPU p99 is the machine's, not the code's.
 """
 
 from __future__ import annotations
 
 import time
 
-import numpy as np
-
+from cdm_ros.bench import percentiles
 from cdm_ros.dataset.generate import trajectory_rng
 from cdm_ros.dataset.segments import TrajectoryGenerator
 from cdm_ros.eval.experiments import TABLE3_ENDS, make_window
@@ -28,29 +30,31 @@ def _windows(n_traj: int = 8) -> list:
     return out
 
 
-def _stats(ms: list[float]) -> dict:
-    v = np.asarray(ms)
-    return {"p50": round(float(np.percentile(v, 50)), 3),
-            "p99": round(float(np.percentile(v, 99)), 3),
-            "mean": round(float(v.mean()), 3), "n": len(v)}
-
-
 def run_bench(repeats: int = 1000) -> dict:
+    """Time `repeats` (at least 1000, so that p99 means something) inferences."""
     from cdm_ros.inference.engine import CDMEngine
     from cdm_ros.inference.refined import Refinement
 
-    engine, refinement = CDMEngine(seed=0), Refinement()
-    windows = _windows()
-    for w in windows[:20]:  # warm-up: onnxruntime allocations, caches
+    return time_loop(CDMEngine(seed=0), Refinement(), _windows(), max(repeats, 1000))
+
+
+def time_loop(engine, refinement, windows: list, n: int, warmup: int = 20) -> dict:
+    """Wall and thread-CPU latency (ms) of `n` engine steps, each then refined."""
+    for w in windows[:warmup]:  # onnxruntime allocations, caches
         refinement(engine.step(w.obs), w.q, w.w_hat)
-    plain, refined = [], []
-    for i in range(max(repeats, 1000)):
+    plain, refined, plain_cpu, refined_cpu = [], [], [], []
+    for i in range(n):
         w = windows[i % len(windows)]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         est = engine.step(w.obs)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.thread_time()
         refinement(est, w.q, w.w_hat)
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.thread_time()
         plain.append((t1 - t0) * 1e3)
         refined.append((t2 - t0) * 1e3)
-    return {"inference_ms": _stats(plain), "inference_refined_ms": _stats(refined)}
+        plain_cpu.append((c1 - c0) * 1e3)
+        refined_cpu.append((c2 - c0) * 1e3)
+    return {"inference_ms": percentiles(plain),
+            "inference_refined_ms": percentiles(refined),
+            "inference_cpu_ms": percentiles(plain_cpu),
+            "inference_refined_cpu_ms": percentiles(refined_cpu)}

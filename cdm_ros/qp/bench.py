@@ -33,16 +33,15 @@ from collections.abc import Callable
 
 import numpy as np
 
+from cdm_ros.bench import percentiles
+
 N_PROBLEMS = 1000
 DOB_ATTENUATION = 0.22
 """sqrt(K dt / 2) for K = 100 1/s, dt = 1 ms: the DOB's white-noise attenuation."""
 
 
 def _stats(values_ns: list[int] | np.ndarray) -> dict[str, float]:
-    us = np.asarray(values_ns, dtype=float) / 1e3
-    return {"p50": round(float(np.percentile(us, 50)), 2),
-            "p99": round(float(np.percentile(us, 99)), 2),
-            "mean": round(float(us.mean()), 2), "n": len(us)}
+    return percentiles(np.asarray(values_ns, dtype=float) / 1e3, digits=2)
 
 
 def _time_each(calls: list[Callable[[], object]], repeats: int, clock=time.perf_counter_ns
