@@ -84,24 +84,91 @@ def dual_windows():
     pytest.fail("no dual-contact scenario drawn")
 
 
-def test_refining_engine_remembers_the_single_contact_and_forgets_on_reset(dual_windows):
+def test_refining_engine_tracks_the_single_contact_and_the_pair_and_forgets_on_reset(
+        dual_windows):
     engine = RefiningEngine(CDMEngine(seed=0))
-    assert engine.anchor is None
+    assert engine.anchor is None and engine.pair is None
+    kin = engine.refinement.checker.kin
+    duals_after_dual = 0
     for win in dual_windows:
-        est, refined = engine.refine_step(win.obs)
-        if est.n_contacts == 1:  # each single estimate becomes the anchor
-            assert engine.anchor.link == refined.best_links[0]
-            kin = engine.refinement.checker.kin
-            kin.update(win.q)
-            pos, rot = kin.link_poses()
-            link = engine.anchor.link
-            assert np.allclose(rot[link] @ engine.anchor.point_link + pos[link],
-                               refined.centers_base[0])
-        elif engine.anchor is not None:  # a dual estimate pairs the anchor with a sample
+        had_anchor, had_pair = engine.anchor is not None, engine.pair is not None
+        _, refined = engine.refine_step(win.obs)
+        kin.update(win.q)
+        pos, rot = kin.link_poses()
+        remembered = [engine.anchor] if refined.n_contacts == 1 else list(engine.pair or [])
+        assert len(remembered) == refined.n_contacts  # the best refined contacts
+        for anchor, link, centre in zip(remembered, refined.best_links,
+                                        refined.centers_base):
+            assert anchor.link == link
+            assert np.allclose(rot[link] @ anchor.point_link + pos[link], centre)
+        if refined.n_contacts == 1:
+            assert engine.pair is None
+            if had_anchor:  # the anchor was refined again as the last candidate
+                assert refined.source_indices[-1, 0] == -1
+        elif had_anchor:  # a dual estimate pairs the anchor with a sample
             assert np.all(refined.source_indices[:, 0] == -1)
+        if refined.n_contacts == 2 and had_pair:  # the tracked pair: the last candidate
+            assert np.all(refined.source_indices[-1] == -1)
+            duals_after_dual += 1
     assert engine.anchor is not None  # the trajectory starts with a single contact
+    assert duals_after_dual > 0
     engine.reset_history()
-    assert engine.anchor is None and not engine.engine.history_informed
+    assert engine.anchor is None and engine.pair is None
+    assert not engine.engine.history_informed
+
+
+def _single_case_with_samples_elsewhere(seed: int):
+    """A single contact (noise-free wrench) and 64 samples on the surface, none within
+    10 cm of it: no sample starts in the contact's basin."""
+    sc = ScenarioSampler().sample(np.random.default_rng(seed))
+    kin, surface = Kinematics(), robot_surface()
+    links, points, normals, forces = sc.contacts_base(kin)
+    pos, rot = kin.link_poses()
+    rng = np.random.default_rng(seed)
+    s_links, s_local, _ = surface.sample(400, rng)
+    far = to_base(s_links, s_local, pos, rot)
+    far = far[np.linalg.norm(far - points[0], axis=1) > 0.10][:64]
+    est = ContactEstimate(far, 1, 0.1, far.mean(0, keepdims=True), False, 0.0)
+    w = contact_wrench(kin, links[:1], points[:1], forces[:1])
+    return sc, kin, links[0], points[0], normals[0], est, w
+
+
+@pytest.mark.parametrize("seed", [3, 5])
+def test_single_estimate_keeps_the_tracked_contact_when_every_sample_misses_it(seed):
+    sc, kin, link, point, normal, est, w = _single_case_with_samples_elsewhere(seed)
+    untracked = Refinement()(est, sc.q0, w)
+    assert np.linalg.norm(untracked.centers_base[0] - point) > 0.01  # the case is hard
+    # remembered 5 mm off (the contact slid, or the last estimate was a little off)
+    tangent = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1, 0])
+    start = point + 0.005 * tangent / np.linalg.norm(tangent)
+    tracked = Refinement()(est, sc.q0, w, Anchor.from_base(kin, int(link), start))
+    assert tracked.samples_base.shape == (65, 3)  # 64 samples and the tracked contact
+    assert tracked.source_indices[-1, 0] == -1
+    assert tracked.best_links[0] == link
+    assert np.linalg.norm(tracked.centers_base[0] - point) < 1e-3
+    assert tracked.cloud_base.shape == est.samples_base.shape  # still n_p published
+
+
+def test_dual_estimate_keeps_the_tracked_pair_when_no_sample_pair_explains_the_wrench():
+    sc = _dual_case(4, seed=5)
+    kin, surface = Kinematics(), robot_surface()
+    links, points, _, forces = sc.contacts_base(kin)
+    pos, rot = kin.link_poses()
+    w = contact_wrench(kin, links, points, forces)
+    rng = np.random.default_rng(2)
+    s_links, s_local, _ = surface.sample(400, rng)
+    far = to_base(s_links, s_local, pos, rot)
+    gap = np.linalg.norm(far[:, None] - points[None], axis=2).min(1)
+    far = far[gap > 0.10][:64]
+    est = ContactEstimate(far, 2, 0.9, far[:2].copy(), True, 0.0)
+    untracked = Refinement()(est, sc.q0, w)
+    assert np.linalg.norm(untracked.centers_base - points, axis=1).max() > 0.01
+    # the pair the previous window found, the true one
+    pair = tuple(Anchor.from_base(kin, int(k), p) for k, p in zip(links, points))
+    tracked = Refinement()(est, sc.q0, w, pair=pair)
+    assert np.all(tracked.source_indices[-1] == -1)
+    assert np.all(tracked.best_links == links)
+    assert np.linalg.norm(tracked.centers_base - points, axis=1).max() < 1e-3
 
 
 def test_residual_check_turns_an_unexplainable_single_estimate_into_a_dual_one():

@@ -148,13 +148,18 @@ class Refinement:
                                np.linalg.norm(points - est.samples_base, axis=1))
 
     def __call__(self, est: ContactEstimate, q: np.ndarray, w_hat: np.ndarray,
-                 anchor: Anchor | None = None) -> RefinedEstimate:
+                 anchor: Anchor | None = None,
+                 pair: tuple[Anchor, Anchor] | None = None) -> RefinedEstimate:
         """Refine `est` (at joint angles q (7,) rad, DOB wrench w_hat (13,)).
 
-        anchor: a contact known from history (the refined single contact that preceded
-        this dual one). With it, a dual estimate pairs the anchor (prior ANCHOR_PRIOR_M)
-        with the samples that best explain the wrench beside it, instead of pairing the
-        two k-means clusters.
+        anchor: a contact known from history (the latest refined single contact). With
+        it, a single estimate refines the anchor as one more candidate (the contact is
+        tracked: a window whose samples all miss its basin keeps the remembered point,
+        if it still explains the wrench best), and a dual estimate pairs the anchor
+        (prior ANCHOR_PRIOR_M) with the samples that best explain the wrench beside it,
+        instead of pairing the two k-means clusters.
+        pair: the best refined pair of the latest dual estimate; a dual estimate refines
+        it as one more candidate (both contacts tracked).
         With `single_residual_max` set, a single estimate whose best refined residual is
         above it is refined again as a dual one (the returned n_contacts says which).
         """
@@ -166,12 +171,18 @@ class Refinement:
         n_c = est.n_contacts
         if n_c == 1:
             cand = self._single_candidates(q, w_hat, contacts)
+            if anchor is not None:
+                cand = _with_tracked(cand, [anchor.on_surface(kin, self.refiner)],
+                                     [anchor.link])
             out, best = self._refine(kin, w_hat, cand)
             if self.single_residual_max is not None \
                     and out.residual[best] > self.single_residual_max:
                 n_c = 2
         if n_c == 2:
             cand = self._dual_candidates(kin, w_hat, est, contacts, anchor)
+            if pair is not None:
+                cand = _with_tracked(cand, [a.on_surface(kin, self.refiner) for a in pair],
+                                     [a.link for a in pair])
             out, best = self._refine(kin, w_hat, cand)
         qp = self.checker.solve(q, w_hat, out.points_base[best], out.link_ids[best],
                                 out.normals_base[best], self.weights)
@@ -255,6 +266,19 @@ class Refinement:
         return groups
 
 
+def _with_tracked(cand: _Candidates, on_surface: list[tuple[np.ndarray, np.ndarray]],
+                  links: list[int]) -> _Candidates:
+    """Candidates (m, n_c) and one more from history: n_c (point, normal) pairs (3,),
+    base_link, on their links' surfaces (`Anchor.on_surface`); its pick is -1."""
+    n_c = len(links)
+    points = np.stack([p for p, _ in on_surface])[None]  # (1, n_c, 3)
+    normals = np.stack([n for _, n in on_surface])[None]
+    return _Candidates(np.vstack([cand.pick, np.full((1, n_c), -1)]),
+                       np.vstack([cand.links, np.asarray(links)[None]]),
+                       np.concatenate([cand.points, points]),
+                       np.concatenate([cand.normals, normals]), cand.prior_m)
+
+
 @dataclass(frozen=True)
 class Anchor:
     """A contact point remembered in its link's frame (it moves with the link)."""
@@ -284,7 +308,9 @@ class RefiningEngine:
     Algorithm 2's history stays the engine's own (unrefined) samples, as in the paper.
     Beside it the refinement keeps its own: the best refined point of the latest
     single-contact estimate (an `Anchor`), which anchors contact 1 of the dual estimates
-    that follow, so that the second contact is searched for with the first one known.
+    that follow, so that the second contact is searched for with the first one known,
+    and the best refined pair of the latest dual estimate. Both are refined again as one
+    more candidate in the next estimate of their kind (the contacts are tracked).
     The returned estimate carries the n_p-sample cloud with the refined points in place
     of the samples they started from, and the best refined candidate as the centres.
     """
@@ -293,22 +319,27 @@ class RefiningEngine:
         self.engine = engine
         self.refinement = refinement or Refinement()
         self.anchor: Anchor | None = None
+        self.pair: tuple[Anchor, Anchor] | None = None
 
     def reset_history(self) -> None:
         self.engine.reset_history()
-        self.anchor = None
+        self.anchor = self.pair = None
 
     def refine_step(self, obs: Observation) -> tuple[ContactEstimate, RefinedEstimate]:
         """One Algorithm 2 step and its refinement: (the engine's estimate, refined)."""
         history = (self.engine.history, self.engine.history_informed)
         est = self.engine.step(obs)
         refined = self.refinement(est, obs.q.astype(float), obs.wrench[-1].astype(float),
-                                  self.anchor)
+                                  self.anchor, self.pair)
+        kin = self.refinement.checker.kin
+        best = [Anchor.from_base(kin, int(link), point)
+                for link, point in zip(refined.best_links, refined.centers_base)]
         if refined.n_contacts == 1:  # as X_hat_Ts: the latest single contact is the history
-            self.anchor = Anchor.from_base(self.refinement.checker.kin,
-                                           int(refined.best_links[0]), refined.centers_base[0])
-        elif est.n_contacts == 1:  # physics says dual: this is no history for Algorithm 2
-            self.engine.history, self.engine.history_informed = history
+            self.anchor, self.pair = best[0], None
+        else:
+            self.pair = (best[0], best[1])
+            if est.n_contacts == 1:  # physics says dual: this is no history for Algorithm 2
+                self.engine.history, self.engine.history_informed = history
         return est, refined
 
     def step(self, obs: Observation) -> ContactEstimate:
