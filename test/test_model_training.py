@@ -7,6 +7,7 @@ dataset's layout; `test_model_export.synthetic_windows`), a few steps each.
 
 from __future__ import annotations
 
+import argparse
 import itertools
 import json
 from pathlib import Path
@@ -21,6 +22,7 @@ from cdm_ros.model.classifier import ClassifierConfig
 from cdm_ros.model.denoiser import DenoiserConfig
 from cdm_ros.model.parts import ClassifierPart, DenoiserPart, SdfPart, TrainData
 from cdm_ros.model.train import Hyper, lr_factor, train_part
+from cdm_ros.observation import Normalization
 from cdm_ros.robot.surface import robot_surface
 
 pytestmark = pytest.mark.usefixtures(one_torch_thread.__name__)
@@ -159,3 +161,42 @@ def test_init_from_starts_a_fresh_run_at_the_finished_runs_ema(data: TrainData,
     with pytest.raises(FileNotFoundError, match="no checkpoint"):
         train_part(denoiser_part(data), tmp_path / "third", seed=0, steps=2,
                    show_progress=False, init_from=tmp_path / "missing")
+
+
+def test_init_from_a_run_on_other_data_fine_tunes(data: TrainData, tmp_path: Path) -> None:
+    train_part(denoiser_part(data), tmp_path / "first", seed=0, steps=4, show_progress=False)
+    other = TrainData(data.train, data.val, data.norm, {"folder": "another dataset"})
+    tuned = train_part(denoiser_part(other), tmp_path / "tuned", seed=0, steps=2,
+                       show_progress=False, init_from=tmp_path / "first")
+    assert tuned["steps"] == 2
+
+
+def _train_args(tmp_path: Path, out: Path, init_from: Path) -> argparse.Namespace:
+    from cdm_ros.dataset.shards import SAMPLE_FIELDS, write_shard
+    from cdm_ros.model import cli_train
+
+    src = synthetic_windows(40, 3).arrays
+    arrays = {k: src.get(k, np.zeros((40, 1), np.float32)) for k in SAMPLE_FIELDS}
+    (tmp_path / "data").mkdir(exist_ok=True)
+    write_shard(tmp_path / "data" / "shard_00000.npz", arrays, {"seed": 3})
+    parser = argparse.ArgumentParser()
+    cli_train.add_arguments(parser)
+    return parser.parse_args(["--data", str(tmp_path / "data"), "--out", str(out),
+                              "--init-from", str(init_from)])
+
+
+def test_init_from_brings_its_normalization_and_refuses_another(tmp_path: Path) -> None:
+    from cdm_ros.model.cli_train import load_train_data
+
+    started = tmp_path / "started"
+    started.mkdir()
+    theirs = Normalization([0.5] * 13, [2.0] * 13, [0.0, 0.0, 0.4], 0.2)
+    theirs.save(started / "normalization.json")
+    loaded = load_train_data(_train_args(tmp_path, tmp_path / "tuned", started))
+    assert loaded.norm == theirs  # not this data's own statistics
+    assert Normalization.load(tmp_path / "tuned" / "normalization.json") == theirs
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    Normalization([0.0] * 13, [1.0] * 13, [0.0, 0.0, 0.4], 0.2).save(mine / "normalization.json")
+    with pytest.raises(SystemExit, match="normalisation"):
+        load_train_data(_train_args(tmp_path, mine, started))

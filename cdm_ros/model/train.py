@@ -132,6 +132,12 @@ def n_params(model: torch.nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
 
 
+def _architecture(config: dict) -> dict:
+    """A part's config without the data it was trained on: what --init-from must match
+    (fine-tuning on another dataset is what it is for)."""
+    return {k: v for k, v in config.items() if k != "data"}
+
+
 def train_part(part: Part, out_dir: Path, seed: int, steps: int | None = None,
                minutes: float | None = None, stop_at: int | None = None,
                show_progress: bool = True, init_from: Path | None = None) -> dict:
@@ -185,7 +191,7 @@ def train_part(part: Part, out_dir: Path, seed: int, steps: int | None = None,
         if not source.exists():
             raise FileNotFoundError(f"{source}: no checkpoint of {part.name} to start from")
         start = checkpoint.load(source)
-        if start["settings"]["config"] != settings["config"]:
+        if _architecture(start["settings"]["config"]) != _architecture(settings["config"]):
             raise RuntimeError(f"{source} has another architecture: {start['settings']['config']}")
         model.load_state_dict(start["ema"])
         ema.load_state_dict(start["ema"])
