@@ -26,6 +26,19 @@ def _dual_case(min_gap: int, seed: int):
             return sc
 
 
+def _surface_samples(kin: Kinematics, n: int, rng: np.random.Generator,
+                     away_from: np.ndarray | None = None, gap_m: float = 0.10) -> np.ndarray:
+    """n points (base_link) area-uniform on the robot's surface at kin's q; with
+    away_from (k, 3), only points gap_m or farther from all of those (oversampled)."""
+    pos, rot = kin.link_poses()
+    s_links, s_local, _ = robot_surface().sample(n if away_from is None else 8 * n, rng)
+    points = to_base(s_links, s_local, pos, rot)
+    if away_from is not None:
+        points = points[np.linalg.norm(points[:, None] - away_from[None], axis=2).min(1)
+                        >= gap_m]
+    return points[:n]
+
+
 @pytest.mark.parametrize("seed", [3, 5, 8])
 def test_anchored_dual_finds_the_second_contact_among_scattered_samples(seed):
     """Contact 1 known from history (the anchor); the samples are a blob around contact 1
@@ -37,8 +50,7 @@ def test_anchored_dual_finds_the_second_contact_among_scattered_samples(seed):
     pos, rot = kin.link_poses()
     w = contact_wrench(kin, links, points, forces)
     rng = np.random.default_rng(0)
-    s_links, s_local, _ = surface.sample(40, rng)
-    scattered = to_base(s_links, s_local, pos, rot)
+    scattered = _surface_samples(kin, 40, rng)
     samples = np.concatenate([points[0] + rng.normal(0, 0.01, (20, 3)), scattered,
                               points[1] + rng.normal(0, 0.012, (4, 3))])
     est = ContactEstimate(samples, 2, 0.9, points.copy(), True, 0.0)
@@ -121,13 +133,9 @@ def _single_case_with_samples_elsewhere(seed: int):
     """A single contact (noise-free wrench) and 64 samples on the surface, none within
     10 cm of it: no sample starts in the contact's basin."""
     sc = ScenarioSampler().sample(np.random.default_rng(seed))
-    kin, surface = Kinematics(), robot_surface()
+    kin = Kinematics()
     links, points, normals, forces = sc.contacts_base(kin)
-    pos, rot = kin.link_poses()
-    rng = np.random.default_rng(seed)
-    s_links, s_local, _ = surface.sample(400, rng)
-    far = to_base(s_links, s_local, pos, rot)
-    far = far[np.linalg.norm(far - points[0], axis=1) > 0.10][:64]
+    far = _surface_samples(kin, 64, np.random.default_rng(seed), away_from=points[:1])
     est = ContactEstimate(far, 1, 0.1, far.mean(0, keepdims=True), False, 0.0)
     w = contact_wrench(kin, links[:1], points[:1], forces[:1])
     return sc, kin, links[0], points[0], normals[0], est, w
@@ -151,15 +159,10 @@ def test_single_estimate_keeps_the_tracked_contact_when_every_sample_misses_it(s
 
 def test_dual_estimate_keeps_the_tracked_pair_when_no_sample_pair_explains_the_wrench():
     sc = _dual_case(4, seed=5)
-    kin, surface = Kinematics(), robot_surface()
+    kin = Kinematics()
     links, points, _, forces = sc.contacts_base(kin)
-    pos, rot = kin.link_poses()
     w = contact_wrench(kin, links, points, forces)
-    rng = np.random.default_rng(2)
-    s_links, s_local, _ = surface.sample(400, rng)
-    far = to_base(s_links, s_local, pos, rot)
-    gap = np.linalg.norm(far[:, None] - points[None], axis=2).min(1)
-    far = far[gap > 0.10][:64]
+    far = _surface_samples(kin, 64, np.random.default_rng(2), away_from=points)
     est = ContactEstimate(far, 2, 0.9, far[:2].copy(), True, 0.0)
     untracked = Refinement()(est, sc.q0, w)
     assert np.linalg.norm(untracked.centers_base - points, axis=1).max() > 0.01
@@ -198,13 +201,11 @@ def test_single_refines_m_single_candidates_and_finds_the_contact_among_scattere
     the m_single best-scored samples are refined, each from its own sample, and the best
     lands on the truth (noise-free wrench)."""
     sc = ScenarioSampler().sample(np.random.default_rng(seed))
-    kin, surface = Kinematics(), robot_surface()
+    kin = Kinematics()
     links, points, _, forces = sc.contacts_base(kin)
     links, points, forces = links[:1], points[:1], forces[:1]
-    pos, rot = kin.link_poses()
     rng = np.random.default_rng(seed)
-    s_links, s_local, _ = surface.sample(60, rng)
-    samples = np.concatenate([to_base(s_links, s_local, pos, rot),
+    samples = np.concatenate([_surface_samples(kin, 60, rng),
                               points[0] + rng.normal(0, 0.009, (4, 3))])
     est = ContactEstimate(samples, 1, 0.1, samples.mean(0, keepdims=True), False, 0.0)
     refinement = Refinement(m_single=16)
