@@ -7,6 +7,7 @@ Tiny untrained networks only: nothing here depends on a trained checkpoint.
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -171,3 +172,25 @@ def test_cdm_export_writes_a_complete_models_folder(tmp_path: Path) -> None:
     assert {"torch", "onnx", "onnxruntime", "opset"} <= set(card["versions"])
     assert card["versions"]["opset"] >= 17
     assert card["dataset"]["folder"] == "synthetic"
+
+
+def test_card_of_a_fine_tuned_part_counts_the_training_it_started_from(tmp_path: Path) -> None:
+    first, tuned, models = tmp_path / "first", tmp_path / "tuned", tmp_path / "models"
+    first.mkdir()
+    write_tiny_checkpoints(first)
+    tuned.mkdir()
+    shutil.copy(first / "normalization.json", tuned / "normalization.json")
+    windows = synthetic_windows(80, 1)
+    train, val = windows.split_by_trajectory(0.2, 0)
+    other = TrainData(train, val, Normalization.load(first / "normalization.json"),
+                      {"folder": "onsets"})
+    part = ClassifierPart(other, 0, torch.device("cpu"), ClassifierConfig(hidden=(16,)),
+                          batch=16)
+    train_part(part, tuned, seed=0, steps=2, show_progress=False, init_from=first)
+    args = type("Args", (), {"ckpt": tuned, "out": models})()
+    assert cli_export.run(args) == 0
+    entry = json.loads((models / "model_card.json").read_text())["parts"]["classifier"]
+    assert entry["steps"] == 2 and entry["config"]["data"]["folder"] == "onsets"
+    assert entry["started_from"]["folder"] == str(first)
+    assert entry["started_from"]["steps"] == 3
+    assert entry["started_from"]["data"] == "synthetic"

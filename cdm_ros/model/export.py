@@ -29,6 +29,7 @@ from torch import nn
 
 from cdm_ros.constants import DDIM_STEPS, DDIM_TAIL, N_SAMPLES, WINDOW_STEPS
 from cdm_ros.diffusion import DEFAULT_CLIP_SAMPLE, DDIMSampler, NoiseSchedule
+from cdm_ros.model import checkpoint
 from cdm_ros.model.classifier import CLASS_NAMES
 from cdm_ros.model.denoiser import Denoiser
 from cdm_ros.model.features import SDF_FEATURE_DIM
@@ -280,6 +281,24 @@ def copy_normalization(ckpt_dir: Path, out_dir: Path) -> None:
     shutil.copyfile(Path(ckpt_dir) / "normalization.json", Path(out_dir) / "normalization.json")
 
 
+def _started_from(folder: Path, part: str) -> dict:
+    """What a fine-tuned part started from (`cdm train --init-from`): the folder and, when
+    it is still there, that run's steps, training time and data. Chains of starts are
+    followed, so the card counts all the training a network has had."""
+    out: dict = {"folder": str(folder)}
+    metrics_path = folder / part / "metrics.json"
+    if metrics_path.exists():
+        metrics = json.loads(metrics_path.read_text())
+        out.update(steps=metrics.get("steps"), train_time_s=metrics.get("train_time_s"),
+                   data=(metrics.get("config") or {}).get("data", {}).get("folder"))
+    ckpt = folder / part / checkpoint.CKPT_NAME
+    if ckpt.exists():
+        earlier = checkpoint.load(ckpt)["settings"].get("init_from")
+        if earlier:
+            out["started_from"] = _started_from(Path(earlier), part)
+    return out
+
+
 def write_model_card(out_dir: Path, onnx_files: dict, parts: dict, schedule: NoiseSchedule | None,
                      dataset: dict | None) -> dict:
     """model_card.json: files with I/O names and shapes, architectures, parameter counts,
@@ -339,6 +358,8 @@ def export_models(ckpt_dir: Path, out_dir: Path) -> dict:
             "steps_per_s": metrics.get("steps_per_s"), "batch": metrics.get("batch"),
             "validation": metrics.get("validation"),
         }
+        if settings.get("init_from"):
+            parts[part]["started_from"] = _started_from(Path(settings["init_from"]), part)
         if "schedule" in settings["config"]:
             schedule = NoiseSchedule.from_config(settings["config"]["schedule"])
         dataset = settings["config"].get("data", dataset)
