@@ -1,7 +1,7 @@
 """``cdm demo``: run the whole CDM pipeline on the simulated Gen3, record it, score it.
 
     cdm demo [--duration S] [--bag DIR] [--seed S] [--real-time-factor R] [--model-dir D]
-             [--estimate-onsets]
+             [--withhold-onsets]
 
 1. Checks the checkout (each pipeline stage importable, the robot loads, models found).
 2. Starts, as separate processes on this machine's DDS (discovery on localhost unless
@@ -337,9 +337,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="simulator speed, 1 = real time (default: 1.0 with >= 4 CPU "
                         "cores, else 0.5; lower it on a loaded machine)")
     parser.add_argument("--model-dir", default="", help="exported models (default search)")
-    parser.add_argument("--estimate-onsets", action="store_true",
-                        help="cdm_node estimate_onsets:=true (estimate the windows in which "
-                             "a contact began too)")
+    parser.add_argument("--withhold-onsets", action="store_true",
+                        help="cdm_node estimate_onsets:=false (report the windows in which "
+                             "a contact began on /contact_state only, no samples)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -362,7 +362,7 @@ def run(args: argparse.Namespace) -> int:
     rtf = args.real_time_factor or default_real_time_factor()
     cfg = PipelineConfig(bag=bag, seed=args.seed, real_time_factor=rtf,
                          model_dir=args.model_dir,
-                         extra={"cdm": {"estimate_onsets": bool(args.estimate_onsets)}})
+                         extra={"cdm": {"estimate_onsets": not args.withhold_onsets}})
     pipeline = Pipeline(cfg)
     print(f"cdm demo: recording {args.duration:g} s at real-time factor {rtf:g} into {bag} "
           f"(ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}, logs in {cfg.aux})",

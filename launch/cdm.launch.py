@@ -24,8 +24,8 @@ ARGUMENTS = (
     ('seed', '0', 'Seed of the simulated scenarios and of the CDM sampler.'),
     ('refine', 'true', 'Physics refinement of the CDM samples in cdm_node (when the '
                        'engine offers it; cdm_node logs when it does not).'),
-    ('estimate_onsets', 'false', 'cdm_node: estimate the windows in which a contact began '
-                                 '(the shipped models were not trained on them).'),
+    ('estimate_onsets', 'true', 'cdm_node: estimate the windows in which a contact began '
+                                '(false for models not trained on them).'),
     ('use_sim', 'true', 'Start the MuJoCo sim driver; false when a real driver publishes '
                         '/joint_states and /base_ft.'),
     ('real_time_factor', '1.0', 'Simulator speed (1 = real time).'),

@@ -41,15 +41,16 @@ def feed(rt: InferenceRuntime, start: int, n: int, force: float) -> None:
             rt.add(stream, k * MS, value)
 
 
-def runtime(engine=None, estimate_onsets: bool = False) -> InferenceRuntime:
+def runtime(engine=None, estimate_onsets: bool = True) -> InferenceRuntime:
     return InferenceRuntime(engine or FakeEngine(), Kinematics(), ContactDetector(1.0, 0.2),
                             estimate_onsets=estimate_onsets)
 
 
 def test_cycle_kinds_and_history() -> None:
-    """With estimate_onsets every contact window is estimated, the first ones too."""
+    """By default (estimate_onsets) every contact window is estimated, the first ones
+    too."""
     engine = FakeEngine()
-    rt = runtime(engine, estimate_onsets=True)
+    rt = InferenceRuntime(engine, Kinematics(), ContactDetector(1.0, 0.2))
     assert rt.cycle().reason == "no_data"
     feed(rt, 1, 30, 0.0)
     assert rt.cycle().reason == "window_filling"
@@ -75,9 +76,10 @@ def test_cycle_kinds_and_history() -> None:
 
 def test_onset_windows_report_the_contact_and_wait_for_a_full_window() -> None:
     """A contact that began inside the window: "onset" (no engine call, no history kept)
-    until the window's first sample is in contact too; then the estimate."""
+    until the window's first sample is in contact too; then the estimate (estimate_onsets
+    off, for models not trained on onsets)."""
     engine = FakeEngine()
-    rt = runtime(engine)
+    rt = runtime(engine, estimate_onsets=False)
     feed(rt, 1, 70, 0.0)
     assert rt.cycle().kind == "none"
     for start, end in ((71, 80), (81, 100), (101, 120)):  # contact from sample 71

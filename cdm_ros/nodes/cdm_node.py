@@ -18,7 +18,8 @@ inference does not hold the input queue. A tick that arrives while the previous 
 still runs is merged into the next cycle (counted in `overrun_ticks`).
 
 Parameters: model_dir ('' = the default search), variant (sdf), seed (0), period_s
-(0.016), refine (true), n_samples (64), ddim_steps (10), threads (1), pair_tolerance_s
+(0.016), refine (true), estimate_onsets (true), n_samples (64), ddim_steps (10),
+ddim_tail ([50, 20, 5]), threads (1), pair_tolerance_s
 (0), gap_threshold_s (0.005), contact_force_threshold_n, contact_torque_threshold_nm
 (defaults: `ContactDetector.from_noise()`), input_reliability, count_file.
 A missing or corrupt model file stops the node at startup with exit status 1 and a
@@ -125,8 +126,8 @@ class CdmInferenceNode(CdmNode):
         self.period_s = float(self.param("period_s", LOOP_PERIOD_S, "Inference period (s)."))
         refine = bool(self.param("refine", True, "Refine the samples (when available)."))
         estimate_onsets = bool(self.param(
-            "estimate_onsets", False, "Estimate windows in which the contact began too "
-            "(the shipped models never saw them)."))
+            "estimate_onsets", True, "Estimate windows in which the contact began too "
+            "(false: report them on /contact_state only, for models not trained on them)."))
         n_samples = int(self.param("n_samples", N_SAMPLES, "Samples per inference (n_p)."))
         ddim_steps = int(self.param("ddim_steps", DDIM_STEPS, "Uniform DDIM steps."))
         # An integer array: ROS cannot type an empty list, so [0] stands for "none".

@@ -7,13 +7,13 @@ calls `cycle()`, which returns what to publish:
   the last cycle, an invalid observation, or an engine failure;
 - "none": no contact in the window (`ContactDetector`): publish state 0 and DELETEALL;
   the history of Algorithm 2 is reset;
-- "onset": a contact began inside the window (in contact at its last sample, not at its
-  first): publish state 1 and DELETEALL, no samples, until the window is in contact
-  throughout (one window, 60 ms, plus the observer's rise time). The shipped models
-  never saw such a window (every training trajectory starts in contact) and estimate it
-  poorly: `cdm demo --estimate-onsets` measured M-RMSE 3.3 cm and 3 % right contact
-  counts on onset windows against 0.12 cm and 100 % on single-contact windows in
-  contact throughout (README). `estimate_onsets=True` runs the engine on them anyway;
+- "onset", only with `estimate_onsets=False`: a contact began inside the window (in
+  contact at its last sample, not at its first): publish state 1 and DELETEALL, no
+  samples, until the window is in contact throughout (one window, 60 ms, plus the
+  observer's rise time). For models that never saw such a window (trained on a dataset
+  without `--onset-fraction`), which estimate it poorly: the first release's models
+  gave M-RMSE 3.3 cm and 3 % right contact counts on onset windows in `cdm demo`. The
+  shipped models are trained on onsets and estimate them (default True; README);
 - "contact": the engine's estimate (64 samples, n_c, k-means centres).
 The engine's history is also reset when the window is emptied by a gap or a source
 restart. Thread-safe: inputs may arrive on other threads than the cycle's; the engine
@@ -90,7 +90,7 @@ class InferenceRuntime:
 
     def __init__(self, engine: Engine, kin, detector: ContactDetector = DEFAULT_DETECTOR,
                  tolerance_ns: int = 0, gap_s: float = DEFAULT_GAP_S,
-                 estimate_onsets: bool = False) -> None:
+                 estimate_onsets: bool = True) -> None:
         self.engine, self.kin, self.detector = engine, kin, detector
         self.estimate_onsets = estimate_onsets
         self.joiner = StampJoiner(3, tolerance_ns)
