@@ -5,9 +5,9 @@ observation time) the truth comes from /contact_truth at the same stamp (the sim
 publishes it with every sample):
 - truth state at t: "none" (no contact at t), "onset" (contact at t, none at the
   window's first sample t - 59 ms: the contact began inside the window, a kind of window
-  a dataset holds only with `cdm dataset --onset-fraction`), "single" (one contact at t), "trans_dual" (two at t,
-  fewer at the first sample) or "steady_dual" (two over the whole window), as the
-  dataset labels windows (`dataset.segments.contact_state`);
+  a dataset holds only with `cdm dataset --onset-fraction`), "single" (one contact at
+  t), "trans_dual" (two at t, fewer at the first sample) or "steady_dual" (two over the
+  whole window), as the dataset labels windows (`dataset.segments.contact_state`);
 - detected: cdm_node published an estimate (n_c >= 1 marker spheres) for this window
   (with estimate_onsets:=false cdm_node withholds it on onset windows: /contact_state 1,
   no spheres);
