@@ -5,9 +5,10 @@ slid along their links by `SurfaceRefiner` (all of them by default; with `m_sing
 the best by friction-cone QP score). Dual contact: k-means splits the samples into two
 clusters; the i-th sample of one cluster (ordered by distance to its centre) is paired
 with the i-th of the other, and `m` pairs are refined jointly. Each candidate ends in its
-own local minimum, so distinct modes stay distinct. The output keeps the refined points
-as the samples (m_single or 2m of them), their residuals and force estimates, and the
-friction-cone QP of the best candidate.
+own local minimum, so distinct modes stay distinct. Contacts known from history (an
+`Anchor`, a remembered pair) join the candidates (`RefiningEngine`). The output keeps the
+refined points as the samples (m_single or 2m of them, plus any from history), their
+residuals and force estimates, and the friction-cone QP of the best candidate.
 """
 
 from __future__ import annotations
