@@ -47,7 +47,7 @@ def test_every_json_key_is_present(report):
 def test_report_has_tables_and_figures(report):
     out, _ = report
     text = (out / "report" / "report.md").read_text()
-    assert "Table I" in text and "Table III" in text
+    assert "Table I" in text and "Table III" in text and "Contact onsets" in text
     for png in ("exp1_samples.png", "exp3_history.png", "errors.png"):
         assert (out / "report" / png).stat().st_size > 10_000
 
@@ -105,6 +105,7 @@ def test_card_flag_records_the_figures_in_the_model_card_and_keeps_the_rest(tmp_
     before.pop("evaluation", None)
     assert card == before
     assert evaluation["command"] == "cdm eval --seed 1002 --trajectories 1"
+    assert evaluation["onset"] == result["onset"] and result["onset"]["n"] == 0
     for state in STATES:
         assert evaluation["table1"][state]["m_rmse_cm"] == result["table1"][state].get(
             "m_rmse_cm")

@@ -62,7 +62,7 @@ def card_entry(result: dict, command: str) -> dict:
             "trajectories": result["meta"]["trajectories"],
             "table1": rows(result["table1"]), "table1_refined": rows(result["table1_refined"]),
             "surface_distance_cm": result["surface_distance_cm"],
-            "table3": result["table3"],
+            "table3": result["table3"], "onset": result["onset"],
             "crlb_median_error_ratio": result["crlb"].get("median_error_ratio"),
             "crlb_median_error_ratio_refined": result["crlb"].get("median_error_ratio_refined")}
 
@@ -131,6 +131,8 @@ def run(args: argparse.Namespace) -> int:
             command += f" --refined-single {args.refined_single}"
         if args.refined_pairs != DEFAULT_REFINED:
             command += f" --refined-pairs {args.refined_pairs}"
+        if args.onset_trajectories:
+            command += f" --onset-trajectories {args.onset_trajectories}"
         card["evaluation"] = card_entry(result, command)
         write_json_atomic(card_path, card, sort_keys=False)
         print(f"model card: {card_path} (evaluation)")

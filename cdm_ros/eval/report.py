@@ -104,6 +104,17 @@ def _error_histograms(results: Results, path: Path) -> None:
     plt.close(fig)
 
 
+def _onset_md(onset: dict, trajectories: int | None) -> list[str]:
+    """The onset experiment's paragraph (beyond the paper), or nothing if it did not run."""
+    if not onset.get("n"):
+        return []
+    return ["## Contact onsets (beyond the paper)", "",
+            f"{onset['n']} windows in which the contact begins, from {trajectories} "
+            "trajectories whose contact 1 starts at a step in 1-60: M-RMSE "
+            f"{_f(onset['m_rmse_cm'])} cm raw, {_f(onset['m_rmse_refined_cm'])} cm refined; "
+            f"classifier failure {_f(onset['failure_rate_pct'])} %.", ""]
+
+
 def write_report(folder: Path, summary: dict, results: Results) -> Path:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -127,6 +138,7 @@ def write_report(folder: Path, summary: dict, results: Results) -> Path:
         f"the published (refined) cloud: {_f(sd.get('published'), 3)} cm.", "",
         "## Experiment #3: historical conditioning (Table III), last window", "",
         *_table3_md(summary["table3"]), "", "![history](exp3_history.png)", "",
+        *_onset_md(summary.get("onset", {}), meta.get("onset_trajectories")),
         "## Inference time and the physical limit", "",
         f"- CDM inference: p50 {_f(lat['p50'])} ms, p99 {_f(lat['p99'])} ms; with "
         f"refinement p50 {_f(lat_r['p50'])} ms, p99 {_f(lat_r['p99'])} ms.",
