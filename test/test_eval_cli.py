@@ -110,3 +110,19 @@ def test_card_flag_records_the_figures_in_the_model_card_and_keeps_the_rest(tmp_
         assert evaluation["table1"][state]["m_rmse_cm"] == result["table1"][state].get(
             "m_rmse_cm")
     assert evaluation["surface_distance_cm"] == result["surface_distance_cm"]
+
+
+def test_onset_figures_do_not_depend_on_what_ran_before() -> None:
+    from cdm_ros.eval.experiments import Evaluator, summary
+    from cdm_ros.inference.engine import CDMEngine
+
+    def onsets(main_trajectories: int) -> dict:
+        evaluator = Evaluator(CDMEngine(seed=0), None)
+        for j in range(main_trajectories):
+            evaluator.run_trajectory(1003, j)
+        state = evaluator.engine.rng.bit_generator.state
+        evaluator.run_onset_trajectory(1003, 0)
+        assert evaluator.engine.rng.bit_generator.state == state  # main stream restored
+        return summary(evaluator.results)["onset"]
+
+    assert onsets(0) == onsets(1)

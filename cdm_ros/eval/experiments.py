@@ -15,7 +15,8 @@ simulator, sensors and DOB as the dataset):
   1 begins at a step in 1..60 (`ScenarioSampler(onset_fraction=1)`), and of them the
   windows in which it begins (in contact at the end, not at the start): what cdm_node
   sees at every onset. Null-conditioned CDM, raw and refined M-RMSE and classifier
-  failure, as in Table I.
+  failure, as in Table I; the sampler draws from each onset trajectory's own stream, so
+  these figures are the same alone (`--trajectories 1 --no-pf`) and beside the tables.
 """
 
 from __future__ import annotations
@@ -47,6 +48,8 @@ from cdm_ros.sim.scenario import ScenarioSampler
 from cdm_ros.sim.simulator import contact_truth
 
 LOOP_STEPS = round(LOOP_PERIOD_S / SIM_DT)
+ONSET_SAMPLER_STREAM = 1
+"""Third word of the seed of the sampler's stream in an onset trajectory."""
 TABLE3_ENDS = np.arange(WINDOW_STEPS - 1, TRAJECTORY_STEPS, LOOP_STEPS)
 """Window ends of CDM-his: 59, 75, ..., 299 (16 ms apart, the last at 300 ms)."""
 
@@ -122,15 +125,22 @@ class Evaluator:
         start = scenario.contacts[0].start_step
         second = scenario.contacts[1].start_step if len(scenario.contacts) > 1 else None
         r = self.results.onset
-        for end in window_ends(rng):
-            if not start <= end < start + WINDOW_STEPS - 1:
-                continue  # no contact yet, or in contact over the whole window
-            win = make_window(rec, w_hat, int(end), second, self.kin)
-            est = self.engine.infer(win.obs)
-            refined = self.refinement(est, win.q, win.w_hat)
-            r["m_rmse"].append(m_rmse(est.samples_base, win.points))
-            r["m_rmse_refined"].append(m_rmse(refined.cloud_base, win.points))
-            r["failure"].append(est.n_contacts != len(win.links))
+        # The sampler draws from a stream of this trajectory's own, so the onset figures
+        # do not depend on what the engine sampled before (the main tables run first).
+        main_stream, self.engine.rng = self.engine.rng, np.random.default_rng(
+            [seed, index, ONSET_SAMPLER_STREAM])
+        try:
+            for end in window_ends(rng):
+                if not start <= end < start + WINDOW_STEPS - 1:
+                    continue  # no contact yet, or in contact over the whole window
+                win = make_window(rec, w_hat, int(end), second, self.kin)
+                est = self.engine.infer(win.obs)
+                refined = self.refinement(est, win.q, win.w_hat)
+                r["m_rmse"].append(m_rmse(est.samples_base, win.points))
+                r["m_rmse_refined"].append(m_rmse(refined.cloud_base, win.points))
+                r["failure"].append(est.n_contacts != len(win.links))
+        finally:
+            self.engine.rng = main_stream
 
     # --- Experiment #1 and #2 -----------------------------------------------------------
     def _table1(self, win: Window) -> None:
