@@ -10,12 +10,17 @@ hypervisor), so a p99 far above its CPU p99 is the machine's, not the code's.
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING
 
 from cdm_ros.bench import percentiles
 from cdm_ros.dataset.generate import trajectory_rng
 from cdm_ros.dataset.segments import TrajectoryGenerator
 from cdm_ros.eval.experiments import TABLE3_ENDS, make_window
 from cdm_ros.robot.kinematics import Kinematics
+
+if TYPE_CHECKING:
+    from cdm_ros.inference.engine import CDMEngine
+    from cdm_ros.inference.refined import Refinement
 
 BENCH_SEED = 1999
 
@@ -38,7 +43,8 @@ def run_bench(repeats: int = 1000) -> dict:
     return time_loop(CDMEngine(seed=0), Refinement(), _windows(), max(repeats, 1000))
 
 
-def time_loop(engine, refinement, windows: list, n: int, warmup: int = 20) -> dict:
+def time_loop(engine: CDMEngine, refinement: Refinement, windows: list, n: int,
+              warmup: int = 20) -> dict:
     """Wall and thread-CPU latency (ms) of `n` engine steps, each then refined."""
     for w in windows[:warmup]:  # onnxruntime allocations, caches
         refinement(engine.step(w.obs), w.q, w.w_hat)

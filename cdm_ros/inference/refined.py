@@ -173,8 +173,7 @@ class Refinement:
         if n_c == 1:
             cand = self._single_candidates(q, w_hat, contacts)
             if anchor is not None:
-                cand = _with_tracked(cand, [anchor.on_surface(kin, self.refiner)],
-                                     [anchor.link])
+                cand = _with_tracked(cand, [anchor], kin, self.refiner)
             out, best = self._refine(kin, w_hat, cand)
             if self.single_residual_max is not None \
                     and out.residual[best] > self.single_residual_max:
@@ -182,8 +181,7 @@ class Refinement:
         if n_c == 2:
             cand = self._dual_candidates(kin, w_hat, est, contacts, anchor)
             if pair is not None:
-                cand = _with_tracked(cand, [a.on_surface(kin, self.refiner) for a in pair],
-                                     [a.link for a in pair])
+                cand = _with_tracked(cand, list(pair), kin, self.refiner)
             out, best = self._refine(kin, w_hat, cand)
         qp = self.checker.solve(q, w_hat, out.points_base[best], out.link_ids[best],
                                 out.normals_base[best], self.weights)
@@ -267,15 +265,15 @@ class Refinement:
         return groups
 
 
-def _with_tracked(cand: _Candidates, on_surface: list[tuple[np.ndarray, np.ndarray]],
-                  links: list[int]) -> _Candidates:
-    """Candidates (m, n_c) and one more from history: n_c (point, normal) pairs (3,),
-    base_link, on their links' surfaces (`Anchor.on_surface`); its pick is -1."""
-    n_c = len(links)
-    points = np.stack([p for p, _ in on_surface])[None]  # (1, n_c, 3)
+def _with_tracked(cand: _Candidates, tracked: list[Anchor], kin: Kinematics,
+                  refiner: SurfaceRefiner) -> _Candidates:
+    """Candidates (m, n_c) and one more from history: the n_c remembered contacts, put
+    on their links' surfaces at kin's q; its pick is -1."""
+    on_surface = [a.on_surface(kin, refiner) for a in tracked]
+    points = np.stack([p for p, _ in on_surface])[None]  # (1, n_c, 3) base_link
     normals = np.stack([n for _, n in on_surface])[None]
-    return _Candidates(np.vstack([cand.pick, np.full((1, n_c), -1)]),
-                       np.vstack([cand.links, np.asarray(links)[None]]),
+    return _Candidates(np.vstack([cand.pick, np.full((1, len(tracked)), -1)]),
+                       np.vstack([cand.links, [[a.link for a in tracked]]]),
                        np.concatenate([cand.points, points]),
                        np.concatenate([cand.normals, normals]), cand.prior_m)
 

@@ -120,20 +120,15 @@ def load_train_data(args: argparse.Namespace) -> TrainData:
     write_json_atomic(data_json, source, sort_keys=False)
     norm_path = args.out / "normalization.json"
     init_norm = None if args.init_from is None else args.init_from / "normalization.json"
+    started = Normalization.load(init_norm) if init_norm and init_norm.exists() else None
     if norm_path.exists():
         norm = Normalization.load(norm_path)
-        if init_norm is not None and init_norm.exists() \
-                and Normalization.load(init_norm) != norm:
+        if started is not None and started != norm:
             raise SystemExit(f"cdm train: {norm_path} differs from {init_norm}; networks "
                              "started from --init-from need the normalisation they were "
                              "trained with (use a new --out folder)")
-    elif init_norm is not None and init_norm.exists():
-        norm = Normalization.load(init_norm)  # the inputs as the started networks know them
-        tmp = norm_path.with_name(f"{norm_path.name}.{os.getpid()}.tmp")
-        norm.save(tmp)
-        os.replace(tmp, norm_path)
-    else:
-        norm = train.normalization(args.seed)
+    else:  # the inputs as the started networks know them, or this data's statistics
+        norm = started or train.normalization(args.seed)
         tmp = norm_path.with_name(f"{norm_path.name}.{os.getpid()}.tmp")
         norm.save(tmp)
         os.replace(tmp, norm_path)
