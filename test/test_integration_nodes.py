@@ -2,8 +2,11 @@
 
 A few seconds of simulated contact (3 scenarios, real-time factor 0.25 so the run
 stays meaningful on a loaded 2-core machine), then:
-- /contact_samples arrive at about 62.5 Hz: the median interval between consecutive
-  clouds (recorder receive times) must be under 25 ms, i.e. >= 40 Hz under load;
+- every due cycle of cdm_node (a tick of its 16 ms timer) is accounted for: served,
+  merged into the next one, or pending at shutdown; every served cycle published or was
+  skipped with a known reason; and what it says it published is what the bag holds.
+  No rate is asserted: a rate depends on the machine and on what else runs (it is a
+  benchmark figure: `cdm demo`, `cdm bench`), the accounting does not;
 - the k-means markers land near the true contacts: median, over every marker array
   with a true contact at its stamp, of the distance from each true contact to the
   nearest marker < 10 cm. Why 10 cm: a briefly (CPU, minutes) trained model reaches a
@@ -28,11 +31,12 @@ from cdm_ros.demo import Pipeline, PipelineConfig
 from cdm_ros.eval.score import ROW_KEYS, RUNTIME_KEYS, STATE_ROWS, lost_messages, score_bag
 from cdm_ros.nodes.testing import find_models
 from cdm_ros.runtime import topics as T
+from cdm_ros.runtime.inference import SKIP_REASONS
 from cdm_ros.runtime.pointcloud import unpack
 from cdm_ros.runtime.stamps import stamp_to_ns
 
 RTF = 0.25
-MIN_RATE_HZ = 40.0
+MIN_ESTIMATES = 50
 MAX_MEDIAN_DISTANCE_M = 0.10
 
 
@@ -65,13 +69,28 @@ def run(tmp_path_factory):
     return bag, pipeline
 
 
-def test_samples_arrive_at_about_62_5_hz(run) -> None:
+def cdm_counts(pipeline) -> dict:
+    return json.loads((pipeline.cfg.aux / "counts" / "cdm.json").read_text())
+
+
+def test_every_due_cycle_is_published_or_skipped_with_a_reason(run) -> None:
     bag, pipeline = run
+    counts = cdm_counts(pipeline)
+    final = counts["final"]
+    assert final["due_cycles"] == (final["served_cycles"] + final["merged_ticks"]
+                                   + final["pending_ticks"]), final
+    assert final["served_cycles"] == final["cycles"], final
+    published_cycles = (final["contact_cycles"] + final["no_contact_cycles"]
+                        + final["onset_cycles"])
+    assert final["cycles"] == published_cycles + final["skipped_cycles"], final
+    assert final["skipped_cycles"] == sum(final[f"skipped.{r}"] for r in SKIP_REASONS)
+    assert final["contact_cycles"] >= MIN_ESTIMATES, pipeline.logs(40)
     with BagReader(bag) as reader:
-        times = np.array([m.timestamp_ns for m in reader.messages([T.CONTACT_SAMPLES.name])])
-    assert len(times) > 50, pipeline.logs(40)
-    rate = 1e9 / np.median(np.diff(times))
-    assert rate >= MIN_RATE_HZ, f"{rate:.1f} Hz\n{pipeline.logs(40)}"
+        recorded = reader.counts
+    assert recorded[T.CONTACT_SAMPLES.name] == final["contact_cycles"]
+    assert recorded[T.CONTACT_STATE.name] == published_cycles
+    assert recorded[T.CONTACT_MARKERS.name] == published_cycles
+    assert counts["published"][T.CONTACT_SAMPLES.name] == final["contact_cycles"]
 
 
 def test_markers_land_near_the_true_contacts(run) -> None:

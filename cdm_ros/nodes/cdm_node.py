@@ -14,8 +14,10 @@ Thin adapter over `cdm_ros.runtime.inference.InferenceRuntime` and
   inference + publishing took longer than period_s), counts, skipped cycles by reason.
 Inputs are taken by the executor (one thread); the ROS timer only wakes an inference
 thread, which runs the cycle and publishes (onnxruntime releases the GIL), so a long
-inference does not hold the input queue. A tick that arrives while the previous cycle
-still runs is merged into the next cycle (counted in `overrun_ticks`).
+inference does not hold the input queue. Every timer tick (a due cycle) is accounted
+for (`cdm_ros.runtime.ticks.TickLatch`): served, late (served right after a cycle that
+overran) or merged (a tick already waited; `merged_ticks`), and each served cycle
+publishes or is skipped with a reason.
 
 Parameters: model_dir ('' = the default search), variant (sdf), seed (0), period_s
 (0.016), refine (true), estimate_onsets (true), n_samples (64), ddim_steps (10),
@@ -45,6 +47,7 @@ from cdm_ros.runtime import topics as T
 from cdm_ros.runtime.contact_detection import DEFAULT_DETECTOR, ContactDetector
 from cdm_ros.runtime.pointcloud import pack_xyz
 from cdm_ros.runtime.stats import ReasonCounter
+from cdm_ros.runtime.ticks import TickLatch
 from cdm_ros.runtime.validation import (
     InputRejected,
     JointStateReader,
@@ -159,9 +162,7 @@ class CdmInferenceNode(CdmNode):
         self.subscribe(JointState, T.JOINT_STATES, self.on_joint_state)
         self.subscribe(JointState, T.EXTERNAL_JOINT_TORQUE, self.on_tau_ext)
         self.subscribe(WrenchStamped, T.EXTERNAL_BASE_WRENCH, self.on_base_wrench)
-        self._tick = threading.Event()
-        self._busy = False
-        self.overrun_ticks = 0
+        self.ticks = TickLatch()
         self._worker_stop = threading.Event()
         self._worker = threading.Thread(target=self._work, name="cdm_inference", daemon=True)
         self._worker.start()
@@ -194,22 +195,18 @@ class CdmInferenceNode(CdmNode):
 
     # -- the 16 ms cycle
     def on_tick(self) -> None:
-        if self._busy or self._tick.is_set():
-            self.overrun_ticks += 1
-        self._tick.set()
+        self.ticks.tick()
 
     def _work(self) -> None:
         while not self._worker_stop.is_set():
-            if not self._tick.wait(timeout=0.1):
+            if not self.ticks.wait(timeout_s=0.1):
                 continue
-            self._tick.clear()
-            self._busy = True
             try:
                 self.on_cycle()
             except Exception as err:  # report and keep the thread alive
                 self.warn_throttled("cycle_error", f"cycle failed: {err!r}")
             finally:
-                self._busy = False
+                self.ticks.done()
 
     def finish(self) -> None:
         self.destroy_timer(self.timer)
@@ -240,7 +237,7 @@ class CdmInferenceNode(CdmNode):
                                 f"{self.period_s * 1e3:.0f} ms")
 
     def diagnostic_values(self):
-        values = {**self.runtime.diagnostics(), "overrun_ticks": self.overrun_ticks}
+        values = {**self.runtime.diagnostics(), **self.ticks.counts()}
         return self.with_rejections(values, self.rejected)
 
 
