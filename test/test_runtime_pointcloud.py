@@ -1,11 +1,14 @@
-"""PointCloud2 layouts: pack/unpack round trip, datatype codes equal sensor_msgs'."""
+"""PointCloud2 layouts: pack/unpack round trip, datatype codes equal sensor_msgs', and
+unreadable clouds rejected with a reason."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from sensor_msgs.msg import PointField
 
 from cdm_ros.runtime import pointcloud as pc
+from cdm_ros.runtime.validation import REASONS, InputRejected
 
 
 def test_codes_match_sensor_msgs() -> None:
@@ -40,3 +43,42 @@ def test_samples_and_truth_round_trip() -> None:
                                rtol=1e-6)
     empty = pc.pack_truth(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
     assert empty.width == 0 and pc.unpack_xyz(as_msg(empty)).shape == (0, 3)
+
+
+def bad_cloud(**changes):
+    """The /contact_samples layout of 4 points with some fields or attributes changed."""
+    msg = as_msg(pc.pack_xyz(np.zeros((4, 3))))
+    fields = changes.pop("fields", None)
+    if fields is not None:
+        msg.fields = fields
+    for key, value in changes.items():
+        setattr(msg, key, value)
+    return msg
+
+
+def rejected(reason: str, fn, msg) -> str:
+    with pytest.raises(InputRejected) as info:
+        fn(msg)
+    assert info.value.reason == reason and reason in REASONS
+    assert isinstance(info.value, ValueError)  # what callers that predate the reason catch
+    return str(info.value)
+
+
+def test_unreadable_clouds_are_rejected_with_a_reason_not_a_key_error() -> None:
+    """Each way a subscriber's cloud can be unreadable is an InputRejected naming why
+    (a KeyError used to escape qp_checker_node's callback and kill it)."""
+    x, y = (pc.FieldSpec(a, 4 * i, pc.FLOAT32) for i, a in enumerate("xy"))
+    for code in (0, 9, 255):  # unset, and codes sensor_msgs does not define
+        msg = bad_cloud(fields=(x, y, pc.FieldSpec("z", 8, code)))
+        assert f"datatype {code}" in rejected("cloud_datatype", pc.unpack, msg)
+        rejected("cloud_datatype", pc.unpack_xyz, msg)
+    assert "'z'" in rejected("cloud_fields", pc.unpack_xyz, bad_cloud(fields=(x, y)))
+    assert pc.unpack(bad_cloud(fields=(x, y))).keys() == {"x", "y"}  # unpack itself reads it
+    rejected("cloud_fields", pc.unpack, bad_cloud(fields=(x, y, pc.FieldSpec("y", 8, 7))))
+    rejected("cloud_layout", pc.unpack,
+             bad_cloud(fields=(x, y, pc.FieldSpec("z", 8, pc.FLOAT32, count=3))))
+    rejected("cloud_layout", pc.unpack,
+             bad_cloud(fields=(x, y, pc.FieldSpec("z", 10, pc.FLOAT32))))  # past byte 12
+    rejected("cloud_layout", pc.unpack, bad_cloud(data=b"\0" * 40))  # 48 bytes needed
+    rejected("cloud_layout", pc.unpack, bad_cloud(row_step=52))  # row padding
+    rejected("cloud_layout", pc.unpack, bad_cloud(fields=(), point_step=0))

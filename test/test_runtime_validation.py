@@ -16,6 +16,7 @@ from cdm_ros.runtime.validation import (
     StreamClocks,
     header_stamp_ns,
     read_wrench,
+    require_frame,
 )
 
 
@@ -71,6 +72,10 @@ def test_joint_state_bad_names_lengths_and_values() -> None:
 def test_wrench_frame_and_values() -> None:
     np.testing.assert_array_equal(read_wrench(wrench()), [1, 2, 3, 0.1, 0.2, 0.3])
     rejected("frame_id", read_wrench, wrench("ft_sensor_link"))
+    cloud = NS(header=NS(frame_id="world"))
+    assert "cloud in frame 'world'" in str(rejected("frame_id", require_frame, cloud,
+                                                    "base_link", "cloud"))
+    require_frame(NS(header=NS(frame_id="base_link")))
     rejected("non_finite", read_wrench, wrench(values=(1, np.nan, 3, 0, 0, 0)))
 
 

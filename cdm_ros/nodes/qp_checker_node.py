@@ -12,6 +12,9 @@ best of samples):
   the QP's contact forces (layout: `cdm_ros.runtime.qp_runtime.report`,
   msg_conventions.md);
 - /diagnostics (1 Hz): scored clouds, dropped ones by reason, QP time p50/p99.
+A message that cannot be used (a cloud with an unknown field datatype, without x/y/z, in
+another frame than base_link, NaN/Inf, ...) is dropped with a throttled warning and
+counted (`rejected.<reason>`); the node keeps running and scores the next good cloud.
 
 Parameters: buffer_s (2.0), max_backlog (32 clouds: when scoring falls behind, older
 clouds are dropped, counted), top_m (8: samples per cluster in the dual best-of-samples
@@ -43,6 +46,7 @@ from cdm_ros.runtime.validation import (
     StreamClocks,
     header_stamp_ns,
     read_wrench,
+    require_frame,
 )
 
 NODE_NAME = T.QP_CHECKER_NODE
@@ -106,7 +110,10 @@ class QPCheckerNode(CdmNode):
 
     def on_samples(self, msg: PointCloud2) -> None:
         def read(m: PointCloud2):
-            points = unpack_xyz(m)
+            # The QP is solved in base_link: points in another frame would be scored as
+            # if they were in it (no transforms here), so such a cloud is rejected.
+            require_frame(m, T.BASE_FRAME, "cloud")
+            points = unpack_xyz(m)  # InputRejected for a cloud it cannot read
             if len(points) == 0 or not (abs(points) < 1e3).all():
                 raise InputRejected("non_finite", "empty cloud, or NaN/Inf/absurd points")
             return points

@@ -3,7 +3,10 @@
 A cloud is unorganised (height 1, width N), little-endian, dense, with named scalar
 fields at fixed offsets: `pack` turns columns into (fields, point_step, data) and
 `unpack` reads any cloud whose fields have count 1 (duck-typed: works on an rclpy
-message and on one deserialised by rosbags).
+message and on one deserialised by rosbags). A cloud it cannot read (an unknown datatype
+code, a field outside the point, a missing x/y/z for `unpack_xyz`, too little data)
+raises `InputRejected` with a reason (`cloud_datatype`, `cloud_fields`, `cloud_layout`),
+never a KeyError: a subscriber counts and drops it like any other bad input.
 
 Layouts used (msg_conventions.md):
 - /contact_samples: x y z float32 (m, base_link); point_step 12.
@@ -17,6 +20,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
+from cdm_ros.runtime.validation import InputRejected
 
 # sensor_msgs/PointField datatype codes.
 INT8, UINT8, INT16, UINT16, INT32, UINT32, FLOAT32, FLOAT64 = range(1, 9)
@@ -83,29 +88,64 @@ def pack_truth(points: np.ndarray, forces: np.ndarray, links: np.ndarray) -> Pac
                 TRUTH_FIELDS)
 
 
-def unpack(msg) -> dict[str, np.ndarray]:
-    """Fields of a PointCloud2-like message as arrays (height * width,), native order."""
-    n = int(msg.width) * int(msg.height)
+def _field_format(field, endian: str) -> str:
+    """numpy format of one PointField; InputRejected for what this reader cannot read."""
+    code = int(field.datatype)
+    if code not in _NUMPY:  # 0 (unset) or a code sensor_msgs does not define
+        raise InputRejected(
+            "cloud_datatype", f"field {field.name!r} has datatype {code}, not a "
+            "sensor_msgs/PointField code (1..8)")
+    if int(field.count) != 1:
+        raise InputRejected(
+            "cloud_layout", f"field {field.name!r} has count {field.count}; only 1 is "
+            "supported")
+    return endian + _NUMPY[code]
+
+
+def _cloud_dtype(msg) -> np.dtype:
+    """The structured dtype of one point of `msg` (fields checked to lie in the point)."""
     endian = ">" if msg.is_bigendian else "<"
     names, formats, offsets = [], [], []
     for f in msg.fields:
-        if int(f.count) != 1:
-            raise ValueError(f"field {f.name!r} has count {f.count}; only 1 is supported")
-        names.append(f.name)
-        formats.append(endian + _NUMPY[int(f.datatype)])
+        names.append(str(f.name))
+        formats.append(_field_format(f, endian))
         offsets.append(int(f.offset))
-    dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets,
-                      "itemsize": int(msg.point_step)})
+    if len(set(names)) != len(names):
+        raise InputRejected("cloud_fields", f"duplicated field names in {names}")
+    point_step = int(msg.point_step)
+    for name, fmt, offset in zip(names, formats, offsets):
+        if offset < 0 or offset + np.dtype(fmt).itemsize > point_step:
+            raise InputRejected(
+                "cloud_layout", f"field {name!r} (offset {offset}, {np.dtype(fmt).itemsize}"
+                f" bytes) does not fit in point_step {point_step}")
+    return np.dtype({"names": names, "formats": formats, "offsets": offsets,
+                     "itemsize": point_step})
+
+
+def unpack(msg) -> dict[str, np.ndarray]:
+    """Fields of a PointCloud2-like message as arrays (height * width,), native order.
+
+    Raises InputRejected (a ValueError) with reason `cloud_datatype`, `cloud_fields` or
+    `cloud_layout` for a cloud it cannot read.
+    """
+    n = int(msg.width) * int(msg.height)
+    dtype = _cloud_dtype(msg)
     raw = bytes(msg.data) if not isinstance(msg.data, np.ndarray) else msg.data.tobytes()
+    if n and int(msg.point_step) <= 0:
+        raise InputRejected("cloud_layout", f"point_step {msg.point_step} for {n} points")
     if n and int(msg.row_step) != int(msg.point_step) * int(msg.width):
-        raise ValueError("row padding is not supported")
+        raise InputRejected("cloud_layout", "row padding is not supported")
     if len(raw) < n * int(msg.point_step):
-        raise ValueError(f"cloud data has {len(raw)} bytes for {n} points")
+        raise InputRejected("cloud_layout", f"cloud data has {len(raw)} bytes for {n} points")
     rec = np.frombuffer(raw, dtype=dtype, count=n)
-    return {name: rec[name].astype(rec[name].dtype.newbyteorder("=")) for name in names}
+    return {name: rec[name].astype(rec[name].dtype.newbyteorder("=")) for name in dtype.names}
 
 
 def unpack_xyz(msg) -> np.ndarray:
-    """(N, 3) float64 x y z of a cloud."""
+    """(N, 3) float64 x y z of a cloud; InputRejected('cloud_fields') without them."""
     cols = unpack(msg)
+    missing = [axis for axis in "xyz" if axis not in cols]
+    if missing:
+        raise InputRejected("cloud_fields", f"cloud has no field {missing} (fields: "
+                            f"{list(cols)})")
     return np.stack([cols["x"], cols["y"], cols["z"]], axis=1).astype(float)

@@ -21,10 +21,13 @@ REASONS: tuple[str, ...] = (
     "non_finite",      # NaN or Inf in a used field
     "joint_names",     # a required joint missing, or duplicated
     "field_length",    # a used array's length differs from name's
-    "frame_id",        # wrench in another frame than base_link
+    "frame_id",        # wrench or cloud in another frame than base_link
     "out_of_order",    # stamp not newer than the stream's previous one
     "stale",           # stamp older than the newest sample already processed
     "zero_stamp",      # header.stamp not set
+    "cloud_datatype",  # PointCloud2 field with a datatype code outside 1..8 (e.g. 0)
+    "cloud_fields",    # PointCloud2 without x, y or z, or with a duplicated field
+    "cloud_layout",    # PointCloud2 field count != 1, field outside the point, short data
 )
 
 
@@ -100,11 +103,17 @@ class JointStateReader:
         return tuple(out)
 
 
+def require_frame(msg, frame_id: str = BASE_FRAME, what: str = "message") -> None:
+    """InputRejected('frame_id') unless msg.header.frame_id is `frame_id`: the nodes do
+    no transforms, so data in another frame would be used as if it were in base_link."""
+    if msg.header.frame_id != frame_id:
+        raise InputRejected("frame_id", f"{what} in frame {msg.header.frame_id!r}, "
+                            f"expected {frame_id!r}")
+
+
 def read_wrench(msg, frame_id: str = BASE_FRAME) -> np.ndarray:
     """(6,) [force x y z (N), torque x y z (N m)] of a WrenchStamped in `frame_id`."""
-    if msg.header.frame_id != frame_id:
-        raise InputRejected("frame_id", f"wrench in frame {msg.header.frame_id!r}, "
-                            f"expected {frame_id!r}")
+    require_frame(msg, frame_id, "wrench")
     f, t = msg.wrench.force, msg.wrench.torque
     values = np.array([f.x, f.y, f.z, t.x, t.y, t.z], dtype=float)
     return _finite(values, "WrenchStamped.wrench")
