@@ -11,7 +11,11 @@ Thin adapter over `cdm_ros.runtime.inference.InferenceRuntime` and
   per k-means centre), /contact_state (1 or 2). All stamped with the observation time
   (the stamp of the window's last sample);
 - /diagnostics (1 Hz): inference latency last/p50/p99, deadline misses (a cycle whose
-  inference + publishing took longer than period_s), counts, skipped cycles by reason.
+  inference + publishing took longer than period_s), counts, skipped cycles by reason;
+  level WARN/STALE when an input is silent (`cdm_ros.runtime.watchdog`: no valid
+  message on a subscribed topic for longer than input_timeout_s -> WARN, longer than
+  input_stale_timeout_s -> STALE, naming the topic; also before anything arrived), and
+  reported as soon as a cycle sees the level worsen, not only at the next 1 Hz report.
 Inputs are taken by the executor (one thread); the ROS timer only wakes an inference
 thread, which runs the cycle and publishes (onnxruntime releases the GIL), so a long
 inference does not hold the input queue. Every timer tick (a due cycle) is accounted
@@ -23,7 +27,9 @@ Parameters: model_dir ('' = the default search), variant (sdf), seed (0), period
 (0.016), refine (true), estimate_onsets (true), n_samples (64), ddim_steps (10),
 ddim_tail ([50, 20, 5]), threads (1), pair_tolerance_s
 (0), gap_threshold_s (0.005), contact_force_threshold_n, contact_torque_threshold_nm
-(defaults: `ContactDetector.from_noise()`), input_reliability, count_file.
+(defaults: `ContactDetector.from_noise()`), input_timeout_s (0.1 s: an input silent for
+longer makes /diagnostics WARN), input_stale_timeout_s (1.0 s: STALE), input_reliability,
+count_file.
 A missing or corrupt model file stops the node at startup with exit status 1 and a
 message naming the file.
 """
@@ -54,6 +60,12 @@ from cdm_ros.runtime.validation import (
     StreamClocks,
     header_stamp_ns,
     read_wrench,
+)
+from cdm_ros.runtime.watchdog import (
+    DEFAULT_INPUT_TIMEOUT_S,
+    DEFAULT_STALE_TIMEOUT_S,
+    InputWatchdog,
+    worst,
 )
 
 NODE_NAME = T.CDM_NODE
@@ -146,8 +158,18 @@ class CdmInferenceNode(CdmNode):
         torque_thr = float(self.param("contact_torque_threshold_nm",
                                       DEFAULT_DETECTOR.torque_threshold_nm,
                                       "Contact if any |tau_ext| >= this (N m)."))
+        input_timeout = float(self.param(
+            "input_timeout_s", DEFAULT_INPUT_TIMEOUT_S,
+            "An input topic without a valid message for longer (s, wall clock): "
+            "/diagnostics WARN."))
+        stale_timeout = float(self.param(
+            "input_stale_timeout_s", DEFAULT_STALE_TIMEOUT_S,
+            "An input topic without a valid message for longer (s): /diagnostics STALE."))
         if self.period_s <= 0:
             raise StartupError(f"period_s must be > 0, got {self.period_s}")
+        if not 0 < input_timeout <= stale_timeout:
+            raise StartupError("need 0 < input_timeout_s <= input_stale_timeout_s, got "
+                               f"{input_timeout}, {stale_timeout}")
         engine = make_engine(self, model_dir, variant, seed, n_samples, ddim_steps, threads,
                              refine, ddim_tail)
         self.runtime = InferenceRuntime(engine, Kinematics(),
@@ -156,6 +178,9 @@ class CdmInferenceNode(CdmNode):
         self.rejected = ReasonCounter()
         self.joints = JointStateReader()
         self.clocks = StreamClocks((Q, TAU, WRENCH))
+        self.watchdog = InputWatchdog(
+            (T.JOINT_STATES.name, T.EXTERNAL_JOINT_TORQUE.name, T.EXTERNAL_BASE_WRENCH.name),
+            input_timeout, stale_timeout, time.monotonic())
         self.pub_samples = self.publisher(PointCloud2, T.CONTACT_SAMPLES)
         self.pub_markers = self.publisher(MarkerArray, T.CONTACT_MARKERS)
         self.pub_state = self.publisher(Int8, T.CONTACT_STATE)
@@ -181,6 +206,8 @@ class CdmInferenceNode(CdmNode):
             self.rejected[err.reason] += 1
             self.warn_throttled(f"{topic} {err.reason}",
                                 f"{topic}: dropped ({err.reason}): {err}")
+            return
+        self.watchdog.feed(topic, time.monotonic())  # only valid input keeps it quiet
 
     def on_joint_state(self, msg: JointState) -> None:
         self._add(T.JOINT_STATES.name, self.Q, msg,
@@ -196,6 +223,9 @@ class CdmInferenceNode(CdmNode):
     # -- the 16 ms cycle
     def on_tick(self) -> None:
         self.ticks.tick()
+        # A stall is reported when it is seen, not at the next 1 Hz report (a few
+        # comparisons per tick; it publishes only when the level gets worse).
+        self.publish_diagnostics_if_worse(self.watchdog.level_at(time.monotonic()))
 
     def _work(self) -> None:
         while not self._worker_stop.is_set():
@@ -238,7 +268,13 @@ class CdmInferenceNode(CdmNode):
 
     def diagnostic_values(self):
         values = {**self.runtime.diagnostics(), **self.ticks.counts()}
-        return self.with_rejections(values, self.rejected)
+        level, message, values = self.with_rejections(values, self.rejected)
+        stall = self.watchdog.report(time.monotonic())
+        values["stalls"] = stall.stalls
+        for topic, age in stall.ages_s.items():
+            values[f"input_age_s{topic}"] = float("nan") if age is None else age
+        level, message = worst([(level, message), (stall.level, stall.message)])
+        return level, message, values
 
 
 def main(args: list[str] | None = None) -> None:

@@ -220,6 +220,8 @@ class CdmNode(Node):
             "QoS reliability of the subscriptions: reliable or best_effort (for a driver "
             "that publishes best effort).")
         self._diagnostics = None
+        self.diagnostics_level: int | None = None
+        """Level of the last /diagnostics report published (None: none yet)."""
         if self.publishes_diagnostics:
             self._diagnostics = self.publisher(DiagnosticArray, T.DIAGNOSTICS)
         self._diag_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
@@ -290,7 +292,11 @@ class CdmNode(Node):
         return (1, "rejected inputs", values) if new else (0, "ok", values)
 
     def _publish_diagnostics(self) -> None:
+        """The 1 Hz report. Its level and message are `diagnostic_values()`'s, as is."""
         self._check_qos()
+        self._send_diagnostics()
+
+    def _send_diagnostics(self) -> None:
         # Published only when someone listens: nothing is lost that nobody would get,
         # and a recorder started first sees this node's first diagnostics.
         if self._diagnostics is None or not self._diagnostics.subscribed():
@@ -299,6 +305,15 @@ class CdmNode(Node):
         values = {**values, **{f"published{k}": v for k, v in sorted(self.published.items())}}
         status = diagnostic_status(self.get_name(), values, level, message, "kinova_gen3")
         self._diagnostics.publish(diagnostic_array(self.now_ns(), [status]))
+        self.diagnostics_level = level
+
+    def publish_diagnostics_if_worse(self, level: int) -> None:
+        """Report now, between the 1 Hz reports, when `level` (what the node's checks
+        say at this moment) is worse than the level last published: a stall is then
+        on /diagnostics when it is detected, not up to a period later. Call it from the
+        executor's thread (where the 1 Hz timer runs too)."""
+        if self.diagnostics_level is None or level > self.diagnostics_level:
+            self._send_diagnostics()
 
     # -- life cycle
     def spin(self, executor, stop: threading.Event) -> None:
