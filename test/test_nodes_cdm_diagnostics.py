@@ -141,3 +141,49 @@ def test_a_silent_input_goes_stale_naming_it_and_recovers(cdm) -> None:
     assert int(values(stale)["stalls"]) >= stalls + 1
     back = cdm.ok()  # it returns: OK again, the stall still counted
     assert int(values(back)["stalls"]) >= int(values(stale)["stalls"])
+
+
+def counts(status: DiagnosticStatus, *keys: str) -> dict[str, int]:
+    v = values(status)
+    return {k: int(v.get(k, "0")) for k in keys}
+
+
+def test_off_period_stamps_bounds_and_restarts_are_rejected_and_counted(cdm) -> None:
+    """A wrench and a joint torque beyond the physical bounds (out_of_bounds), samples
+    5 ms apart (each refused: spacing_long) and 0.1 ms apart (7 of every 8 dropped:
+    spacing_short), then stamps jumping back 5 s (one source restart) are each counted
+    and logged, and good data is fine again."""
+    keys = ("rejected.spacing_long", "rejected.spacing_short", "rejected.out_of_bounds",
+            "source_restarts", "stream_gaps")
+    before = counts(cdm.ok(), *keys)
+    cdm.send(wrench=np.array([0.0, 0.0, 5000.0, 0.0, 0.0, 0.0]))  # 5 kN
+    cdm.send(tau=np.array([0.0, 0.0, 0.0, 0.0, 0.0, 300.0, 0.0]))  # joint_6: 52 N m actuator
+    cdm.send()  # 3 ms after the last joined sample: spacing_long
+    for _ in range(20):
+        cdm.send(step_ns=5 * MS)
+    for _ in range(17):  # all but the 8th and the 16th (0.8 ms after the last kept)
+        cdm.send(step_ns=100_000)
+    expected = {"rejected.spacing_long": 21, "rejected.spacing_short": 15,
+                "rejected.out_of_bounds": 2}
+
+    def reached(status: DiagnosticStatus, wanted: dict[str, int]) -> bool:
+        now = counts(status, *wanted)
+        return all(now[k] - before[k] >= n for k, n in wanted.items())
+
+    # Nothing more until the node has taken all of it (the last sample sent is the last
+    # spacing_short): a restart while another topic still has older samples queued would
+    # be seen twice.
+    report = cdm.pump_until(lambda s: reached(s, expected), streams=())
+    after = counts(report, *keys)
+    assert {k: after[k] - before[k] for k in expected} == expected
+    assert after["stream_gaps"] == before["stream_gaps"]  # 5 ms is not a gap
+    cdm.stamp -= 5_000 * MS  # the source restarts
+    report = cdm.pump_until(lambda s: reached(s, {"source_restarts": 1}))
+    assert counts(report, "source_restarts")["source_restarts"] == before["source_restarts"] + 1
+    text = cdm.text()
+    assert "joined inputs: dropped (spacing_long): joined samples 3.000 ms apart" in text
+    assert "joined inputs: dropped (spacing_short): joined samples 0.100 ms apart" in text
+    assert f"{W}: dropped (out_of_bounds): |F_ext| is 5000.0 N, above 1000 N" in text
+    assert f"{TAU}: dropped (out_of_bounds): |tau_ext| of joint_6 is 300.0 N m" in text
+    assert "stamps jumped back: source restarted" in text
+    cdm.ok()  # and good data is fine again

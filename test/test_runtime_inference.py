@@ -117,3 +117,69 @@ def test_engine_error_and_deadline_accounting() -> None:
     d = rt.diagnostics()
     assert d["deadline_misses"] == 1 and d["cycle_time.count"] == 2
     assert d["skipped.engine_error"] == 1
+
+
+def add_sample(rt: InferenceRuntime, stamp_ns: int, force: float = 0.0) -> list:
+    """One joined sample at stamp_ns; the spacing refusals `add` returned."""
+    wrench = np.zeros(6)
+    wrench[2] = force
+    refused = []
+    for stream, value in ((TAU, np.zeros(7)), (WRENCH, wrench), (Q, np.zeros(7))):
+        refused += rt.add(stream, stamp_ns, value)
+    return refused
+
+
+def test_samples_5_ms_apart_never_make_a_window() -> None:
+    """Each 5 ms step (not a gap: the gap threshold is 5 ms) is refused: the window
+    starts again from every sample, so it never fills and nothing is estimated."""
+    engine = FakeEngine()
+    rt = runtime(engine)
+    assert add_sample(rt, 5 * MS, 15.0) == []  # the first sample has no predecessor
+    for k in range(2, 100):
+        refused = add_sample(rt, 5 * k * MS, 15.0)
+        assert [e.reason for e in refused] == ["spacing_long"]
+        assert "5.000 ms apart" in str(refused[0])
+    assert rt.cycle().reason == "window_filling" and engine.steps == 0
+    assert rt.window.count == 1 and rt.diagnostics()["stream_gaps"] == 0
+
+
+def test_a_long_step_restarts_the_window_and_the_history() -> None:
+    engine = FakeEngine()
+    rt = runtime(engine)
+    feed(rt, 1, 70, 15.0)
+    assert rt.cycle().kind == "contact"
+    resets = engine.resets
+    assert [e.reason for e in add_sample(rt, 72 * MS, 15.0)] == ["spacing_long"]  # 2 ms
+    assert rt.cycle().reason == "window_filling" and engine.resets == resets + 1
+    feed(rt, 73, 59, 15.0)  # 72..131: a full window again, from the refused step on
+    res = rt.cycle()
+    assert res.kind == "contact" and res.stamp_ns == 131 * MS
+    assert not res.estimate.history_used
+
+
+def test_samples_0_1_ms_apart_are_dropped_not_taken_as_1_ms_steps() -> None:
+    """Samples closer than 0.75 ms to the last one kept are dropped, not appended as
+    1 ms steps; the window goes on from the last sample it kept."""
+    rt = runtime()
+    feed(rt, 1, 70, 0.0)
+    us = 1_000
+    for i in range(1, 8):  # 70.1 .. 70.7 ms
+        refused = add_sample(rt, 70 * MS + 100 * i * us)
+        assert [e.reason for e in refused] == ["spacing_short"]
+    assert rt.window.last_stamp_ns == 70 * MS and rt.window.count == 70
+    assert add_sample(rt, 71 * MS) == []  # 1 ms after the last kept sample
+    res = rt.cycle()
+    assert res.kind == "none" and res.stamp_ns == 71 * MS
+    snap = rt.window.snapshot()
+    assert snap.first_stamp_ns == 12 * MS  # 60 samples, 1 ms apart
+
+
+def test_source_restarts_are_counted() -> None:
+    rt = runtime()
+    feed(rt, 1000, 70, 0.0)
+    rt.restart()
+    assert rt.diagnostics()["source_restarts"] == 1 and rt.window.count == 0
+    feed(rt, 1, 70, 0.0)  # stamps from the start again
+    assert rt.cycle().kind == "none"
+    rt.restart()
+    assert rt.diagnostics()["source_restarts"] == 2

@@ -12,6 +12,7 @@ from cdm_ros.runtime.validation import (
     REASONS,
     InputRejected,
     JointStateReader,
+    PhysicalBounds,
     StreamClock,
     StreamClocks,
     header_stamp_ns,
@@ -104,3 +105,24 @@ def test_a_restart_of_one_stream_restarts_every_clock() -> None:
     assert clocks.check("wrench", 1_000_000) is False
     rejected("out_of_order", clocks.check, "q", 1_000_000)
 
+
+
+def test_physical_bounds() -> None:
+    """Defaults: 2 x the Gen3 actuator limits (105 / 52 N m), 1000 N, 300 N m."""
+    b = PhysicalBounds.for_gen3()
+    np.testing.assert_allclose(b.joint_torque_nm, [210, 210, 210, 210, 104, 104, 104])
+    assert (b.force_n, b.torque_nm) == (1000.0, 300.0)
+    tau = np.array([200.0, -209.0, 0, 0, 100.0, -103.0, 0])
+    np.testing.assert_array_equal(b.check_joint_torque(tau), tau)
+    tau[5] = -105.0  # joint_6: a small actuator
+    assert "joint_6" in str(rejected("out_of_bounds", b.check_joint_torque, tau))
+    ok = np.array([600.0, 0.0, 790.0, 0.0, 200.0, -220.0])  # |F| 992 N, |T| 297 N m
+    np.testing.assert_array_equal(b.check_wrench(ok), ok)
+    err = rejected("out_of_bounds", b.check_wrench, np.array([600.0, 0, 810.0, 0, 0, 0]))
+    assert "|F_ext| is 1008.0 N, above 1000 N" in str(err)
+    err = rejected("out_of_bounds", b.check_wrench, np.array([0, 0, 0, 0, 250.0, -170.0]))
+    assert "|T_ext|" in str(err)
+    assert PhysicalBounds.for_gen3(1.0, 50.0, 5.0).joint_torque_nm[0] == 105.0
+    for bad in ((np.ones(6),), (np.ones(7), 0.0), (-np.ones(7),)):
+        with pytest.raises(ValueError):
+            PhysicalBounds(*bad)

@@ -1,4 +1,5 @@
-"""The observation window: contiguity, gaps, order, and the observation it builds."""
+"""The observation window: contiguity, gaps, order, stamp spacing, and the observation it
+builds."""
 
 from __future__ import annotations
 
@@ -8,7 +9,14 @@ import pytest
 from cdm_ros.constants import WINDOW_STEPS
 from cdm_ros.observation import Observation
 from cdm_ros.robot.kinematics import Kinematics
-from cdm_ros.runtime.window import SampleWindow, build_observation
+from cdm_ros.runtime.window import (
+    GAP,
+    SPACING_LONG,
+    SPACING_SHORT,
+    SampleWindow,
+    StampSpacing,
+    build_observation,
+)
 
 MS = 1_000_000
 
@@ -54,3 +62,19 @@ def test_build_observation_uses_forward_kinematics_at_the_last_q() -> None:
     kin.update(np.full(7, 0.01 * WINDOW_STEPS))
     np.testing.assert_allclose(obs.link_pos, kin.link_poses()[0], atol=1e-6)
     np.testing.assert_allclose(np.linalg.norm(obs.link_quat, axis=1), 1.0, atol=1e-6)
+
+
+def test_stamp_spacing_verdicts() -> None:
+    """1 ms +-25 %: 0.1 ms (off the grid) is short, 2 ms (a lost sample) and 5 ms (the
+    old gap threshold, accepted silently before) are long, beyond 5 ms a gap."""
+    s = StampSpacing(0.001, 0.25, gap_s=0.005)
+    us = 1_000
+    for step_us, verdict in ((1000, None), (750, None), (1250, None), (100, SPACING_SHORT),
+                             (500, SPACING_SHORT), (749, SPACING_SHORT),
+                             (1251, SPACING_LONG), (2000, SPACING_LONG),
+                             (5000, SPACING_LONG), (5001, GAP), (30_000, GAP)):
+        assert s.classify(step_us * us) == verdict, step_us
+    assert "0.100 ms apart, expected 1 ms (accepted 0.75 to 1.25 ms)" in s.describe(100 * us)
+    for period, tolerance in ((0.0, 0.25), (0.001, 0.5), (0.001, -0.1)):
+        with pytest.raises(ValueError):
+            StampSpacing(period, tolerance)

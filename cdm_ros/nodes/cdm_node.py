@@ -16,6 +16,11 @@ Thin adapter over `cdm_ros.runtime.inference.InferenceRuntime` and
   message on a subscribed topic for longer than input_timeout_s -> WARN, longer than
   input_stale_timeout_s -> STALE, naming the topic; also before anything arrived), and
   reported as soon as a cycle sees the level worsen, not only at the next 1 Hz report.
+Inputs are rejected (dropped, counted in `rejected.<reason>`, throttled warning) when
+malformed, out of order, beyond physical bounds (`out_of_bounds`), or when their joined
+sample is not one sample period after the previous one (`spacing_short`: dropped;
+`spacing_long`: the window starts again from it). A source restart (stamps jumping back
+by more than 1 s) empties the window and is counted (`source_restarts`).
 Inputs are taken by the executor (one thread); the ROS timer only wakes an inference
 thread, which runs the cycle and publishes (onnxruntime releases the GIL), so a long
 inference does not hold the input queue. Every timer tick (a due cycle) is accounted
@@ -28,8 +33,11 @@ Parameters: model_dir ('' = the default search), variant (sdf), seed (0), period
 ddim_tail ([50, 20, 5]), threads (1), pair_tolerance_s
 (0), gap_threshold_s (0.005), contact_force_threshold_n, contact_torque_threshold_nm
 (defaults: `ContactDetector.from_noise()`), input_timeout_s (0.1 s: an input silent for
-longer makes /diagnostics WARN), input_stale_timeout_s (1.0 s: STALE), input_reliability,
-count_file.
+longer makes /diagnostics WARN), input_stale_timeout_s (1.0 s: STALE), sample_period_s
+(0.001 s) and sample_period_tolerance (0.25: joined samples must be 0.75-1.25 ms apart,
+`cdm_ros.runtime.window.StampSpacing`), max_joint_torque_factor (2.0 x the actuator
+limits), max_base_force_n (1000 N), max_base_torque_nm (300 N m) (inputs beyond them are
+rejected: `out_of_bounds`), input_reliability, count_file.
 A missing or corrupt model file stops the node at startup with exit status 1 and a
 message naming the file.
 """
@@ -55,8 +63,12 @@ from cdm_ros.runtime.pointcloud import pack_xyz
 from cdm_ros.runtime.stats import ReasonCounter
 from cdm_ros.runtime.ticks import TickLatch
 from cdm_ros.runtime.validation import (
+    DEFAULT_JOINT_TORQUE_FACTOR,
+    DEFAULT_MAX_FORCE_N,
+    DEFAULT_MAX_TORQUE_NM,
     InputRejected,
     JointStateReader,
+    PhysicalBounds,
     StreamClocks,
     header_stamp_ns,
     read_wrench,
@@ -67,6 +79,7 @@ from cdm_ros.runtime.watchdog import (
     InputWatchdog,
     worst,
 )
+from cdm_ros.runtime.window import DEFAULT_PERIOD_TOLERANCE, DEFAULT_SAMPLE_PERIOD_S
 
 NODE_NAME = T.CDM_NODE
 MARKER_NS = "cdm_contacts"
@@ -170,11 +183,14 @@ class CdmInferenceNode(CdmNode):
         if not 0 < input_timeout <= stale_timeout:
             raise StartupError("need 0 < input_timeout_s <= input_stale_timeout_s, got "
                                f"{input_timeout}, {stale_timeout}")
+        period, period_tolerance = self._spacing_parameters()
+        self.bounds = self._bounds_parameter()
         engine = make_engine(self, model_dir, variant, seed, n_samples, ddim_steps, threads,
                              refine, ddim_tail)
         self.runtime = InferenceRuntime(engine, Kinematics(),
                                         ContactDetector(force_thr, torque_thr),
-                                        round(tolerance * 1e9), gap, estimate_onsets)
+                                        round(tolerance * 1e9), gap, estimate_onsets,
+                                        period, period_tolerance)
         self.rejected = ReasonCounter()
         self.joints = JointStateReader()
         self.clocks = StreamClocks((Q, TAU, WRENCH))
@@ -193,7 +209,37 @@ class CdmInferenceNode(CdmNode):
         self._worker.start()
         self.timer = self.create_timer(self.period_s, self.on_tick)
 
+    def _spacing_parameters(self) -> tuple[float, float]:
+        """sample_period_s (s) and sample_period_tolerance (fraction), checked."""
+        period = float(self.param("sample_period_s", DEFAULT_SAMPLE_PERIOD_S,
+                                  "Sensor period (s): joined samples must be this far apart."))
+        tolerance = float(self.param(
+            "sample_period_tolerance", DEFAULT_PERIOD_TOLERANCE,
+            "Accepted deviation of a step between samples from sample_period_s (fraction)."))
+        if period <= 0 or not 0 <= tolerance < 0.5:
+            raise StartupError("need sample_period_s > 0 and 0 <= sample_period_tolerance "
+                               f"< 0.5, got {period}, {tolerance}")
+        return period, tolerance
+
+    def _bounds_parameter(self) -> PhysicalBounds:
+        """The physical bounds on /external_joint_torque and /external_base_wrench."""
+        factor = float(self.param(
+            "max_joint_torque_factor", DEFAULT_JOINT_TORQUE_FACTOR,
+            "Largest |tau_ext_j|, as a multiple of joint j's actuator limit."))
+        force = float(self.param("max_base_force_n", DEFAULT_MAX_FORCE_N,
+                                 "Largest |F_ext| of /external_base_wrench (N)."))
+        torque = float(self.param("max_base_torque_nm", DEFAULT_MAX_TORQUE_NM,
+                                  "Largest |T_ext| of /external_base_wrench (N m)."))
+        if not (factor > 0 and force > 0 and torque > 0):
+            raise StartupError("max_joint_torque_factor, max_base_force_n and "
+                               "max_base_torque_nm must be > 0")
+        return PhysicalBounds.for_gen3(factor, force, torque)
+
     # -- inputs
+    def _reject(self, topic: str, err: InputRejected) -> None:
+        self.rejected[err.reason] += 1
+        self.warn_throttled(f"{topic} {err.reason}", f"{topic}: dropped ({err.reason}): {err}")
+
     def _add(self, topic: str, stream: int, msg, read) -> None:
         try:  # content first: a rejected message leaves the stream's state alone
             value = read(msg)
@@ -201,13 +247,13 @@ class CdmInferenceNode(CdmNode):
             if self.clocks.check(stream, stamp):
                 self.get_logger().warning(f"{topic}: stamps jumped back: source restarted")
                 self.runtime.restart()
-            self.runtime.add(stream, stamp, value)
+            refused = self.runtime.add(stream, stamp, value)
         except InputRejected as err:
-            self.rejected[err.reason] += 1
-            self.warn_throttled(f"{topic} {err.reason}",
-                                f"{topic}: dropped ({err.reason}): {err}")
+            self._reject(topic, err)
             return
         self.watchdog.feed(topic, time.monotonic())  # only valid input keeps it quiet
+        for err in refused:  # the joined sample this message completed, not the message
+            self._reject("joined inputs", err)
 
     def on_joint_state(self, msg: JointState) -> None:
         self._add(T.JOINT_STATES.name, self.Q, msg,
@@ -215,10 +261,11 @@ class CdmInferenceNode(CdmNode):
 
     def on_tau_ext(self, msg: JointState) -> None:
         self._add(T.EXTERNAL_JOINT_TORQUE.name, self.TAU, msg,
-                  lambda m: self.joints.read(m, ("effort",))[0])
+                  lambda m: self.bounds.check_joint_torque(self.joints.read(m, ("effort",))[0]))
 
     def on_base_wrench(self, msg: WrenchStamped) -> None:
-        self._add(T.EXTERNAL_BASE_WRENCH.name, self.WRENCH, msg, read_wrench)
+        self._add(T.EXTERNAL_BASE_WRENCH.name, self.WRENCH, msg,
+                  lambda m: self.bounds.check_wrench(read_wrench(m)))
 
     # -- the 16 ms cycle
     def on_tick(self) -> None:

@@ -15,9 +15,14 @@ calls `cycle()`, which returns what to publish:
   gave M-RMSE 3.3 cm and 3 % right contact counts on onset windows in `cdm demo`. The
   shipped models are trained on onsets and estimate them (default True; README);
 - "contact": the engine's estimate (64 samples, n_c, k-means centres).
-The engine's history is also reset when the window is emptied by a gap or a source
-restart. Thread-safe: inputs may arrive on other threads than the cycle's; the engine
-itself runs outside the lock and only ever on the cycle's thread.
+Consecutive joined samples must be one sample period apart (`StampSpacing`: 1 ms
+± 25 % by default): a sample closer to the previous one than that is dropped
+(`spacing_short`), a longer step that is not yet a gap empties the window, which refills
+from this sample (`spacing_long`); both are returned by `add` as InputRejected for the
+node to count and log. The engine's history is also reset when the window is emptied by
+a gap, a long step or a source restart (counted: `source_restarts`). Thread-safe:
+inputs may arrive on other threads than the cycle's; the engine itself runs outside the
+lock and only ever on the cycle's thread.
 """
 
 from __future__ import annotations
@@ -32,7 +37,18 @@ import numpy as np
 from cdm_ros.runtime.contact_detection import DEFAULT_DETECTOR, ContactDetector
 from cdm_ros.runtime.pairing import StampJoiner
 from cdm_ros.runtime.stats import LatencyStats, ReasonCounter
-from cdm_ros.runtime.window import DEFAULT_GAP_S, SampleWindow, WindowSnapshot, build_observation
+from cdm_ros.runtime.validation import InputRejected
+from cdm_ros.runtime.window import (
+    DEFAULT_GAP_S,
+    DEFAULT_PERIOD_TOLERANCE,
+    DEFAULT_SAMPLE_PERIOD_S,
+    SPACING_LONG,
+    SPACING_SHORT,
+    SampleWindow,
+    StampSpacing,
+    WindowSnapshot,
+    build_observation,
+)
 
 Q, TAU, WRENCH = 0, 1, 2
 """Stream indices: /joint_states (reference stamp), /external_joint_torque,
@@ -72,6 +88,8 @@ class InferenceStats:
     skipped: ReasonCounter = field(default_factory=ReasonCounter)
     history_resets: int = 0
     gaps: int = 0
+    source_restarts: int = 0
+    """Sources restarted (stamps jumped back by more than the restart threshold)."""
     latency: LatencyStats = field(default_factory=LatencyStats)
     """Engine step time (ms): Algorithm 2 for one window."""
     cycle_time: LatencyStats = field(default_factory=LatencyStats)
@@ -84,17 +102,20 @@ class InferenceRuntime:
     """Window + contact detection + engine; see the module docstring.
 
     kin: a Kinematics (link poses for the observation); tolerance_ns: stamp pairing
-    tolerance; gap_s: largest contiguous step between samples; estimate_onsets: run the
-    engine on onset windows too (module docstring).
+    tolerance; gap_s: a larger step between samples is a gap; estimate_onsets: run the
+    engine on onset windows too (module docstring); period_s, period_tolerance: the
+    sample period (s) and the accepted deviation of a step from it (fraction).
     """
 
     def __init__(self, engine: Engine, kin, detector: ContactDetector = DEFAULT_DETECTOR,
                  tolerance_ns: int = 0, gap_s: float = DEFAULT_GAP_S,
-                 estimate_onsets: bool = True) -> None:
+                 estimate_onsets: bool = True, period_s: float = DEFAULT_SAMPLE_PERIOD_S,
+                 period_tolerance: float = DEFAULT_PERIOD_TOLERANCE) -> None:
         self.engine, self.kin, self.detector = engine, kin, detector
         self.estimate_onsets = estimate_onsets
         self.joiner = StampJoiner(3, tolerance_ns)
         self.window = SampleWindow(gap_s=gap_s)
+        self.spacing = StampSpacing(period_s, period_tolerance, gap_s)
         self.stats = InferenceStats()
         self._lock = threading.Lock()
         self._last_cycle_stamp: int | None = None
@@ -102,15 +123,41 @@ class InferenceRuntime:
         self._in_contact = False
 
     # --- inputs (any thread) --------------------------------------------------------
-    def add(self, stream: int, stamp_ns: int, value: np.ndarray) -> None:
+    def add(self, stream: int, stamp_ns: int, value: np.ndarray) -> list[InputRejected]:
         """One validated sample of stream Q (q (7,) rad), TAU (tau_ext (7,) N m) or
-        WRENCH ([F_ext, T_ext] (6,) N, N m); raises InputRejected('stale')."""
+        WRENCH ([F_ext, T_ext] (6,) N, N m); raises InputRejected('stale').
+
+        Returns the joined samples it completed that were refused for their spacing
+        (reasons `spacing_short`, `spacing_long`; see the module docstring), usually
+        none; the caller counts and reports them.
+        """
+        refused = []
         with self._lock:
             for joined in self.joiner.add(stream, stamp_ns, value):
-                q, tau, wrench = joined.values
-                if self.window.append(joined.stamp_ns, np.concatenate([tau, wrench]), q):
-                    self.stats.gaps += 1
-                    self._history_dirty = True
+                err = self._append(joined.stamp_ns, *joined.values)
+                if err is not None:
+                    refused.append(err)
+        return refused
+
+    def _append(self, stamp_ns: int, q: np.ndarray, tau: np.ndarray, wrench: np.ndarray
+                ) -> InputRejected | None:
+        """Put one joined sample in the window (lock held); the spacing refusal, if any."""
+        last = self.window.last_stamp_ns
+        verdict = None if last is None else self.spacing.classify(stamp_ns - last)
+        err = None
+        if verdict in (SPACING_SHORT, SPACING_LONG):
+            err = InputRejected(verdict, self.spacing.describe(stamp_ns - last))
+        if verdict == SPACING_SHORT:
+            return err  # off the grid: dropped, the window goes on from the previous one
+        if verdict == SPACING_LONG:
+            # The window would span missing samples as if they were 1 ms steps: start a
+            # new one from this sample, and the history with it (as after a gap).
+            self.window.reset()
+            self._history_dirty = True
+        if self.window.append(stamp_ns, np.concatenate([tau, wrench]), q):
+            self.stats.gaps += 1
+            self._history_dirty = True
+        return err
 
     def restart(self) -> None:
         """A source restarted (its stamps jumped back): forget all samples."""
@@ -119,6 +166,7 @@ class InferenceRuntime:
             self.window.reset()
             self._last_cycle_stamp = None
             self._history_dirty = True
+            self.stats.source_restarts += 1
 
     # --- the periodic cycle (one thread) ----------------------------------------------
     def _snapshot(self) -> tuple[WindowSnapshot | None, str | None, bool]:
@@ -193,7 +241,7 @@ class InferenceRuntime:
             "dual_cycles": s.dual,
             "skipped_cycles": s.skipped.total_count(), "deadline_misses": s.deadline_misses,
             "history_resets": s.history_resets, "stream_gaps": s.gaps,
-            "unpaired_inputs": self.joiner.unpaired}
+            "unpaired_inputs": self.joiner.unpaired, "source_restarts": s.source_restarts}
         for reason in SKIP_REASONS:
             out[f"skipped.{reason}"] = s.skipped.get(reason, 0)
         for key, value in s.latency.summary().items():

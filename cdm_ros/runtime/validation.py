@@ -28,6 +28,9 @@ REASONS: tuple[str, ...] = (
     "cloud_datatype",  # PointCloud2 field with a datatype code outside 1..8 (e.g. 0)
     "cloud_fields",    # PointCloud2 without x, y or z, or with a duplicated field
     "cloud_layout",    # PointCloud2 field count != 1, field outside the point, short data
+    "out_of_bounds",   # a wrench or joint torque beyond what the arm can physically see
+    "spacing_short",   # joined sample closer to the previous one than the sample period
+    "spacing_long",    # joined sample further from the previous one (not yet a gap)
 )
 
 
@@ -117,6 +120,70 @@ def read_wrench(msg, frame_id: str = BASE_FRAME) -> np.ndarray:
     f, t = msg.wrench.force, msg.wrench.torque
     values = np.array([f.x, f.y, f.z, t.x, t.y, t.z], dtype=float)
     return _finite(values, "WrenchStamped.wrench")
+
+
+DEFAULT_MAX_FORCE_N = 1000.0
+"""Largest plausible |F_ext| (N). The contacts this package estimates apply 10-25 N each
+(README), and ISO/TS 15066 allows transient contacts of collaborative operation twice
+its quasi-static limits (65-220 N by body region), so at most 440 N. 1000 N is 20 times
+the largest trained total and twice that: a larger value is a unit error (mN, raw
+counts), a runaway estimate, or a corrupted message, not a contact."""
+DEFAULT_MAX_TORQUE_NM = 300.0
+"""Largest plausible |T_ext| about the base origin (N m): 1000 N about 0.3 m, or about
+three times the largest actuator's saturation torque (105 N m), which also bounds what
+the arm resists without being driven back."""
+DEFAULT_JOINT_TORQUE_FACTOR = 2.0
+"""Largest plausible |tau_ext_j| as a multiple of joint j's actuator saturation torque
+(`cdm_ros.robot.loaders.torque_limits()`: 105 / 52 N m): beyond saturation the joint
+cannot hold the contact, so an estimate at twice it is not a measurement."""
+
+
+class PhysicalBounds:
+    """Magnitude limits on cdm_node's inputs; beyond them InputRejected('out_of_bounds').
+
+    joint_torque_nm: (7,) largest |tau_ext_j| (N m), joint order joint_1..7; force_n:
+    largest |F_ext| (N, Euclidean norm); torque_nm: largest |T_ext| (N m, norm), both
+    of the external base wrench in base_link. Checked after finiteness: a NaN is
+    `non_finite`, not out of bounds.
+    """
+
+    def __init__(self, joint_torque_nm: Sequence[float], force_n: float = DEFAULT_MAX_FORCE_N,
+                 torque_nm: float = DEFAULT_MAX_TORQUE_NM) -> None:
+        self.joint_torque_nm = np.asarray(joint_torque_nm, dtype=float).reshape(-1)
+        if (len(self.joint_torque_nm) != len(JOINT_NAMES) or not force_n > 0
+                or not torque_nm > 0 or not np.all(self.joint_torque_nm > 0)):
+            raise ValueError("bounds must be > 0, one joint torque bound per arm joint")
+        self.force_n, self.torque_nm = float(force_n), float(torque_nm)
+
+    @classmethod
+    def for_gen3(cls, joint_torque_factor: float = DEFAULT_JOINT_TORQUE_FACTOR,
+                 force_n: float = DEFAULT_MAX_FORCE_N,
+                 torque_nm: float = DEFAULT_MAX_TORQUE_NM) -> PhysicalBounds:
+        """The defaults: `joint_torque_factor` times the Gen3's actuator limits."""
+        from cdm_ros.robot.loaders import torque_limits  # the robot model, on demand
+
+        return cls(joint_torque_factor * torque_limits(), force_n, torque_nm)
+
+    def check_joint_torque(self, tau: np.ndarray) -> np.ndarray:
+        """tau (7,) N m in joint_1..7 order, returned; out_of_bounds beyond the limits."""
+        over = np.flatnonzero(np.abs(tau) > self.joint_torque_nm)
+        if len(over):
+            j = int(over[0])
+            raise InputRejected(
+                "out_of_bounds", f"|tau_ext| of {JOINT_NAMES[j]} is {abs(tau[j]):.1f} N m, "
+                f"above {self.joint_torque_nm[j]:g} N m")
+        return tau
+
+    def check_wrench(self, wrench: np.ndarray) -> np.ndarray:
+        """wrench (6,) [force N, torque N m], returned; out_of_bounds beyond the limits."""
+        force, torque = float(np.linalg.norm(wrench[:3])), float(np.linalg.norm(wrench[3:6]))
+        if force > self.force_n:
+            raise InputRejected("out_of_bounds", f"|F_ext| is {force:.1f} N, above "
+                                f"{self.force_n:g} N")
+        if torque > self.torque_nm:
+            raise InputRejected("out_of_bounds", f"|T_ext| is {torque:.1f} N m, above "
+                                f"{self.torque_nm:g} N m")
+        return wrench
 
 
 class StreamClock:

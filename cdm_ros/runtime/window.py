@@ -4,7 +4,10 @@ Samples are (stamp, W_ext_hat (13,), q (7,)) joined by stamp from /external_join
 /external_base_wrench and /joint_states. The window holds T = WINDOW_STEPS consecutive
 samples; a step between two stamps larger than `gap_s` (a lost stretch of the stream,
 or the DOB restarting) empties it, so a window never spans a gap. The model was
-trained on 1 kHz windows, so the stream must be 1 kHz (msg_conventions.md).
+trained on 1 kHz windows, so the stream must be 1 kHz (msg_conventions.md), and
+`StampSpacing` says which steps are not: shorter or longer than the sample period by
+more than a tolerance (a sample off the 1 kHz grid, a few lost samples, a stream at
+another rate), which the window would otherwise take as 1 ms steps.
 """
 
 from __future__ import annotations
@@ -19,7 +22,55 @@ from cdm_ros.robot.contact_wrench import WRENCH_DIM
 from cdm_ros.runtime.stamps import seconds_to_ns
 
 DEFAULT_GAP_S = 0.005
-"""Largest step between consecutive stamps (s) that still counts as contiguous."""
+"""Largest step between consecutive stamps (s) that is not a gap in the stream."""
+DEFAULT_SAMPLE_PERIOD_S = 0.001
+"""The sensor period (s): the model's windows are 60 samples 1 ms apart."""
+DEFAULT_PERIOD_TOLERANCE = 0.25
+"""Accepted deviation of a step from the sample period, as a fraction of it: 0.75 to
+1.25 ms at 1 kHz. Wide enough for a driver whose stamps jitter by a quarter period,
+narrow enough that a lost sample (2 ms), a doubled rate (0.5 ms) or a stamp 0.1 ms
+after the previous one falls outside."""
+
+SPACING_SHORT, SPACING_LONG, GAP = "spacing_short", "spacing_long", "gap"
+"""`StampSpacing.classify` verdicts (the first two are InputRejected reasons)."""
+
+
+class StampSpacing:
+    """Which steps between consecutive joined stamps the window can take as one period.
+
+    A step (ns) is, in this order: a gap (> gap_s: the existing rule, the window is
+    emptied and the stream counted as gapped), `spacing_long` (> period (1 + tolerance):
+    samples lost or a slower stream; the window cannot stay contiguous), `spacing_short`
+    (< period (1 - tolerance): a sample off the grid or a faster stream), or fine (None).
+    """
+
+    def __init__(self, period_s: float = DEFAULT_SAMPLE_PERIOD_S,
+                 tolerance: float = DEFAULT_PERIOD_TOLERANCE, gap_s: float = DEFAULT_GAP_S
+                 ) -> None:
+        if period_s <= 0 or not 0 <= tolerance < 0.5:
+            # Below 0.5 a step of half or twice the period is never accepted.
+            raise ValueError(f"need sample period > 0 and 0 <= tolerance < 0.5, got "
+                             f"{period_s}, {tolerance}")
+        self.period_ns = seconds_to_ns(period_s)
+        self.min_ns = seconds_to_ns(period_s * (1 - tolerance))
+        self.max_ns = seconds_to_ns(period_s * (1 + tolerance))
+        self.gap_ns = seconds_to_ns(gap_s)
+
+    def classify(self, step_ns: int) -> str | None:
+        """GAP, SPACING_LONG, SPACING_SHORT or None (a step of one period)."""
+        if step_ns > self.gap_ns:
+            return GAP
+        if step_ns > self.max_ns:
+            return SPACING_LONG
+        if step_ns < self.min_ns:
+            return SPACING_SHORT
+        return None
+
+    def describe(self, step_ns: int) -> str:
+        """Why a step was refused, for the log."""
+        return (f"joined samples {step_ns * 1e-6:.3f} ms apart, expected "
+                f"{self.period_ns * 1e-6:g} ms (accepted {self.min_ns * 1e-6:g} to "
+                f"{self.max_ns * 1e-6:g} ms)")
 
 
 @dataclass(frozen=True)
