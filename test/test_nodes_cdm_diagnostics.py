@@ -187,3 +187,21 @@ def test_off_period_stamps_bounds_and_restarts_are_rejected_and_counted(cdm) -> 
     assert f"{TAU}: dropped (out_of_bounds): |tau_ext| of joint_6 is 300.0 N m" in text
     assert "stamps jumped back: source restarted" in text
     cdm.ok()  # and good data is fine again
+
+
+def test_loss_since_the_last_report_is_a_warning(cdm) -> None:
+    """Stream gaps and unpaired inputs make the next report WARN, saying how many; the
+    report after that is OK again (the counters stay, the warning does not)."""
+    before = counts(cdm.ok(), "stream_gaps", "unpaired_inputs")
+    for _ in range(5):  # /joint_states whose partners never come
+        cdm.send(streams=(JS,))
+    cdm.stamp += 20 * MS  # 20 ms lost on every topic: a gap
+    report = cdm.pump_until(
+        lambda s: counts(s, "stream_gaps")["stream_gaps"] > before["stream_gaps"])
+    after = counts(report, "stream_gaps", "unpaired_inputs")
+    assert after == {"stream_gaps": before["stream_gaps"] + 1,
+                     "unpaired_inputs": before["unpaired_inputs"] + 5}
+    assert level(report) == 1, report.message
+    assert "1 stream gap(s), 5 unpaired input(s) since the last report" in report.message
+    ok = cdm.ok()
+    assert counts(ok, "stream_gaps", "unpaired_inputs") == after

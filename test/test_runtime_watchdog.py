@@ -1,12 +1,13 @@
 """The input stall watchdog with explicit times (no sleeps): never received, fresh,
 WARN after input_timeout_s, STALE after the stale timeout, back to OK, stalls counted
-once each (also a short one between two reports); and how levels combine."""
+once each (also a short one between two reports); loss counters that grew as a WARN;
+and how levels combine."""
 
 from __future__ import annotations
 
 import pytest
 
-from cdm_ros.runtime.watchdog import OK, STALE, WARN, InputWatchdog, worst
+from cdm_ros.runtime.watchdog import OK, STALE, WARN, GrowthCheck, InputWatchdog, worst
 
 Q, TAU, W = "/joint_states", "/external_joint_torque", "/external_base_wrench"
 
@@ -79,3 +80,14 @@ def test_bad_timeouts_and_levels_combine() -> None:
     assert worst([(WARN, "rejected inputs"), (OK, "ok"), (STALE, "no input on x")]) == (
         STALE, "rejected inputs; no input on x")
     assert worst([]) == (OK, "ok")
+
+
+def test_growth_of_loss_counters_is_a_warning_once() -> None:
+    check = GrowthCheck({"stream_gaps": "stream gap", "unpaired_inputs": "unpaired input"})
+    assert check.report({"stream_gaps": 0, "unpaired_inputs": 0}) == (OK, "")
+    assert check.report({"stream_gaps": 2, "unpaired_inputs": 0}) == (
+        WARN, "2 stream gap(s) since the last report")
+    assert check.report({"stream_gaps": 2, "unpaired_inputs": 0}) == (OK, "")  # once
+    assert check.report({"stream_gaps": 3, "unpaired_inputs": 12, "cycles": 5}) == (
+        WARN, "1 stream gap(s), 12 unpaired input(s) since the last report")
+    assert check.report({"stream_gaps": 3, "unpaired_inputs": 12}) == (OK, "")

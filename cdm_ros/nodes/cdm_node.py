@@ -15,7 +15,9 @@ Thin adapter over `cdm_ros.runtime.inference.InferenceRuntime` and
   level WARN/STALE when an input is silent (`cdm_ros.runtime.watchdog`: no valid
   message on a subscribed topic for longer than input_timeout_s -> WARN, longer than
   input_stale_timeout_s -> STALE, naming the topic; also before anything arrived), and
-  reported as soon as a cycle sees the level worsen, not only at the next 1 Hz report.
+  reported as soon as a cycle sees the level worsen, not only at the next 1 Hz report;
+  level WARN, saying so, in a report after stream gaps, unpaired inputs or source
+  restarts grew (`GrowthCheck`), and after rejected inputs.
 Inputs are rejected (dropped, counted in `rejected.<reason>`, throttled warning) when
 malformed, out of order, beyond physical bounds (`out_of_bounds`), or when their joined
 sample is not one sample period after the previous one (`spacing_short`: dropped;
@@ -76,6 +78,7 @@ from cdm_ros.runtime.validation import (
 from cdm_ros.runtime.watchdog import (
     DEFAULT_INPUT_TIMEOUT_S,
     DEFAULT_STALE_TIMEOUT_S,
+    GrowthCheck,
     InputWatchdog,
     worst,
 )
@@ -197,6 +200,8 @@ class CdmInferenceNode(CdmNode):
         self.watchdog = InputWatchdog(
             (T.JOINT_STATES.name, T.EXTERNAL_JOINT_TORQUE.name, T.EXTERNAL_BASE_WRENCH.name),
             input_timeout, stale_timeout, time.monotonic())
+        self.loss = GrowthCheck({"stream_gaps": "stream gap", "unpaired_inputs":
+                                 "unpaired input", "source_restarts": "source restart"})
         self.pub_samples = self.publisher(PointCloud2, T.CONTACT_SAMPLES)
         self.pub_markers = self.publisher(MarkerArray, T.CONTACT_MARKERS)
         self.pub_state = self.publisher(Int8, T.CONTACT_STATE)
@@ -320,7 +325,8 @@ class CdmInferenceNode(CdmNode):
         values["stalls"] = stall.stalls
         for topic, age in stall.ages_s.items():
             values[f"input_age_s{topic}"] = float("nan") if age is None else age
-        level, message = worst([(level, message), (stall.level, stall.message)])
+        loss = self.loss.report(values)  # lost data is a WARN, not only a counter
+        level, message = worst([(level, message), loss, (stall.level, stall.message)])
         return level, message, values
 
 

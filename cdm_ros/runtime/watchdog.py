@@ -10,6 +10,9 @@ nothing is never OK. Each stall (a stream that had delivered going silent for lo
 than `timeout_s`) is counted once in `stalls`, also a short one that ended between two
 reports, and such a report is WARN.
 
+`GrowthCheck` turns loss counters (stream gaps, unpaired inputs, source restarts) into
+a level: WARN, saying which grew and by how much, in a report after they grew.
+
 Times are seconds of one monotonic clock chosen by the caller (the nodes use
 `time.monotonic()`: receive time on the wall clock, unaffected by the stamps or by a
 simulated clock); the tests pass explicit times. Not thread-safe: feed and report from
@@ -18,7 +21,7 @@ one thread (the nodes' executor thread).
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
@@ -117,6 +120,32 @@ def _level(age_s: float, timeout_s: float, stale_s: float, never: bool) -> int:
     if age_s > timeout_s or never:
         return WARN
     return OK
+
+
+class GrowthCheck:
+    """WARN when counters grew since the previous report (loss is a diagnostic, not only
+    a number to compare by hand).
+
+    what: counter key -> how the message names one of it, e.g. {"stream_gaps": "stream
+    gap"}; the counters are those of the node's diagnostics (counts since start).
+    """
+
+    def __init__(self, what: Mapping[str, str]) -> None:
+        self.what = dict(what)
+        self._last: dict[str, int] = dict.fromkeys(self.what, 0)
+
+    def report(self, counts: Mapping[str, int]) -> tuple[int, str]:
+        """(WARN, "3 stream gap(s), 12 unpaired input(s) since the last report") when a
+        counter grew since the previous call, else (OK, "")."""
+        grown = []
+        for key, name in self.what.items():
+            new = int(counts[key]) - self._last[key]
+            self._last[key] = int(counts[key])
+            if new > 0:
+                grown.append(f"{new} {name}(s)")
+        if not grown:
+            return OK, ""
+        return WARN, ", ".join(grown) + " since the last report"
 
 
 def worst(parts: Iterable[tuple[int, str]]) -> tuple[int, str]:
