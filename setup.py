@@ -71,8 +71,10 @@ setup(
         include=[package_name, package_name + '.*'], exclude=['*.__pycache__']
     ),
     package_data={
-        package_name + '.robot.description': ['*.urdf'],
+        package_name + '.robot.description': ['*.urdf', '*.npz'],
         package_name + '.robot.description.meshes': ['*.obj'],
+        package_name + '.robot.description.meshes.convex': ['*.obj'],
+        package_name + '.robot.description.meshes.kinova': ['*.STL', 'LICENSE'],
     },
     data_files=data_files,
     python_requires='>=3.10',
@@ -92,7 +94,7 @@ setup(
         # Always this exact torch: `pip install torch==2.13.0` takes the CPU build
         # that lies on the dev/CI machines' disk; anything looser downloads GBs.
         'train': ['torch==2.13.0', 'onnx'],
-        'dev': ['pytest', 'ruff', 'scikit-image', 'trimesh'],
+        'dev': ['pytest', 'ruff', 'scikit-image', 'trimesh', 'pymeshlab', 'coacd'],
         'ray': ['ray'],
     },
     zip_safe=True,

@@ -16,7 +16,7 @@ from cdm_ros.qp.bench import DOB_ATTENUATION
 from cdm_ros.qp.checker import QPChecker, noise_weights
 from cdm_ros.qp.friction_cone import contact_frame, in_cone, pyramid
 from cdm_ros.qp.projection import SurfaceContacts, SurfaceProjector, outward_normals
-from cdm_ros.robot.contact_wrench import contact_wrench
+from cdm_ros.robot.contact_wrench import contact_wrench, wrench_matrices
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.surface import robot_surface, to_base
 from cdm_ros.sim.scenario import ScenarioSampler
@@ -117,19 +117,29 @@ def test_fast_projection_equals_nearest_link_of_every_link() -> None:
 
 
 def test_true_contacts_explain_a_noise_free_eq1_wrench_exactly(sampler, checker) -> None:
+    checked = 0
     for sc in scenarios(sampler, 10, seed=3):
         contacts, forces = true_contacts(checker.kin, sc)
         if not in_cone(forces, -contacts.normals).all():
             continue  # the sliver outside the inscribed pyramid: not exact by design
         w = contact_wrench(checker.kin, contacts.links, contacts.points, forces)
-        # Two contacts can be ill-conditioned (small eigenvalues of A^T A): ProxSuite's
-        # 1e-9 residual tolerance then leaves up to ~1e-5 N in the forces.
+        # Two contacts can be ill-conditioned (small singular values of A = [A_1 A_2]):
+        # ProxSuite's 1e-9 residual tolerance then leaves up to ~1e-5 N in the forces,
+        # and next to nothing pins them down once sigma_min(A) ~ 1e-4 (two contacts on
+        # adjacent links near their joint): there the forces are compared for the exact
+        # solver only, the error for both.
+        a = wrench_matrices(checker.kin, contacts.links, contacts.points)
+        identifiable = np.linalg.svd(np.concatenate(list(a), axis=1),
+                                     compute_uv=False).min() >= 1e-3
+        checked += identifiable
         for solver, tol in (("auto", 1e-7), ("proxsuite", 1e-4)):
             checker.solver = solver
             r = checker.solve_contacts(sc.q0, w, contacts)
             assert r.error < 1e-6 and r.status == "solved"
-            np.testing.assert_allclose(r.forces, forces, atol=tol)
+            if solver == "auto" or identifiable:
+                np.testing.assert_allclose(r.forces, forces, atol=tol)
     checker.solver = "auto"
+    assert checked >= 6
 
 
 def test_true_contacts_score_at_the_noise_floor_of_the_simulated_dob(sampler) -> None:
@@ -168,10 +178,13 @@ def test_noise_weighted_residual_of_the_truth_is_chi_square(sampler) -> None:
     for sc in scenarios(sampler, 25, seed=7):
         contacts, forces = true_contacts(checker.kin, sc)
         one = contacts.take([0])
+        if not in_cone(forces[:1], -one.normals).all():
+            continue  # outside the inscribed pyramid the truth is not feasible: no chi-square
         w = contact_wrench(checker.kin, one.links, one.points, forces[:1])
         for _ in range(8):
             r = checker.solve_contacts(sc.q0, w + rng.normal(size=13) * SIGMA_DOB, one)
             objective.append(r.objective)
+    assert len(objective) >= 8 * 20
     assert 8.5 < np.mean(objective) < 11.5
 
 

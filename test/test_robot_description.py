@@ -1,4 +1,6 @@
-"""The committed robot description is exactly what the generator makes, and is sound."""
+"""The committed robot description is what the generator makes from Kinova's meshes, and
+is sound: watertight shells within 1 mm of Kinova's surface, convex pieces that cover
+them, touchable faces that no neighbour covers."""
 
 from __future__ import annotations
 
@@ -6,18 +8,37 @@ import numpy as np
 import pytest
 
 from cdm_ros.robot import gen3_parameters as gp
-from cdm_ros.robot.generate import DESCRIPTION_DIR, MESH_SUBDIR, URDF_NAME, generate
-from cdm_ros.robot.mesh_geometry import is_watertight, load_obj, volume
-from cdm_ros.robot.surface import interface_planes, robot_surface
+from cdm_ros.robot.generate import (
+    DESCRIPTION_DIR,
+    KINOVA_STL,
+    KINOVA_SUBDIR,
+    MESH_SUBDIR,
+    TOUCHABLE_NAME,
+    URDF_NAME,
+    generate,
+)
+from cdm_ros.robot.loaders import CONVEX_SUBDIR
+from cdm_ros.robot.mesh_geometry import (
+    MeshDistance,
+    is_watertight,
+    load_obj,
+    volume,
+)
+from cdm_ros.robot.surface import robot_surface
 
 BODIES = [gp.BASE.name, *(p.name for p in gp.ARM)]
+REGENERATED = "bracelet_link"
+"""The body the regeneration test derives again: one link (about a minute) keeps the test
+short, and the derivation is the same code for every link."""
+MAX_MEAN_ERROR_M, MAX_P95_ERROR_M = 1e-3, 3e-3
 
 
 @pytest.fixture(scope="module")
 def regenerated(tmp_path_factory):
-    pytest.importorskip("skimage")  # generation-time dependency (the dev extra)
+    for module in ("skimage", "pymeshlab", "coacd"):  # generation-time dependencies
+        pytest.importorskip(module)
     out = tmp_path_factory.mktemp("description")
-    generate(out)
+    generate(out, kinova_dir=DESCRIPTION_DIR / KINOVA_SUBDIR, links=(REGENERATED,))
     return out
 
 
@@ -25,41 +46,80 @@ def test_regenerated_urdf_is_identical(regenerated):
     assert (regenerated / URDF_NAME).read_text() == (DESCRIPTION_DIR / URDF_NAME).read_text()
 
 
-@pytest.mark.parametrize("body", BODIES)
-def test_regenerated_mesh_is_identical(regenerated, body):
-    fresh = load_obj(regenerated / MESH_SUBDIR / f"{body}.obj")
-    shipped = load_obj(DESCRIPTION_DIR / MESH_SUBDIR / f"{body}.obj")
+def test_regenerated_shell_pieces_and_mask_are_identical(regenerated):
+    fresh = load_obj(regenerated / MESH_SUBDIR / f"{REGENERATED}.obj")
+    shipped = load_obj(DESCRIPTION_DIR / MESH_SUBDIR / f"{REGENERATED}.obj")
     assert np.array_equal(fresh.faces, shipped.faces)
     assert np.abs(fresh.vertices - shipped.vertices).max() <= 1e-6  # the OBJ's decimals
+    pieces = sorted((regenerated / CONVEX_SUBDIR).glob(f"{REGENERATED}_*.obj"))
+    assert [p.name for p in pieces] == [
+        p.name for p in sorted((DESCRIPTION_DIR / CONVEX_SUBDIR).glob(f"{REGENERATED}_*.obj"))]
+    for path in pieces:
+        a, b = load_obj(path), load_obj(DESCRIPTION_DIR / CONVEX_SUBDIR / path.name)
+        assert np.array_equal(a.faces, b.faces)
+        assert np.abs(a.vertices - b.vertices).max() <= 1e-6
+    with np.load(regenerated / TOUCHABLE_NAME) as fresh_masks, \
+            np.load(DESCRIPTION_DIR / TOUCHABLE_NAME) as shipped_masks:
+        for name in (p.name for p in gp.ARM):
+            assert np.array_equal(fresh_masks[name], shipped_masks[name]), name
+
+
+def test_the_urdf_shows_kinovas_meshes_and_collides_the_shells():
+    urdf = (DESCRIPTION_DIR / URDF_NAME).read_text()
+    for body in BODIES:
+        assert f'<visual><geometry><mesh filename="meshes/kinova/{KINOVA_STL[body]}"/>' in urdf
+        assert f'<collision><geometry><mesh filename="meshes/{body}.obj"/>' in urdf
+    assert (DESCRIPTION_DIR / KINOVA_SUBDIR / "LICENSE").read_text().count("Kinova") >= 1
 
 
 @pytest.mark.parametrize("body", BODIES)
-def test_every_link_mesh_is_closed_watertight_and_outward(body):
-    mesh = load_obj(DESCRIPTION_DIR / MESH_SUBDIR / f"{body}.obj")
-    assert is_watertight(mesh)
-    assert volume(mesh) > 0
+def test_every_shell_is_watertight_outward_and_within_1_mm_of_kinovas_surface(body):
+    from cdm_ros.robot.shells import load_stl, shell_error
+
+    shell = load_obj(DESCRIPTION_DIR / MESH_SUBDIR / f"{body}.obj")
+    assert is_watertight(shell)
+    assert volume(shell) > 0
+    err = shell_error(shell, load_stl(DESCRIPTION_DIR / KINOVA_SUBDIR / KINOVA_STL[body]))
+    assert err.mean <= MAX_MEAN_ERROR_M, err
+    assert err.p95 <= MAX_P95_ERROR_M, err
 
 
-def test_link_meshes_are_actuator_sized_and_non_convex():
+@pytest.mark.parametrize("body", BODIES)
+def test_the_convex_pieces_cover_the_shell_and_stay_close_to_it(body):
+    from scipy.spatial import Delaunay
+
+    shell = load_obj(DESCRIPTION_DIR / MESH_SUBDIR / f"{body}.obj")
+    pieces = [load_obj(p) for p in sorted((DESCRIPTION_DIR / CONVEX_SUBDIR).glob(f"{body}_*.obj"))]
+    assert 1 <= len(pieces) <= 8
+    # Points inside the shell, 1 mm and more from its surface, are inside some piece:
+    # the pieces fill the solid (sockets and bores open to the air are not solid).
+    distance = MeshDistance(shell)
+    rng = np.random.default_rng(0)
+    box = rng.uniform(shell.vertices.min(axis=0), shell.vertices.max(axis=0), (20000, 3))
+    inner = box[distance.signed_distance(box) < -1e-3]
+    inside = np.zeros(len(inner), dtype=bool)
+    for piece in pieces:
+        inside |= Delaunay(piece.vertices).find_simplex(inner) >= 0
+    assert inside.mean() >= 0.99
+    # ... and no piece's vertex lies far out of the shell (a false self-collision).
+    for piece in pieces:
+        assert distance.signed_distance(piece.vertices).max() < 5e-3
+
+
+def test_link_shells_are_non_convex():
     from scipy.spatial import ConvexHull
 
-    for index, mesh in enumerate(robot_surface().meshes):
-        hull = ConvexHull(mesh.vertices)
-        # Two housings joined by a tube are clearly concave; the bracelet (one housing
-        # and the tool flange) only at the flange's step.
-        limit = 0.9 if index + 1 < len(gp.ARM) else 0.995
-        assert volume(mesh) < limit * hull.volume
-        width = gp.ACTUATOR_RADIUS[gp.ARM[index].large_actuator] * 2
-        extent_x = np.ptp(mesh.vertices[:, 0])  # across the link's own housing (axis z)
-        assert extent_x == pytest.approx(width, abs=0.002)
+    for mesh in robot_surface().meshes:
+        assert volume(mesh) < 0.95 * ConvexHull(mesh.vertices).volume
 
 
-def test_only_faces_on_joint_interface_planes_are_untouchable():
+def test_untouchable_faces_are_few_and_at_the_joints():
     surface = robot_surface()
     for index, (mesh, touchable) in enumerate(zip(surface.meshes, surface.touchable)):
-        assert 0 < (~touchable).sum() < 0.2 * len(touchable)  # some caps, mostly surface
-        tri = mesh.vertices[mesh.faces[~touchable]]  # (k, 3, 3)
-        on_a_plane = np.zeros(len(tri), dtype=bool)
-        for point, normal, _ in interface_planes(index):
-            on_a_plane |= np.all(np.abs((tri - point) @ normal) < 1e-6, axis=1)
-        assert on_a_plane.all()
+        assert 0 < (~touchable).sum() < 0.25 * len(touchable), index
+        joints = [np.zeros(3)]
+        if index + 1 < len(gp.ARM):
+            joints.append(np.array(gp.ARM[index + 1].pos))
+        centres = mesh.vertices[mesh.faces[~touchable]].mean(axis=1)
+        near = np.min([np.linalg.norm(centres - j, axis=1) for j in joints], axis=0)
+        assert near.max() < 0.08, index  # within a housing's reach of a joint origin

@@ -80,7 +80,7 @@ from cdm_ros.qp.projection import SurfaceContacts
 from cdm_ros.qp.scoring import c_rmse, m_rmse
 from cdm_ros.robot.contact_wrench import wrench_matrices
 from cdm_ros.robot.kinematics import Kinematics
-from cdm_ros.robot.surface import RobotSurface, interface_planes, to_base
+from cdm_ros.robot.surface import RobotSurface, to_base
 from cdm_ros.robot.vec import tangent_basis
 
 if TYPE_CHECKING:  # the simulation stack is only needed to evaluate
@@ -280,7 +280,6 @@ class ContactParticleFilter:
         self.n_particles, self.seed = int(n_particles), int(seed)
         self.iterations, self.scale = int(iterations), float(likelihood_scale)
         self.weights = noise_weights(observer_noise_sigma() if sigma is None else sigma)
-        self._caps = [interface_planes(i) for i in range(self.surface.n_links)]
         self._pool = _touchable_pool(self.surface)
         self.reset()
 
@@ -529,15 +528,8 @@ class ContactParticleFilter:
         return closest, normal
 
     def _on_cap(self, link: int, points_link: np.ndarray) -> np.ndarray:
-        """(N,) bool: on a joint interface cap a neighbour covers (`touchable_faces`'s
-        rule: in the interface plane, within the housing radius + 1 mm)."""
-        out = np.zeros(len(points_link), dtype=bool)
-        for point, normal, radius in self._caps[link]:
-            rel = points_link - point
-            h = rel @ normal
-            rho = np.linalg.norm(rel - h[:, None] * normal, axis=1)
-            out |= (np.abs(h) < 1e-6) & (rho < radius + 1e-3)
-        return out
+        """(N,) bool: on shell faces a neighbour covers (`RobotSurface.is_touchable`)."""
+        return ~self.surface.is_touchable(link, points_link)
 
     def _refresh(self, s: _Set) -> None:
         """Replace FRESH_FRACTION of the particles (random ones) by uniform samples."""

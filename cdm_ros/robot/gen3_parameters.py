@@ -94,8 +94,3 @@ VELOCITY_LIMIT = {True: 1.3963, False: 1.2218}
 CONTINUOUS_SAMPLING_LIMIT = 3.14159
 """Range (rad, symmetric) used for joints without a mechanical stop when sampling poses."""
 
-ACTUATOR_RADIUS = {True: 0.045, False: 0.035}
-"""Housing radius (m) of the large / small actuator (about 0.09 m / 0.07 m across)."""
-
-ACTUATOR_HALF_LENGTH = {True: 0.042, False: 0.034}
-"""Length (m) of housing on each side of a joint's interface plane."""

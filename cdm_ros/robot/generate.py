@@ -1,44 +1,55 @@
-"""Generate the Gen3 robot description: `gen3.urdf` and one watertight mesh per link.
+"""Generate the Gen3 robot description: `gen3.urdf`, link shells, convex pieces, masks.
 
 The URDF is written from `gen3_parameters.py` (the only copy of the kinematics and
-inertias). Each link surface is designed here: the actuator housings at the link's two
-joints (cylinders coaxial with the joint axes, split at the joint's interface plane so
-that neighbouring links meet flush) joined by a curved tube, smoothly blended. The surface
-is the zero level set of that implicit shape, extracted with marching cubes, so every mesh
-is closed and watertight and non-convex where tube meets housing.
+inertias). The link surfaces are Kinova's: their CAD meshes (`meshes/kinova/*.STL`, from
+Kinovarobotics/ros2_kortex, kortex_description/arms/gen3/7dof/meshes at commit
+29dca91166ed, BSD-3 licence in `meshes/kinova/LICENSE`) are the URDF's visual meshes, and
+from each one `cdm_ros.robot.shells` derives the watertight outer shell a hand can touch
+(`meshes/<link>.obj`, the URDF's collision mesh and the surface every estimator and the
+simulator use), its convex pieces for MuJoCo's self-collision check
+(`meshes/convex/<link>_<k>.obj`), and which shell faces a neighbouring link covers at a
+joint (`touchable.npz`, `touchable_mask`).
 
-Run `cdm generate-robot [--out DIR]`; the files are committed and a test regenerates them
-and compares. Generation needs scikit-image (the `dev` extra); loading never does.
+Run `cdm generate-robot [--out DIR] [--kinova DIR]` (about 4 minutes on 2 cores); the files
+are committed and a test regenerates one link and compares. Generation needs scikit-image,
+pymeshlab and coacd (the `dev` extra); loading never does.
 """
 
 from __future__ import annotations
 
 import argparse
-import itertools
 import math
-from dataclasses import dataclass
+import shutil
 from pathlib import Path
 
 import numpy as np
+from scipy import ndimage
 
 from cdm_ros.robot import gen3_parameters as gp
-from cdm_ros.robot.mesh_geometry import TriangleMesh, save_obj, volume
+from cdm_ros.robot.loaders import CONVEX_SUBDIR, DESCRIPTION_DIR
+from cdm_ros.robot.mesh_geometry import MeshDistance, TriangleMesh, load_obj, save_obj
 
-DESCRIPTION_DIR = Path(__file__).resolve().parent / "description"
 URDF_NAME = "gen3.urdf"
 MESH_SUBDIR = "meshes"
 
-GRID_SPACING = 0.003
-"""Marching-cubes voxel size (m): surface detail and triangle count trade-off."""
+KINOVA_SUBDIR = "meshes/kinova"
 
-BLEND_RADIUS = 0.008
-"""Smooth-union radius (m) where the tube meets a housing: the fillet of the casting."""
+TOUCHABLE_NAME = "touchable.npz"
+KINOVA_STL = {**{p.name: f"{p.name}.STL" for p in (gp.BASE, *gp.ARM)},
+              "bracelet_link": "bracelet_with_vision_link.STL"}
+"""Kinova's file for each body (the 7-DOF arm with the vision bracelet)."""
+KINOVA_SOURCE = {"repository": "Kinovarobotics/ros2_kortex",
+                 "path": "kortex_description/arms/gen3/7dof/meshes",
+                 "commit": "29dca91166ed", "licence": "BSD-3-Clause"}
 
-CLEARANCE = 0.002
-"""Radial clearance (m) kept between a link's tube and the neighbouring housing."""
-
-TUBE_RADIUS_FRACTION = 0.82
-"""Tube radius as a fraction of the smaller of the two housing radii."""
+COVER_TOLERANCE = 1.5e-3
+"""Neighbours are grown by this much (m) for the coverage test: a gap narrower than it
+between two links is no place for a contact."""
+COVER_ANGLES = 4
+"""Joint angles (uniform over a turn) at which coverage is checked: the sockets where
+links nest are turned about the joint axis, so a few angles see them all."""
+COVER_GRID_SPACING = 1.5e-3
+"""Grid of the coverage test (m)."""
 
 
 def quat_to_matrix(q: tuple[float, float, float, float]) -> np.ndarray:
@@ -62,154 +73,6 @@ def matrix_to_rpy(rot: np.ndarray) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
-# --- implicit shapes (signed distance, negative inside), vectorised over points (N, 3) ---
-
-
-@dataclass(frozen=True)
-class Cylinder:
-    """Capped cylinder around `axis` through `origin`, from `z0` to `z1` along the axis."""
-
-    origin: np.ndarray
-    axis: np.ndarray
-    radius: float
-    z0: float
-    z1: float
-
-    def sdf(self, p: np.ndarray) -> np.ndarray:
-        rel = p - self.origin
-        z = rel @ self.axis
-        rho = np.linalg.norm(rel - z[:, None] * self.axis, axis=1)
-        dx = rho - self.radius
-        dz = np.maximum(self.z0 - z, z - self.z1)
-        outside = np.hypot(np.maximum(dx, 0.0), np.maximum(dz, 0.0))
-        return outside + np.minimum(np.maximum(dx, dz), 0.0)
-
-
-@dataclass(frozen=True)
-class Tube:
-    """Tube of constant radius along a quadratic Bezier curve a -> c -> b."""
-
-    a: np.ndarray
-    c: np.ndarray
-    b: np.ndarray
-    radius: float
-    segments: int = 24
-
-    def sdf(self, p: np.ndarray) -> np.ndarray:
-        t = np.linspace(0.0, 1.0, self.segments + 1)[:, None]
-        pts = (1 - t) ** 2 * self.a + 2 * (1 - t) * t * self.c + t**2 * self.b
-        best = np.full(len(p), np.inf)
-        for s0, s1 in itertools.pairwise(pts):
-            seg = s1 - s0
-            h = np.clip((p - s0) @ seg / (seg @ seg), 0.0, 1.0)
-            best = np.minimum(best, np.linalg.norm(p - s0 - h[:, None] * seg, axis=1))
-        return best - self.radius
-
-
-def smooth_union(d1: np.ndarray, d2: np.ndarray, k: float) -> np.ndarray:
-    """Polynomial smooth minimum: a fillet of radius about `k` where two shapes meet."""
-    h = np.clip(0.5 + 0.5 * (d2 - d1) / k, 0.0, 1.0)
-    return d2 * (1 - h) + d1 * h - k * h * (1 - h)
-
-
-@dataclass(frozen=True)
-class LinkShape:
-    """A link surface: blended solids minus the neighbours' housing regions (link frame)."""
-
-    solids: tuple
-    keep_out: tuple
-    hard: tuple = ()
-    """Solids joined without blending (flanges whose edges must stay sharp)."""
-
-    def sdf(self, p: np.ndarray) -> np.ndarray:
-        d = self.solids[0].sdf(p)
-        for solid in self.solids[1:]:
-            d = smooth_union(d, solid.sdf(p), BLEND_RADIUS)
-        for solid in self.hard:
-            d = np.minimum(d, solid.sdf(p))
-        for region in self.keep_out:
-            d = np.maximum(d, -region.sdf(p))
-        return d
-
-    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Axis-aligned box (link frame) that contains the shape, with a margin."""
-        pts = []
-        for s in self.solids + self.hard:
-            if isinstance(s, Cylinder):
-                for z in (s.z0, s.z1):
-                    centre = s.origin + z * s.axis
-                    pts += [centre - s.radius, centre + s.radius]
-            else:
-                pts += [np.minimum(np.minimum(s.a, s.b), s.c) - s.radius,
-                        np.maximum(np.maximum(s.a, s.b), s.c) + s.radius]
-        pts = np.array(pts)
-        return pts.min(axis=0) - 2 * GRID_SPACING, pts.max(axis=0) + 2 * GRID_SPACING
-
-
-_EZ = np.array([0.0, 0.0, 1.0])
-_ZERO = np.zeros(3)
-
-
-def link_shapes() -> dict[str, LinkShape]:
-    """The designed shape of every body (base_link and the seven arm links)."""
-    shapes: dict[str, LinkShape] = {}
-    first = gp.ARM[0]
-    r0 = gp.ACTUATOR_RADIUS[True]
-    top = first.pos[2]
-    # The base: housing of actuator 1 up to the joint-1 interface, and a mounting flange.
-    shapes["base_link"] = LinkShape(
-        solids=(Cylinder(_ZERO, _EZ, r0, 0.0, top),),
-        keep_out=(),
-        hard=(Cylinder(_ZERO, _EZ, 0.055, 0.0, 0.012),),
-    )
-    for i, link in enumerate(gp.ARM):
-        r_own = gp.ACTUATOR_RADIUS[link.large_actuator]
-        h_own = gp.ACTUATOR_HALF_LENGTH[link.large_actuator]
-        own = Cylinder(_ZERO, _EZ, r_own, -h_own, 0.0)
-        keep_out = [Cylinder(_ZERO, _EZ, r_own + CLEARANCE, 0.0, 1.0)]
-        if i + 1 == len(gp.ARM):  # bracelet: housing down to the tool interface flange
-            tool_z = gp.TOOL_FRAME[2][2]
-            shapes[link.name] = LinkShape(
-                solids=(Cylinder(_ZERO, _EZ, r_own, tool_z + 0.012, 0.0),),
-                keep_out=tuple(keep_out),
-                hard=(Cylinder(_ZERO, _EZ, r_own - 0.004, tool_z, 0.0),),
-            )
-            continue
-        child = gp.ARM[i + 1]
-        p_child = np.array(child.pos, dtype=float)
-        axis_child = quat_to_matrix(child.quat) @ _EZ
-        r_child = gp.ACTUATOR_RADIUS[child.large_actuator]
-        h_child = gp.ACTUATOR_HALF_LENGTH[child.large_actuator]
-        distal = Cylinder(p_child, axis_child, r_child, 0.0, h_child)
-        keep_out.append(Cylinder(p_child, axis_child, r_child + CLEARANCE, -1.0, 0.0))
-        a = np.array([0.0, 0.0, -0.5 * h_own])
-        b = p_child + 0.5 * h_child * axis_child
-        corner = np.array([0.0, 0.0, b[2]])  # leave along the own axis, turn toward the child
-        tube = Tube(a, corner, b, TUBE_RADIUS_FRACTION * min(r_own, r_child))
-        shapes[link.name] = LinkShape(solids=(own, tube, distal), keep_out=tuple(keep_out))
-    return shapes
-
-
-def mesh_from_shape(shape: LinkShape) -> TriangleMesh:
-    """Marching cubes on the shape's signed distance; outward-oriented, watertight."""
-    from skimage.measure import marching_cubes  # generation-time dependency only
-
-    lo, hi = shape.bounds()
-    # Shift the grid off round numbers: a flat cap lying exactly on grid nodes (field == 0
-    # there) makes marching cubes emit non-manifold edges.
-    lo = lo - 0.37 * GRID_SPACING
-    counts = np.ceil((hi - lo) / GRID_SPACING).astype(int) + 1
-    axes = [lo[k] + GRID_SPACING * np.arange(counts[k]) for k in range(3)]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    field = shape.sdf(grid).reshape(counts)
-    verts, faces, _, _ = marching_cubes(field, level=0.0, spacing=(GRID_SPACING,) * 3,
-                                        method="lewiner", allow_degenerate=False)
-    mesh = TriangleMesh(verts.astype(np.float64) + lo, faces.astype(np.int64))
-    if volume(mesh) < 0:
-        mesh = TriangleMesh(mesh.vertices, mesh.faces[:, ::-1].copy())
-    return mesh
-
-
 _INERTIA_KEYS = {"ixx": (0, 0), "ixy": (0, 1), "ixz": (0, 2), "iyy": (1, 1), "iyz": (1, 2),
                  "izz": (2, 2)}
 
@@ -219,13 +82,15 @@ def _fmt(values) -> str:
 
 
 def urdf_text(mesh_dir: str = MESH_SUBDIR) -> str:
-    """The URDF of the Gen3 (fixed base), meshes referenced relative to the URDF."""
+    """The URDF of the Gen3 (fixed base), meshes referenced relative to the URDF: visual
+    Kinova's STL, collision the derived shell."""
 
     def link_xml(p: gp.LinkParams) -> str:
         rot = quat_to_matrix(p.inertia_quat)
         full = rot @ np.diag(p.inertia_diag) @ rot.T
         inertia = " ".join(f'{k}="{float(full[i, j])!r}"' for k, (i, j) in _INERTIA_KEYS.items())
-        mesh = f'<mesh filename="{mesh_dir}/{p.name}.obj"/>'
+        visual = f'<mesh filename="{mesh_dir}/kinova/{KINOVA_STL[p.name]}"/>'
+        collision = f'<mesh filename="{mesh_dir}/{p.name}.obj"/>'
         return (
             f'  <link name="{p.name}">\n'
             f'    <inertial>\n'
@@ -233,8 +98,8 @@ def urdf_text(mesh_dir: str = MESH_SUBDIR) -> str:
             f'      <mass value="{p.mass!r}"/>\n'
             f'      <inertia {inertia}/>\n'
             f'    </inertial>\n'
-            f'    <visual><geometry>{mesh}</geometry></visual>\n'
-            f'    <collision><geometry>{mesh}</geometry></collision>\n'
+            f'    <visual><geometry>{visual}</geometry></visual>\n'
+            f'    <collision><geometry>{collision}</geometry></collision>\n'
             f'  </link>\n'
         )
 
@@ -269,30 +134,140 @@ def urdf_text(mesh_dir: str = MESH_SUBDIR) -> str:
     return "".join(parts)
 
 
-def generate(out_dir: Path = DESCRIPTION_DIR, verbose: bool = False) -> list[Path]:
-    """Write gen3.urdf and meshes/<link>.obj into `out_dir`; returns the paths written."""
+def _rz(theta: float) -> np.ndarray:
+    c, s = math.cos(theta), math.sin(theta)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def touchable_mask(shells: dict[str, TriangleMesh], link: str) -> np.ndarray:
+    """(F,) bool: faces of `link`'s shell that the outside air reaches with its
+    neighbours mounted, at some of COVER_ANGLES angles of the joints between them.
+
+    Kinova's links nest at the joints (a housing sits in its neighbour's socket), so
+    what one link alone shows to the air is more than the arm shows: per angle, the
+    link and its neighbours (grown by COVER_TOLERANCE) are solid on a grid of
+    COVER_GRID_SPACING, the air is what a ball of `shells.BLOCK_RADIUS` rolled in from
+    outside reaches, and a face is covered if no air lies within two cells of its
+    centre at every angle. A face hidden only at some angles stays touchable: the
+    scenario sampler checks the neighbours' clearance at the actual configuration.
+    Frames: each shell in its own link frame.
+    """
+    from cdm_ros.robot.shells import ball_reach
+
+    h = COVER_GRID_SPACING
+    index = [p.name for p in gp.ARM].index(link)
+    arm = gp.ARM[index]
+    own = shells[link]
+    centres = own.vertices[own.faces].mean(axis=1)  # (F, 3) link frame
+    lo, hi = own.vertices.min(axis=0) - 6 * h, own.vertices.max(axis=0) + 6 * h
+    counts = np.ceil((hi - lo) / h).astype(int) + 1
+    axes = [lo[k] + h * np.arange(counts[k]) for k in range(3)]
+    nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    solid_own = MeshDistance(own).signed_distance(nodes) < 0
+    pos_own, rot_own = np.array(arm.pos, dtype=float), quat_to_matrix(arm.quat)
+    neighbours = [(arm.parent, lambda x, t: pos_own + x @ (rot_own @ _rz(t)).T)]
+    if index + 1 < len(gp.ARM):
+        child = gp.ARM[index + 1]
+        pos_c, rot_c = np.array(child.pos, dtype=float), quat_to_matrix(child.quat)
+        neighbours.append((child.name, lambda x, t: (x - pos_c) @ (rot_c @ _rz(t))))
+    cell = np.clip(np.rint((centres - lo) / h).astype(int), 0, counts - 1)
+    reached = np.zeros(len(centres), dtype=bool)
+    for theta in 2 * math.pi * np.arange(COVER_ANGLES) / COVER_ANGLES:
+        solid = solid_own.copy()
+        for name, to_neighbour in neighbours:
+            local = to_neighbour(nodes, theta)
+            mesh = shells[name]
+            near = np.all((local > mesh.vertices.min(axis=0) - 2 * COVER_TOLERANCE)
+                          & (local < mesh.vertices.max(axis=0) + 2 * COVER_TOLERANCE), axis=1)
+            rows = np.flatnonzero(near)
+            solid[rows] |= MeshDistance(mesh).signed_distance(local[rows]) < COVER_TOLERANCE
+        solid = solid.reshape(counts)
+        clearance = ndimage.distance_transform_edt(~solid, sampling=h)
+        air = ball_reach(clearance, h) & ~solid
+        to_air = ndimage.distance_transform_edt(~air, sampling=h)
+        reached |= to_air[cell[:, 0], cell[:, 1], cell[:, 2]] <= 2 * h
+    return reached
+
+
+def generate(out_dir: Path = DESCRIPTION_DIR, kinova_dir: Path | None = None,
+             links: tuple[str, ...] | None = None, verbose: bool = False) -> list[Path]:
+    """Write the description into `out_dir`; returns the paths written.
+
+    kinova_dir: a folder of Kinova's STL files (and their LICENSE) to copy into
+    `out_dir/meshes/kinova` first (default: use the ones already there, or the package's).
+    links: derive only these bodies' shells and pieces (the others are read from
+    `out_dir`, or from the package's description); the touchable masks are recomputed
+    for the arm links whose shell or neighbours changed. None: everything.
+    """
+    from cdm_ros.robot import shells as sh  # generation-time dependencies
+
     out_dir = Path(out_dir)
-    (out_dir / MESH_SUBDIR).mkdir(parents=True, exist_ok=True)
+    bodies = [gp.BASE.name, *(p.name for p in gp.ARM)]
+    links = tuple(bodies if links is None else links)
+    kinova_out = out_dir / KINOVA_SUBDIR
+    kinova_out.mkdir(parents=True, exist_ok=True)
+    source = Path(kinova_dir) if kinova_dir is not None else DESCRIPTION_DIR / KINOVA_SUBDIR
     written = []
+    if source.resolve() != kinova_out.resolve():
+        for name in [*KINOVA_STL.values(), "LICENSE"]:
+            shutil.copyfile(source / name, kinova_out / name)
+            written.append(kinova_out / name)
     urdf = out_dir / URDF_NAME
     urdf.write_text(urdf_text())
     written.append(urdf)
-    for name, shape in link_shapes().items():
-        mesh = mesh_from_shape(shape)
+    (out_dir / CONVEX_SUBDIR).mkdir(parents=True, exist_ok=True)
+    shells: dict[str, TriangleMesh] = {}
+    for name in bodies:
         path = out_dir / MESH_SUBDIR / f"{name}.obj"
-        save_obj(mesh, path)
+        if name not in links:
+            shells[name] = load_obj(path if path.exists()
+                                    else DESCRIPTION_DIR / MESH_SUBDIR / f"{name}.obj")
+            continue
+        stl = kinova_out / KINOVA_STL[name]
+        shells[name] = sh.derive_shell(stl)
+        save_obj(shells[name], path)
         written.append(path)
+        for old in (out_dir / CONVEX_SUBDIR).glob(f"{name}_*.obj"):
+            old.unlink()
+        pieces = sh.convex_pieces(shells[name])
+        for k, piece in enumerate(pieces):
+            written.append(out_dir / CONVEX_SUBDIR / f"{name}_{k}.obj")
+            save_obj(piece, written[-1])
         if verbose:
-            print(f"{name}: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces")
+            err = sh.shell_error(shells[name], sh.load_stl(stl))
+            print(f"{name}: {shells[name].n_faces} faces, {len(pieces)} convex pieces, "
+                  f"to Kinova's surface mean {err.mean * 1e3:.2f} / p95 {err.p95 * 1e3:.2f}"
+                  f" / max {err.max * 1e3:.2f} mm", flush=True)
+    masks_path = out_dir / TOUCHABLE_NAME
+    old = dict(np.load(masks_path)) if masks_path.exists() else {}
+    masks = {}
+    for i, p in enumerate(gp.ARM):
+        around = {p.parent, p.name, *(q.name for q in gp.ARM[i + 1:i + 2])}
+        if p.name in old and not around & set(links) and \
+                len(old[p.name]) == shells[p.name].n_faces:
+            masks[p.name] = old[p.name]
+        else:
+            masks[p.name] = touchable_mask(shells, p.name)
+    np.savez_compressed(masks_path, **masks)
+    written.append(masks_path)
     return written
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=DESCRIPTION_DIR,
                         help="output folder (default: the package's robot description)")
+    parser.add_argument("--kinova", type=Path, default=None,
+                        help="folder of Kinova's Gen3 STL files and LICENSE to copy in first "
+                             "(default: the package's copy)")
+    parser.add_argument("--figure", type=Path, default=None,
+                        help="also draw the link shells into this PNG (e.g. docs/gen3_links.png)")
 
 
 def run(args: argparse.Namespace) -> int:
-    for path in generate(args.out, verbose=True):
+    for path in generate(args.out, kinova_dir=args.kinova, verbose=True):
         print(f"wrote {path}")
+    if args.figure is not None:
+        from cdm_ros.robot.figure import draw_links
+
+        print(f"wrote {draw_links(args.figure)}")
     return 0

@@ -2,7 +2,9 @@
 
 Both loaders read `description/gen3.urdf`; neither adds kinematics or inertia of its own.
 The MuJoCo loader adds only what any simulation of this robot needs beyond the URDF: the
-base force/torque sensor at the mount, joint torque sensors and the timestep. Actuators
+base force/torque sensor at the mount, joint torque sensors and the timestep; and it
+collides each link's convex pieces (`description/meshes/convex/`) instead of the URDF's
+collision shell, whose single convex hull MuJoCo would otherwise use. Actuators
 belong to a controller and are added by the simulator (`cdm_ros.sim.simulator`).
 """
 
@@ -20,6 +22,7 @@ from cdm_ros.robot import gen3_parameters as gp
 
 DESCRIPTION_DIR = Path(__file__).resolve().parent / "description"
 URDF_PATH = DESCRIPTION_DIR / "gen3.urdf"
+CONVEX_SUBDIR = "meshes/convex"
 
 BASE_LINK = gp.BASE.name
 LINK_NAMES: tuple[str, ...] = tuple(p.name for p in gp.ARM)
@@ -68,6 +71,7 @@ def mujoco_spec(contacts: bool = False) -> mujoco.MjSpec:
     """
     spec = mujoco.MjSpec.from_file(str(URDF_PATH))
     spec.meshdir = str(DESCRIPTION_DIR)
+    _collide_convex_pieces(spec)
     spec.compiler.fusestatic = False  # keep base_link: the F/T sensor sits between it and world
     spec.option.timestep = SIM_DT
     if not contacts:
@@ -86,6 +90,21 @@ def mujoco_spec(contacts: bool = False) -> mujoco.MjSpec:
         spec.add_sensor(name=f"{name}_torque", type=mujoco.mjtSensor.mjSENS_JOINTACTFRC,
                         objtype=mujoco.mjtObj.mjOBJ_JOINT, objname=name)
     return spec
+
+
+def _collide_convex_pieces(spec: mujoco.MjSpec) -> None:
+    """Replace every body's URDF geoms (the shell) by its convex pieces."""
+    for name in (BASE_LINK, *LINK_NAMES):
+        body = spec.body(name)
+        for geom in list(body.geoms):
+            spec.delete(geom)
+        for k, path in enumerate(sorted((DESCRIPTION_DIR / CONVEX_SUBDIR).glob(f"{name}_*.obj"))):
+            mesh = f"{name}_convex_{k}"
+            spec.add_mesh(name=mesh, file=str(path.relative_to(DESCRIPTION_DIR)))
+            body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh, group=3)
+    for mesh in list(spec.meshes):  # the shells' assets, now unused
+        if "_convex_" not in mesh.name:
+            spec.delete(mesh)
 
 
 def load_mujoco(contacts: bool = False) -> mujoco.MjModel:

@@ -1,9 +1,10 @@
 """The touchable surface of the seven links: area-uniform sampling and exact distance.
 
-Link meshes are in their link frames (`description/meshes/<link>.obj`). The flat caps
-where a link meets its neighbour's housing at a joint's interface plane are covered by
-that neighbour, so they are excluded from sampling (a contact cannot happen there), but
-they are part of the link's closed surface for distances.
+Link meshes are the outer shells derived from Kinova's CAD meshes
+(`description/meshes/<link>.obj`, `cdm_ros.robot.shells`), in their link frames. Where a
+neighbouring link covers a shell at a joint (`description/touchable.npz`, made by
+`cdm generate-robot`), its faces are excluded from sampling (a contact cannot happen
+there), but they are part of the link's closed surface for distances.
 
 Frames: `*_link` arrays are in the link's own frame, `*_base` arrays in base_link.
 Link poses come from `Kinematics.link_poses()`: positions (7, 3), rotations (7, 3, 3).
@@ -16,45 +17,23 @@ from functools import lru_cache
 import numpy as np
 from scipy.spatial import cKDTree
 
-from cdm_ros.robot import gen3_parameters as gp
-from cdm_ros.robot.generate import quat_to_matrix
 from cdm_ros.robot.loaders import DESCRIPTION_DIR, LINK_NAMES
 from cdm_ros.robot.mesh_geometry import (
     MeshDistance,
     NearSurfaces,
-    TriangleMesh,
     face_areas,
     face_normals,
     load_obj,
     point_in_triangles,
 )
 
-_PLANE_TOL = 1e-6
+TOUCHABLE_FILE = DESCRIPTION_DIR / "touchable.npz"
 
 
-def interface_planes(index: int) -> list[tuple[np.ndarray, np.ndarray, float]]:
-    """(point, normal, housing radius) of the joint interface planes of arm link `index`."""
-    link = gp.ARM[index]
-    ez = np.array([0.0, 0.0, 1.0])
-    planes = [(np.zeros(3), ez, gp.ACTUATOR_RADIUS[link.large_actuator])]
-    if index + 1 < len(gp.ARM):
-        child = gp.ARM[index + 1]
-        planes.append((np.array(child.pos, dtype=float), quat_to_matrix(child.quat) @ ez,
-                       gp.ACTUATOR_RADIUS[child.large_actuator]))
-    return planes
-
-
-def touchable_faces(mesh: TriangleMesh, index: int) -> np.ndarray:
-    """(F,) bool: faces not covered by a neighbouring link at an interface plane."""
-    tri = mesh.vertices[mesh.faces]  # (F, 3, 3)
-    covered = np.zeros(len(mesh.faces), dtype=bool)
-    for point, normal, radius in interface_planes(index):
-        height = (tri - point) @ normal  # (F, 3)
-        centroid = tri.mean(axis=1) - point
-        axial = centroid @ normal
-        rho = np.linalg.norm(centroid - axial[:, None] * normal, axis=1)
-        covered |= np.all(np.abs(height) < _PLANE_TOL, axis=1) & (rho < radius + 1e-3)
-    return ~covered
+def touchable_masks() -> list[np.ndarray]:
+    """(F_l,) bool per link, link order: the shell faces no neighbour covers."""
+    with np.load(TOUCHABLE_FILE) as data:
+        return [np.asarray(data[name], dtype=bool) for name in LINK_NAMES]
 
 
 class RobotSurface:
@@ -62,7 +41,11 @@ class RobotSurface:
 
     def __init__(self) -> None:
         self.meshes = [load_obj(DESCRIPTION_DIR / "meshes" / f"{n}.obj") for n in LINK_NAMES]
-        self.touchable = [touchable_faces(m, i) for i, m in enumerate(self.meshes)]
+        self.touchable = touchable_masks()
+        for name, mesh, mask in zip(LINK_NAMES, self.meshes, self.touchable):
+            if len(mask) != mesh.n_faces:
+                raise ValueError(f"{TOUCHABLE_FILE}: {name} has {len(mask)} entries for "
+                                 f"{mesh.n_faces} faces (run `cdm generate-robot`)")
         self.areas = np.array([face_areas(m)[t].sum() for m, t in zip(self.meshes, self.touchable)])
         self._distance = [MeshDistance(m) for m in self.meshes]
         self._near = NearSurfaces(self._distance)
@@ -71,6 +54,7 @@ class RobotSurface:
         self._box_lo = np.array([m.vertices.min(axis=0) for m in self.meshes])
         self._box_hi = np.array([m.vertices.max(axis=0) for m in self.meshes])
         self._vertex_trees = [cKDTree(m.vertices) for m in self.meshes]
+        self._centroid_trees = [cKDTree(m.vertices[m.faces].mean(axis=1)) for m in self.meshes]
         # Sampling runs per scenario: keep each link's face distribution ready.
         self._face_cdf = []
         for m, t in zip(self.meshes, self.touchable):
@@ -101,6 +85,13 @@ class RobotSurface:
             points[sel] = point_in_triangles(mesh.vertices[mesh.faces[face]], rng)
             normals[sel] = self._normals[link][face]
         return link_ids, points, normals
+
+    def is_touchable(self, link: int, points_link: np.ndarray) -> np.ndarray:
+        """(N,) bool for points on (or within a face size of) link `link`'s shell, link
+        frame: the face with the nearest centre is touchable. Cheap (a k-d tree query);
+        for points already projected onto the surface."""
+        _, face = self._centroid_trees[link].query(np.asarray(points_link, dtype=float))
+        return self.touchable[link][face]
 
     def signed_distance_link(self, link: int, points_link: np.ndarray
                              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

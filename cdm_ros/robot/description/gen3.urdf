@@ -7,7 +7,7 @@
       <mass value="1.697"/>
       <inertia ixx="0.004621997837377756" ixy="9.000180727215754e-06" ixz="5.9999910232333814e-05" iyy="0.004494995376453822" iyz="8.999982596397978e-06" izz="0.0020789967861684243"/>
     </inertial>
-    <visual><geometry><mesh filename="meshes/base_link.obj"/></geometry></visual>
+    <visual><geometry><mesh filename="meshes/kinova/base_link.STL"/></geometry></visual>
     <collision><geometry><mesh filename="meshes/base_link.obj"/></geometry></collision>
   </link>
   <link name="shoulder_link">
@@ -16,7 +16,7 @@
       <mass value="1.3773"/>
       <inertia ixx="0.004570003811842714" ixy="1.0001014699123454e-06" ixz="1.999891163483865e-06" iyy="0.0048309960908700204" iyz="0.0004480003018140217" izz="0.0014090000972872686"/>
     </inertial>
-    <visual><geometry><mesh filename="meshes/shoulder_link.obj"/></geometry></visual>
+    <visual><geometry><mesh filename="meshes/kinova/shoulder_link.STL"/></geometry></visual>
     <collision><geometry><mesh filename="meshes/shoulder_link.obj"/></geometry></collision>
   </link>
   <joint name="joint_1" type="revolute">
@@ -32,7 +32,7 @@
       <mass value="1.1636"/>
       <inertia ixx="0.011087998061732671" ixy="4.997385227653237e-06" ixz="-4.596425683439868e-10" iyy="0.0010719990921477895" iyz="-0.0006910049592641932" izz="0.011255022846119539"/>
     </inertial>
-    <visual><geometry><mesh filename="meshes/half_arm_1_link.obj"/></geometry></visual>
+    <visual><geometry><mesh filename="meshes/kinova/half_arm_1_link.STL"/></geometry></visual>
     <collision><geometry><mesh filename="meshes/half_arm_1_link.obj"/></geometry></collision>
   </link>
   <joint name="joint_2" type="revolute">
@@ -48,7 +48,7 @@
       <mass value="1.1636"/>
       <inertia ixx="0.010931995836211465" ixy="1.8009665050747192e-10" ixz="-7.000635873392083e-06" iyy="0.01112701206084157" iyz="0.0006060008846876069" izz="0.0010430021029469657"/>
     </inertial>
-    <visual><geometry><mesh filename="meshes/half_arm_2_link.obj"/></geometry></visual>
+    <visual><geometry><mesh filename="meshes/kinova/half_arm_2_link.STL"/></geometry></visual>
     <collision><geometry><mesh filename="meshes/half_arm_2_link.obj"/></geometry></collision>
   </link>
   <joint name="joint_3" type="revolute">
@@ -64,7 +64,7 @@
       <mass value="0.9302"/>
       <inertia ixx="0.008146999890314385" ixy="-9.94326654635215e-07" ixz="3.4373170074620995e-10" iyy="0.000631000464652483" iyz="-0.0004999996952901609" izz="0.008315995645033127"/>
     </inertial>
-    <visual><geometry><mesh filename="meshes/forearm_link.obj"/></geometry></visual>
+    <visual><geometry><mesh filename="meshes/kinova/forearm_link.STL"/></geometry></visual>
     <collision><geometry><mesh filename="meshes/forearm_link.obj"/></geometry></collision>
   </link>
   <joint name="joint_4" type="revolute">
@@ -80,7 +80,7 @@
       <mass value="0.6781"/>
       <inertia ixx="0.001596" ixy="0.0" ixz="0.0" iyy="0.0016069978053526255" iyz="0.0002559997563545738" izz="0.00039900019464737444"/>
     </inertial>
-    <visual><geometry><mesh filename="meshes/spherical_wrist_1_link.obj"/></geometry></visual>
+    <visual><geometry><mesh filename="meshes/kinova/spherical_wrist_1_link.STL"/></geometry></visual>
     <collision><geometry><mesh filename="meshes/spherical_wrist_1_link.obj"/></geometry></collision>
   </link>
   <joint name="joint_5" type="revolute">
@@ -96,7 +96,7 @@
       <mass value="0.6781"/>
       <inertia ixx="0.001641000000000001" ixy="4.438867243760149e-19" ixz="-3.692042740099435e-19" iyy="0.00041000000074057795" iyz="-0.0002780006975020949" izz="0.001640999999259423"/>
     </inertial>
-    <visual><geometry><mesh filename="meshes/spherical_wrist_2_link.obj"/></geometry></visual>
+    <visual><geometry><mesh filename="meshes/kinova/spherical_wrist_2_link.STL"/></geometry></visual>
     <collision><geometry><mesh filename="meshes/spherical_wrist_2_link.obj"/></geometry></collision>
   </link>
   <joint name="joint_6" type="revolute">
@@ -112,7 +112,7 @@
       <mass value="0.5"/>
       <inertia ixx="0.0005869997802497635" ixy="3.0001381263854206e-06" ixz="3.000096107571077e-06" iyy="0.000369000061840457" iyz="-0.0001180003315365425" izz="0.0006090001579097786"/>
     </inertial>
-    <visual><geometry><mesh filename="meshes/bracelet_link.obj"/></geometry></visual>
+    <visual><geometry><mesh filename="meshes/kinova/bracelet_with_vision_link.STL"/></geometry></visual>
     <collision><geometry><mesh filename="meshes/bracelet_link.obj"/></geometry></collision>
   </link>
   <joint name="joint_7" type="revolute">

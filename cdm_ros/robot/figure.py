@@ -1,0 +1,61 @@
+"""A picture of the robot surface: every link shell at a configuration, touchable faces
+coloured per link, covered faces grey (`cdm generate-robot --figure PNG`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+LINK_COLOURS = ("#4e79a7", "#f28e2b", "#e15759", "#76b7b2", "#59a14f", "#edc948", "#b07aa1")
+COVERED_COLOUR = "#9a9a9a"
+FIGURE_Q = np.array([0.0, 0.6, 0.0, 1.9, 0.0, 0.9, 0.0])
+"""Joint angles (rad) of the figure: elbow and wrist bent, so every link is seen."""
+
+
+def draw_links(path: str | Path, q: np.ndarray = FIGURE_Q) -> Path:
+    """Render the seven link shells at `q` (base_link frame) into a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    from cdm_ros.robot.kinematics import Kinematics
+    from cdm_ros.robot.surface import robot_surface
+
+    surface = robot_surface()
+    kin = Kinematics()
+    kin.update(np.asarray(q, dtype=float))
+    pos, rot = kin.link_poses()
+    fig = plt.figure(figsize=(8, 8))
+    ax = fig.add_subplot(projection="3d")
+    light = np.array([0.4, -0.5, 0.75]) / np.linalg.norm([0.4, -0.5, 0.75])
+    for link, (mesh, touchable) in enumerate(zip(surface.meshes, surface.touchable)):
+        tri = mesh.vertices[mesh.faces] @ rot[link].T + pos[link]  # (F, 3, 3) base_link
+        normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-18)
+        shade = 0.45 + 0.55 * np.clip(normal @ light, 0.0, 1.0)
+        base = np.where(touchable[:, None],
+                        np.array(matplotlib.colors.to_rgb(LINK_COLOURS[link]))[None],
+                        np.array(matplotlib.colors.to_rgb(COVERED_COLOUR))[None])
+        ax.add_collection3d(Poly3DCollection(tri, facecolors=base * shade[:, None],
+                                             edgecolor="none"))
+    lo = np.min([p for p in pos], axis=0) - 0.15
+    hi = np.max([p for p in pos], axis=0) + 0.15
+    span = (hi - lo).max()
+    centre = (hi + lo) / 2
+    ax.set_xlim(centre[0] - span / 2, centre[0] + span / 2)
+    ax.set_ylim(centre[1] - span / 2, centre[1] + span / 2)
+    ax.set_zlim(max(0.0, centre[2] - span / 2), max(0.0, centre[2] - span / 2) + span)
+    ax.set_box_aspect((1, 1, 1))
+    ax.view_init(elev=20, azim=-60)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.set_title("Gen3 link shells from Kinova's meshes (grey: covered by a neighbour)")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path
