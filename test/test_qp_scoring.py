@@ -8,6 +8,7 @@ import pytest
 
 from cdm_ros.clustering import kmeans, kmeans_plus_plus
 from cdm_ros.qp.checker import QPChecker
+from cdm_ros.qp.friction_cone import in_cone
 from cdm_ros.qp.scoring import c_rmse, m_rmse, sample_metrics, score_samples
 from cdm_ros.robot.contact_wrench import contact_wrench
 from cdm_ros.robot.surface import to_base
@@ -130,8 +131,13 @@ def test_score_samples_near_the_truth(cases) -> None:
         assert score.samples.points.shape == (64, 3) and score.single.error.shape == (64,)
         assert score.cluster.centers.shape == (n_c, 3)
         assert sorted(score.cluster.result.contacts.links) == sorted(links)
-        assert score.cluster.result.error < 1.0
-        assert score.best.result.error < 1.0
+        # Outside the inscribed friction pyramid (the sliver of the cone it leaves out)
+        # not even the truth explains W exactly: the error bound needs a feasible truth.
+        normals = to_base(links, np.array([c.normal_link for c in sc.contacts]), pos, rot,
+                          points=False)
+        if in_cone(forces, -normals).all():
+            assert score.cluster.result.error < 1.0
+            assert score.best.result.error < 1.0
         assert len(set(score.cluster.labels[score.best.indices])) == n_c  # one per cluster
         if n_c == 1:  # the best single sample is the argmin of the batch scores
             assert score.best.result.error == pytest.approx(score.single.error.min(),

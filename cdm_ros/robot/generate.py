@@ -45,6 +45,10 @@ KINOVA_SOURCE = {"repository": "Kinovarobotics/ros2_kortex",
 COVER_TOLERANCE = 1.5e-3
 """Neighbours are grown by this much (m) for the coverage test: a gap narrower than it
 between two links is no place for a contact."""
+FINGERTIP_RADIUS = 4e-3
+"""Radius (m) of the ball that must reach a face for it to be touchable: a fingertip
+(about 8 mm across) or a blunt tool; the annular gaps where Kinova's links nest at a
+joint (a few mm wide, 1-2 cm deep) are out of its reach."""
 COVER_ANGLES = 4
 """Joint angles (uniform over a turn) at which coverage is checked: the sockets where
 links nest are turned about the joint axis, so a few angles see them all."""
@@ -146,13 +150,16 @@ def touchable_mask(shells: dict[str, TriangleMesh], link: str) -> np.ndarray:
     Kinova's links nest at the joints (a housing sits in its neighbour's socket), so
     what one link alone shows to the air is more than the arm shows: per angle, the
     link and its neighbours (grown by COVER_TOLERANCE) are solid on a grid of
-    COVER_GRID_SPACING, the air is what a ball of `shells.BLOCK_RADIUS` rolled in from
-    outside reaches, and a face is covered if no air lies within two cells of its
-    centre at every angle. A face hidden only at some angles stays touchable: the
-    scenario sampler checks the neighbours' clearance at the actual configuration.
+    COVER_GRID_SPACING, and a face is reached if a ball of FINGERTIP_RADIUS rolled in
+    from outside can touch it from its outward side (its centre can go to the face
+    centre + radius along the outward normal: a thin wall between the face and the air
+    does not count as reached); covered if that fails at every angle. A face hidden
+    only at some angles stays touchable: the scenario sampler checks the neighbours'
+    clearance at the actual configuration.
     Frames: each shell in its own link frame.
     """
-    from cdm_ros.robot.shells import ball_reach
+    from cdm_ros.robot.mesh_geometry import face_normals
+    from cdm_ros.robot.shells import ball_centres
 
     h = COVER_GRID_SPACING
     index = [p.name for p in gp.ARM].index(link)
@@ -170,7 +177,9 @@ def touchable_mask(shells: dict[str, TriangleMesh], link: str) -> np.ndarray:
         child = gp.ARM[index + 1]
         pos_c, rot_c = np.array(child.pos, dtype=float), quat_to_matrix(child.quat)
         neighbours.append((child.name, lambda x, t: (x - pos_c) @ (rot_c @ _rz(t))))
-    cell = np.clip(np.rint((centres - lo) / h).astype(int), 0, counts - 1)
+    normals = face_normals(own)
+    probes = [np.clip(np.rint((centres + (FINGERTIP_RADIUS + k * h) * normals - lo) / h)
+                      .astype(int), 0, counts - 1) for k in (0.5, 1.5)]
     reached = np.zeros(len(centres), dtype=bool)
     for theta in 2 * math.pi * np.arange(COVER_ANGLES) / COVER_ANGLES:
         solid = solid_own.copy()
@@ -183,9 +192,9 @@ def touchable_mask(shells: dict[str, TriangleMesh], link: str) -> np.ndarray:
             solid[rows] |= MeshDistance(mesh).signed_distance(local[rows]) < COVER_TOLERANCE
         solid = solid.reshape(counts)
         clearance = ndimage.distance_transform_edt(~solid, sampling=h)
-        air = ball_reach(clearance, h) & ~solid
-        to_air = ndimage.distance_transform_edt(~air, sampling=h)
-        reached |= to_air[cell[:, 0], cell[:, 1], cell[:, 2]] <= 2 * h
+        free = ball_centres(clearance, FINGERTIP_RADIUS)
+        for cell in probes:
+            reached |= free[cell[:, 0], cell[:, 1], cell[:, 2]]
     return reached
 
 

@@ -110,15 +110,20 @@ def unsigned_distance_grid(mesh: TriangleMesh, origin: np.ndarray, counts: np.nd
     return u.reshape(counts)
 
 
-def ball_reach(clearance: np.ndarray, h: float) -> np.ndarray:
-    """(counts) bool: grid nodes that a ball of BLOCK_RADIUS, rolled in from the grid's
-    border, covers. clearance (counts) m: each node's distance to the nearest solid."""
-    labels, _ = ndimage.label(clearance > BLOCK_RADIUS)
+def ball_centres(clearance: np.ndarray, radius: float) -> np.ndarray:
+    """(counts) bool: where the centre of a ball of `radius` (m) can go coming in from
+    the grid's border. clearance (counts) m: each node's distance to the nearest solid."""
+    labels, _ = ndimage.label(clearance > radius)
     border = np.concatenate([labels[[0, -1]].ravel(), labels[:, [0, -1]].ravel(),
                              labels[:, :, [0, -1]].ravel()])
-    border = np.unique(border[border > 0])
-    centres = np.isin(labels, border)
-    return ndimage.distance_transform_edt(~centres, sampling=h) <= BLOCK_RADIUS + 0.5 * h
+    return np.isin(labels, np.unique(border[border > 0]))
+
+
+def ball_reach(clearance: np.ndarray, h: float, radius: float = BLOCK_RADIUS) -> np.ndarray:
+    """(counts) bool: grid nodes that such a ball covers (`ball_centres`, grown by its
+    radius)."""
+    centres = ball_centres(clearance, radius)
+    return ndimage.distance_transform_edt(~centres, sampling=h) <= radius + 0.5 * h
 
 
 def outside_air(u: np.ndarray, h: float) -> np.ndarray:
