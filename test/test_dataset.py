@@ -157,3 +157,12 @@ def test_shards_without_onset_steps_still_read(dataset, tmp_path):
     back, _ = read_shard(shard_path(tmp_path, 0))
     assert "onset_step" not in back and len(back["state"]) == len(arrays["state"])
     validate_dataset(tmp_path)
+
+
+def test_a_world_is_recorded_and_another_world_in_the_same_folder_is_refused(tmp_path):
+    manifest = generate_dataset(tmp_path / "w", trajectories=2, seed=3, workers=1,
+                                per_shard=2, progress=False, world="varying_force")
+    assert manifest["world"] == "varying_force"
+    with pytest.raises(ValueError, match="world varying_force"):
+        generate_dataset(tmp_path / "w", trajectories=2, seed=3, workers=1, per_shard=2,
+                         progress=False)

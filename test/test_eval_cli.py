@@ -21,6 +21,7 @@ TABLE3_KEYS = ("n", "m_rmse_cm", "c_rmse_1_cm", "c_rmse_2_cm")
 def report(tmp_path_factory):
     out = tmp_path_factory.mktemp("eval")
     assert main(["eval", "--seed", "1001", "--trajectories", "3", "--onset-trajectories", "2",
+                 "--worlds", "sensor_offsets", "--world-trajectories", "2",
                  "--json", str(out / "eval.json"), "--report", str(out / "report")]) == 0
     return out, json.loads((out / "eval.json").read_text())
 
@@ -126,3 +127,19 @@ def test_onset_figures_do_not_depend_on_what_ran_before() -> None:
         return summary(evaluator.results)["onset"]
 
     assert onsets(0) == onsets(1)
+
+
+def test_an_extra_world_has_its_own_tables(report):
+    _, result = report
+    world = result["worlds"]["sensor_offsets"]
+    assert world["trajectories"] == 2 and result["meta"]["worlds"] == ["sensor_offsets"]
+    for method in ("cdm_his", "cdm_null", "pf", "cdm_his_refined"):
+        assert world["table3"][method]["n"] == 2, method
+    assert sum(world["table1_refined"][s]["n"] for s in STATES) > 0
+    assert "median_error_ratio_refined" in world["crlb"]
+
+
+def test_an_unknown_world_is_refused_in_one_line(capsys):
+    with pytest.raises(SystemExit):
+        main(["eval", "--seed", "1001", "--trajectories", "1", "--worlds", "windy"])
+    assert "unknown world 'windy'" in capsys.readouterr().err

@@ -115,7 +115,7 @@ def cases() -> list:
 def test_score_samples_near_the_truth(cases) -> None:
     checker, rng = QPChecker(), np.random.default_rng(6)
     kin = checker.kin
-    seen = set()
+    seen, bounded = set(), 0
     for sc in cases:
         kin.update(sc.q0)
         pos, rot = kin.link_poses()
@@ -131,11 +131,16 @@ def test_score_samples_near_the_truth(cases) -> None:
         assert score.samples.points.shape == (64, 3) and score.single.error.shape == (64,)
         assert score.cluster.centers.shape == (n_c, 3)
         assert sorted(score.cluster.result.contacts.links) == sorted(links)
-        # Outside the inscribed friction pyramid (the sliver of the cone it leaves out)
-        # not even the truth explains W exactly: the error bound needs a feasible truth.
+        # The bound needs the true forces feasible where the scored points are: inside
+        # the inscribed friction pyramid at the truth (the cone's sliver outside it is
+        # not), and at the projected centres (a centre 2 mm off can cross one of the
+        # shells' sharp edges, where the normal, and so the cone, turns).
         normals = to_base(links, np.array([c.normal_link for c in sc.contacts]), pos, rot,
                           points=False)
-        if in_cone(forces, -normals).all():
+        fitted = score.cluster.result.contacts
+        order = [list(fitted.links).index(link) for link in links]
+        if in_cone(forces, -normals).all() and in_cone(forces, -fitted.normals[order]).all():
+            bounded += 1
             assert score.cluster.result.error < 1.0
             assert score.best.result.error < 1.0
         assert len(set(score.cluster.labels[score.best.indices])) == n_c  # one per cluster
@@ -148,5 +153,6 @@ def test_score_samples_near_the_truth(cases) -> None:
             # (two contacts facing each other can swap roles and explain -W too)
             assert score_samples(checker, sc.q0, -w, samples, 1).best.result.error > 3.0
     assert seen == {1, 2}
+    assert bounded >= 4
     with pytest.raises(ValueError):
         score_samples(checker, cases[0].q0, w, samples, 3)

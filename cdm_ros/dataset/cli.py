@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from cdm_ros.dataset.generate import DEFAULT_SHARD_TRAJECTORIES, generate_dataset
+from cdm_ros.sim.world import WORLDS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -25,6 +26,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="share of trajectories whose first contact begins after step "
                              "0, so that windows in which a contact begins are in the data "
                              "(default 0: every trajectory starts in contact, as the paper)")
+    parser.add_argument("--world", default="clean", choices=sorted(WORLDS),
+                        help="simulated world: clean (the paper's) or one with a real "
+                             "robot's gaps (cdm_ros/sim/world.py)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -34,6 +38,6 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit("cdm dataset: --onset-fraction must be in [0, 1]")
     manifest = generate_dataset(args.out, args.trajectories, args.seed, args.workers,
                                 args.shard_trajectories, args.engine,
-                                onset_fraction=args.onset_fraction)
+                                onset_fraction=args.onset_fraction, world=args.world)
     print(json.dumps(manifest, indent=2))
     return 0

@@ -20,17 +20,20 @@ from cdm_ros.dataset.shards import list_shards, read_shard, shard_path, write_sh
 
 DEFAULT_SHARD_TRAJECTORIES = 250
 
-_GENERATORS: dict = {}  # per worker process and onset fraction: building one loads models
+_GENERATORS: dict = {}  # per worker process, onset fraction and world: one loads models
 
 
-def _generator(onset_fraction: float = 0.0):
-    if onset_fraction not in _GENERATORS:
+def _generator(onset_fraction: float = 0.0, world: str = "clean"):
+    if (onset_fraction, world) not in _GENERATORS:
         from cdm_ros.dataset.segments import TrajectoryGenerator
         from cdm_ros.sim.scenario import ScenarioSampler
+        from cdm_ros.sim.simulator import Simulator
+        from cdm_ros.sim.world import world_by_name
 
-        _GENERATORS[onset_fraction] = TrajectoryGenerator(
-            ScenarioSampler(onset_fraction=onset_fraction))
-    return _GENERATORS[onset_fraction]
+        _GENERATORS[onset_fraction, world] = TrajectoryGenerator(
+            ScenarioSampler(onset_fraction=onset_fraction),
+            Simulator(world=world_by_name(world)))
+    return _GENERATORS[onset_fraction, world]
 
 
 def trajectory_rng(seed: int, trajectory: int) -> np.random.Generator:
@@ -38,18 +41,18 @@ def trajectory_rng(seed: int, trajectory: int) -> np.random.Generator:
 
 
 def make_shard(folder: str, index: int, seed: int, first: int, count: int,
-               onset_fraction: float = 0.0) -> dict:
+               onset_fraction: float = 0.0, world: str = "clean") -> dict:
     """Simulate trajectories [first, first + count) into shard `index` (atomic write).
 
     This is the unit of work for both the process pool and Ray. Returns the shard's
     per-state sample counts. onset_fraction: share of trajectories whose contact 1
-    begins after step 0 (`ScenarioSampler`).
+    begins after step 0 (`ScenarioSampler`); world: a name of `cdm_ros.sim.world.WORLDS`.
     """
-    gen = _generator(onset_fraction)
+    gen = _generator(onset_fraction, world)
     parts = [gen.samples(trajectory_rng(seed, j), j) for j in range(first, first + count)]
     arrays = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     meta = {"seed": seed, "index": index, "first_trajectory": first, "trajectories": count,
-            "onset_fraction": onset_fraction}
+            "onset_fraction": onset_fraction, "world": world}
     write_shard(shard_path(Path(folder), index), arrays, meta)
     return _state_counts(arrays["state"])
 
@@ -70,16 +73,18 @@ def plan_shards(trajectories: int, per_shard: int) -> list[tuple[int, int, int]]
 
 
 def pending_shards(folder: Path, plan: list[tuple[int, int, int]], seed: int,
-                   onset_fraction: float = 0.0) -> list[tuple[int, int, int]]:
-    """Shards of the plan not yet finished (a finished shard must match seed, range and
-    onset fraction)."""
+                   onset_fraction: float = 0.0, world: str = "clean"
+                   ) -> list[tuple[int, int, int]]:
+    """Shards of the plan not yet finished (a finished shard must match seed, range,
+    onset fraction and world)."""
     todo = []
     for index, first, count in plan:
         path = shard_path(folder, index)
         try:
             _, meta = read_shard(path)
             done = (meta["seed"], meta["first_trajectory"], meta["trajectories"],
-                    meta.get("onset_fraction", 0.0)) == (seed, first, count, onset_fraction)
+                    meta.get("onset_fraction", 0.0), meta.get("world", "clean")
+                    ) == (seed, first, count, onset_fraction, world)
         except ValueError:
             done = False
         if not done:
@@ -89,28 +94,35 @@ def pending_shards(folder: Path, plan: list[tuple[int, int, int]], seed: int,
 
 def generate_dataset(out: Path, trajectories: int, seed: int, workers: int | None = None,
                      per_shard: int = DEFAULT_SHARD_TRAJECTORIES, engine: str = "process",
-                     progress: bool = True, onset_fraction: float = 0.0) -> dict:
+                     progress: bool = True, onset_fraction: float = 0.0,
+                     world: str = "clean") -> dict:
     """Generate (or finish) a dataset; writes and returns its manifest. onset_fraction:
     share of trajectories whose contact 1 begins after step 0 (windows in which a
-    contact begins, as cdm_node sees at every contact onset)."""
+    contact begins, as cdm_node sees at every contact onset); world: the simulated
+    world (`cdm_ros.sim.world.WORLDS`)."""
+    from cdm_ros.sim.world import world_by_name
+
     if not 0.0 <= onset_fraction <= 1.0:
         raise ValueError(f"onset_fraction must be in [0, 1], got {onset_fraction}")
+    world_by_name(world)  # an unknown name fails here, not in every worker
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     manifest_path = out / "manifest.json"
     if manifest_path.exists():
         old = json.loads(manifest_path.read_text())
         old_settings = (old.get("seed"), old.get("shard_trajectories"),
-                        old.get("onset_fraction", 0.0))
-        if old_settings != (seed, per_shard, onset_fraction):
+                        old.get("onset_fraction", 0.0), old.get("world", "clean"))
+        if old_settings != (seed, per_shard, onset_fraction, world):
             raise ValueError(f"{out} holds a dataset with seed {old.get('seed')}, "
-                             f"{old.get('shard_trajectories')} trajectories per shard and "
-                             f"onset fraction {old_settings[2]}; use another --out folder")
+                             f"{old.get('shard_trajectories')} trajectories per shard, "
+                             f"onset fraction {old_settings[2]} and world {old_settings[3]}; "
+                             "use another --out folder")
     plan = plan_shards(trajectories, per_shard)
-    todo = pending_shards(out, plan, seed, onset_fraction)
+    todo = pending_shards(out, plan, seed, onset_fraction, world)
     workers = workers or os.cpu_count() or 1
     t0 = time.time()
-    args = [(str(out), i, seed, first, count, onset_fraction) for i, first, count in todo]
+    args = [(str(out), i, seed, first, count, onset_fraction, world)
+            for i, first, count in todo]
     bar = _progress(len(plan), len(plan) - len(todo), trajectories, progress)
     if engine == "ray":
         from cdm_ros.dataset.ray_engine import run_with_ray
@@ -137,7 +149,7 @@ def generate_dataset(out: Path, trajectories: int, seed: int, workers: int | Non
         size += shard_path(out, index).stat().st_size
     manifest = {
         "seed": seed, "trajectories": trajectories, "shard_trajectories": per_shard,
-        "onset_fraction": onset_fraction,
+        "onset_fraction": onset_fraction, "world": world,
         "shards": len(plan), "samples": n_samples, "samples_per_state": dict(counts),
         "bytes": size, "generated_trajectories": sum(c for _, _, c in todo),
         "generation_seconds": round(elapsed, 2), "workers": workers, "engine": engine,

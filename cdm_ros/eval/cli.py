@@ -11,6 +11,7 @@ from cdm_ros.constants import DDIM_TAIL, N_SAMPLES
 from cdm_ros.eval.experiments import Evaluator, summary
 from cdm_ros.inference.refined import DEFAULT_REFINED, DEFAULT_REFINED_SINGLE, Refinement
 from cdm_ros.runtime.stats import write_json_atomic
+from cdm_ros.sim.world import WORLDS, world_by_name
 
 TRAINING_SEEDS = range(0, 1000)
 """Seeds reserved for training data; evaluation refuses them (held-out by construction)."""
@@ -37,6 +38,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--onset-trajectories", type=int, default=0,
                         help="also this many trajectories whose contact begins after step "
                              "0, scored on the windows in which it begins (key `onset`)")
+    parser.add_argument("--worlds", type=parse_worlds, default=(),
+                        help="also evaluate in these simulated worlds, comma-separated "
+                             f"({', '.join(w for w in WORLDS if w != 'clean')}; key `worlds`)")
+    parser.add_argument("--world-trajectories", type=int, default=None,
+                        help="trajectories per extra world (default: --trajectories)")
     parser.add_argument("--card", action="store_true",
                         help="record the headline figures in the models' model_card.json "
                              "(key `evaluation`)")
@@ -52,6 +58,20 @@ def parse_tail(text: str) -> tuple[int, ...]:
         raise argparse.ArgumentTypeError(f"expected e.g. 50,20,5 or none, got {text!r}") from None
 
 
+def parse_worlds(text: str) -> tuple[str, ...]:
+    """'varying_force,model_error' -> the names, each checked against WORLDS."""
+    names = tuple(w for w in (t.strip() for t in text.split(",")) if w)
+    for name in names:
+        if name not in WORLDS or name == "clean":
+            raise argparse.ArgumentTypeError(
+                f"unknown world {name!r}; one of {', '.join(w for w in WORLDS if w != 'clean')}")
+    return names
+
+
+WORLD_KEYS = ("table1", "table1_refined", "table3", "crlb", "surface_distance_cm")
+"""What the JSON keeps of each extra world's summary (`worlds.<name>.<key>`)."""
+
+
 def card_entry(result: dict, command: str) -> dict:
     """The model card's `evaluation` section: the headline figures of a `cdm eval`."""
     def rows(table: dict) -> dict:
@@ -64,7 +84,9 @@ def card_entry(result: dict, command: str) -> dict:
             "surface_distance_cm": result["surface_distance_cm"],
             "table3": result["table3"], "onset": result["onset"],
             "crlb_median_error_ratio": result["crlb"].get("median_error_ratio"),
-            "crlb_median_error_ratio_refined": result["crlb"].get("median_error_ratio_refined")}
+            "crlb_median_error_ratio_refined": result["crlb"].get("median_error_ratio_refined"),
+            "worlds": {name: {k: w[k] for k in ("table1_refined", "table3", "crlb")}
+                       for name, w in result.get("worlds", {}).items()}}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -80,6 +102,10 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit("cdm eval: --trajectories must be positive")
     if args.onset_trajectories < 0:
         raise SystemExit("cdm eval: --onset-trajectories must be >= 0")
+    world_trajectories = (args.trajectories if args.world_trajectories is None
+                          else args.world_trajectories)
+    if world_trajectories <= 0:
+        raise SystemExit("cdm eval: --world-trajectories must be positive")
     for flag, value in (("--refined-single", args.refined_single),
                         ("--refined-pairs", args.refined_pairs)):
         if not 1 <= value <= N_SAMPLES:
@@ -94,13 +120,15 @@ def run(args: argparse.Namespace) -> int:
     except ModelFileError as err:
         print(f"cdm eval: no SDF ablation ({err}); surface_distance_cm.without_sdf omitted")
         nosdf = None
-    pf = None
-    if not args.no_pf:
+    def particle_filter():
+        if args.no_pf:
+            return None
         from cdm_ros.eval.particle_filter import ContactParticleFilter
 
-        pf = ContactParticleFilter(seed=args.seed)
+        return ContactParticleFilter(seed=args.seed)
+
     refinement = Refinement(m=args.refined_pairs, m_single=args.refined_single)
-    evaluator = Evaluator(engine, nosdf, pf, refinement)
+    evaluator = Evaluator(engine, nosdf, particle_filter(), refinement)
     t0 = time.time()
     for j in tqdm(range(args.trajectories), desc=f"cdm eval (seed {args.seed})",
                   unit="trajectory"):
@@ -108,7 +136,19 @@ def run(args: argparse.Namespace) -> int:
     for j in tqdm(range(args.onset_trajectories), desc=f"onsets (seed {args.seed})",
                   unit="trajectory", disable=args.onset_trajectories == 0):
         evaluator.run_onset_trajectory(args.seed, j)
+    worlds = {}
+    for name in args.worlds:
+        # Fresh engines: each world's figures start from the seed, whatever ran before.
+        world_eval = Evaluator(CDMEngine(args.models, seed=args.seed, ddim_tail=args.ddim_tail),
+                               None, particle_filter(), refinement, world_by_name(name))
+        for j in tqdm(range(world_trajectories), desc=f"world {name} (seed {args.seed})",
+                      unit="trajectory"):
+            world_eval.run_trajectory(args.seed, j)
+        worlds[name] = {k: v for k, v in summary(world_eval.results).items() if k in WORLD_KEYS}
+        worlds[name]["trajectories"] = world_trajectories
     result = summary(evaluator.results)
+    if worlds:
+        result["worlds"] = worlds
     result["meta"] = {"seed": args.seed, "trajectories": args.trajectories,
                       "seconds": round(time.time() - t0, 1),
                       "models": str(engine.files.folder),
@@ -116,6 +156,7 @@ def run(args: argparse.Namespace) -> int:
                       "refined_single": args.refined_single,
                       "refined_pairs": args.refined_pairs,
                       "onset_trajectories": args.onset_trajectories,
+                      "worlds": list(args.worlds),
                       "model_card": engine.files.card.get("dataset", {})}
     text = json.dumps(result, indent=2)
     print(text)
@@ -133,6 +174,10 @@ def run(args: argparse.Namespace) -> int:
             command += f" --refined-pairs {args.refined_pairs}"
         if args.onset_trajectories:
             command += f" --onset-trajectories {args.onset_trajectories}"
+        if args.worlds:
+            command += " --worlds " + ",".join(args.worlds)
+            if args.world_trajectories is not None:
+                command += f" --world-trajectories {args.world_trajectories}"
         card["evaluation"] = card_entry(result, command)
         write_json_atomic(card_path, card, sort_keys=False)
         print(f"model card: {card_path} (evaluation)")

@@ -11,6 +11,9 @@ simulator, sensors and DOB as the dataset):
 - Experiment #3 (Table III): the windows at the 16 ms rate (ends 59, 75, ..., 299)
   through Algorithm 2 (CDM-his), the last window alone with null-conditioning (CDM-null),
   and the particle filter on the same windows; metrics at the last window.
+- Worlds (beyond the paper): the same experiments in a simulated world with a real
+  robot's gaps (`cdm_ros.sim.world`: forces that vary, model error, sensor offsets),
+  the estimators unchanged (`Evaluator(world=...)`, `cdm eval --worlds`).
 - Contact onsets (beyond the paper, `run_onset_trajectory`): trajectories whose contact
   1 begins at a step in 1..60 (`ScenarioSampler(onset_fraction=1)`), and of them the
   windows in which it begins (in contact at the end, not at the start): what cdm_node
@@ -45,7 +48,8 @@ from cdm_ros.qp.scoring import c_rmse, m_rmse
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.surface import robot_surface
 from cdm_ros.sim.scenario import ScenarioSampler
-from cdm_ros.sim.simulator import contact_truth
+from cdm_ros.sim.simulator import Simulator, contact_truth
+from cdm_ros.sim.world import CLEAN, World
 
 LOOP_STEPS = round(LOOP_PERIOD_S / SIM_DT)
 ONSET_SAMPLER_STREAM = 1
@@ -96,13 +100,15 @@ class Evaluator:
     """Runs the experiments trajectory by trajectory (see the module docstring)."""
 
     def __init__(self, engine: CDMEngine, engine_nosdf: CDMEngine | None,
-                 particle_filter=None, refinement: Refinement | None = None) -> None:
+                 particle_filter=None, refinement: Refinement | None = None,
+                 world: World = CLEAN) -> None:
         self.engine, self.engine_nosdf = engine, engine_nosdf
         self.pf = particle_filter
         self.refinement = refinement or Refinement()
         self.refining = RefiningEngine(engine, self.refinement)
         self.checker = self.refinement.checker
-        self.generator = TrajectoryGenerator()
+        self.world = world
+        self.generator = TrajectoryGenerator(simulator=Simulator(world=world))
         self._onset_generator: TrajectoryGenerator | None = None  # built when first used
         self.kin = Kinematics()
         self.surface = robot_surface()

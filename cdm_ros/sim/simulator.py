@@ -12,9 +12,12 @@ compensation routed through the actuators, so the joint torque sensors (MuJoCo
 `jointactfrc`: the link-side torque each actuator transmits) read all of it, as a
 real Gen3 would.
 
-Contacts are applied, not collided: a point force fixed in base_link, at a point fixed on
-the link, through `xfrc_applied` of that body (force, and its moment about the body's
-centre of mass). Collision detection is off.
+Contacts are applied, not collided: a point force in base_link, at a point fixed on the
+link, through `xfrc_applied` of that body (force, and its moment about the body's centre
+of mass). Collision detection is off. In the clean world the force is a step held fixed;
+a `World` (`cdm_ros.sim.world`) can ramp and vary it, perturb the simulated links' masses
+and centres of mass (the controller's gravity compensation follows the true robot; the
+estimators keep the URDF), and add sensor offsets.
 """
 
 from __future__ import annotations
@@ -40,6 +43,14 @@ from cdm_ros.robot.surface import to_base
 from cdm_ros.robot.vec import skew
 from cdm_ros.sim.scenario import Scenario
 from cdm_ros.sim.sensors import DEFAULT_NOISE, SensorNoise
+from cdm_ros.sim.world import (
+    CLEAN,
+    World,
+    draw_model_perturbation,
+    force_profile,
+    sensor_offsets,
+    world_rng,
+)
 
 STIFFNESS = np.array([1000.0] * 4 + [300.0] * 3)
 """Joint impedance stiffness (N m/rad)."""
@@ -73,6 +84,8 @@ class Recording:
     wrench_mount: (S, 6) measured F/T reading [N, N m]: the wrench the mount exerts on
     base_link, at the mount, noise included.
     active: (S, C) bool, which of the scenario's C contacts act at each sample.
+    forces: (S, C, 3) N, base_link: the force each contact applies at each sample (zero
+    while inactive; the scenario's constant force in the clean world).
     The contact ground truth at a sample comes from `contact_truth`.
     """
 
@@ -82,6 +95,7 @@ class Recording:
     tau_joint: np.ndarray
     wrench_mount: np.ndarray
     active: np.ndarray
+    forces: np.ndarray
 
     @property
     def link_ids(self) -> np.ndarray:
@@ -101,7 +115,7 @@ def contact_truth(rec: Recording, step: int, kin: Kinematics
     n_link = np.array([c.normal_link for c in contacts]).reshape(-1, 3)
     points = to_base(links, p_link, pos, rot)
     normals = to_base(links, n_link, pos, rot, points=False)
-    forces = np.array([c.force_base for c in contacts]).reshape(-1, 3)
+    forces = rec.forces[step, act].reshape(-1, 3)
     return links, points, normals, forces
 
 
@@ -125,10 +139,11 @@ class Simulator:
     point is second order in the deflection, a few micrometres.
     """
 
-    def __init__(self, noise: SensorNoise = DEFAULT_NOISE) -> None:
+    def __init__(self, noise: SensorNoise = DEFAULT_NOISE, world: World = CLEAN) -> None:
         self.model = build_sim_model()
         self.data = mujoco.MjData(self.model)
         self.noise = noise
+        self.world = world
         self.kin = Kinematics()
         s = sensor_slices(self.model)
         self._tau_idx = np.concatenate([np.arange(s[f"{j}_torque"].start,
@@ -161,31 +176,66 @@ class Simulator:
 
     def rollout(self, scenario: Scenario, rng: np.random.Generator,
                 steps: int = TRAJECTORY_STEPS) -> Recording:
-        """Simulate `steps` samples of the scenario; sensor noise drawn from rng."""
+        """Simulate `steps` samples of the scenario; sensor noise drawn from rng, the
+        world's own draws (if any) from `world_rng(rng)`."""
         q0 = np.asarray(scenario.q0, dtype=float)
-        state0 = self._initial_state(q0)
         contacts = scenario.contacts
         active = np.arange(steps)[:, None] >= np.array([c.start_step for c in contacts])[None]
         self.kin.update(q0)
         _, rot0 = self.kin.link_poses()
         jac_w = self.kin.angular_jacobians()  # (7, 3, 7) at q0
+        world = self.world
+        wrng = None if world.is_clean else world_rng(rng)
+        forces = np.where(active[:, :, None],
+                          np.array([c.force_base for c in contacts])[None], 0.0)
+        if world.varies_forces:
+            forces = np.stack([force_profile(world, c.force_base,
+                                             -(rot0[c.link] @ c.normal_link), c.start_step,
+                                             steps, wrng) for c in contacts], axis=1)
+        saved = None
+        if world.perturbs_model:
+            saved = self._perturb_model(draw_model_perturbation(world, wrng))
+        try:
+            q, qd, sens = self._apply_and_run(q0, contacts, forces, rot0, jac_w, steps)
+        finally:
+            if saved is not None:
+                self.model.body_mass[:], self.model.body_inertia[:], \
+                    self.model.body_ipos[:] = saved
+        tau, ft = self.noise.corrupt(sens[:, self._tau_idx], sens[:, self._ft_idx], rng)
+        if world.has_sensor_offsets:
+            tau_offset, ft_offset = sensor_offsets(world, steps, wrng)
+            tau, ft = tau + tau_offset, ft + ft_offset
+        return Recording(scenario, q, qd, tau, ft, active, forces)
+
+    def _perturb_model(self, p) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Scale the links' masses and inertias, move their centres of mass; returns the
+        arrays to restore."""
+        m = self.model
+        saved = (m.body_mass.copy(), m.body_inertia.copy(), m.body_ipos.copy())
+        ids = self._body_ids
+        m.body_mass[ids] *= p.mass_scale
+        m.body_inertia[ids] *= p.mass_scale[:, None]
+        m.body_ipos[ids] += p.com_offset_m
+        return saved
+
+    def _apply_and_run(self, q0: np.ndarray, contacts, forces: np.ndarray, rot0: np.ndarray,
+                       jac_w: np.ndarray, steps: int) -> tuple[np.ndarray, ...]:
+        """Both passes of the rollout (class docstring); forces (S, C, 3) base_link."""
+        state0 = self._initial_state(q0)
         ipos = self.model.body_ipos[self._body_ids]  # centres of mass, link frames
         nu = self.model.nu
         control = np.zeros((steps, nu + 6 * self.model.nbody))
         control[:, :nu] = q0
         xfrc = control[:, nu:].reshape(steps, self.model.nbody, 6)
-
         rotations = [np.broadcast_to(rot0[c.link], (steps, 3, 3)) for c in contacts]
         for _ in range(2):
             xfrc[:] = 0.0
             for i, c in enumerate(contacts):
                 body = self._body_ids[c.link]
                 lever = rotations[i] @ (np.asarray(c.point_link) - ipos[c.link])
-                force = np.where(active[:, i, None], np.asarray(c.force_base), 0.0)
-                xfrc[:, body, :3] += force
-                xfrc[:, body, 3:] += np.cross(lever, force)
+                xfrc[:, body, :3] += forces[:, i]
+                xfrc[:, body, 3:] += np.cross(lever, forces[:, i])
             q, qd, sens = self._run(state0, control, steps)
             rotations = [_rotation_increments((q - q0) @ jac_w[c.link].T) @ rot0[c.link]
                          for c in contacts]
-        tau, ft = self.noise.corrupt(sens[:, self._tau_idx], sens[:, self._ft_idx], rng)
-        return Recording(scenario, q, qd, tau, ft, active)
+        return q, qd, sens
