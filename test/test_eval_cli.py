@@ -49,6 +49,7 @@ def test_report_has_tables_and_figures(report):
     out, _ = report
     text = (out / "report" / "report.md").read_text()
     assert "Table I" in text and "Table III" in text and "Contact onsets" in text
+    assert "| sensor_offsets | 2 |" in text
     for png in ("exp1_samples.png", "exp3_history.png", "errors.png"):
         assert (out / "report" / png).stat().st_size > 10_000
 

@@ -115,6 +115,34 @@ def _onset_md(onset: dict, trajectories: int | None) -> list[str]:
             f"classifier failure {_f(onset['failure_rate_pct'])} %.", ""]
 
 
+def _t3_cells(row: dict) -> str:
+    return " / ".join(_f(row.get(k)) for k in ("m_rmse_cm", "c_rmse_1_cm", "c_rmse_2_cm"))
+
+
+def _worlds_md(summary: dict) -> list[str]:
+    """One row per world (the clean one first): refined Table I M-RMSE per state, Table
+    III of what cdm_node publishes and of the PF, the refined CRLB ratio."""
+    worlds = summary.get("worlds")
+    if not worlds:
+        return []
+    lines = ["## Worlds with a real robot's gaps (beyond the paper)", "",
+             "Estimators unchanged (nominal URDF, the simulator's noise model); "
+             "`cdm_ros/sim/world.py` says what each world adds.", "",
+             "| world | trajectories | refined M-RMSE single / trans / steady (cm) | "
+             "CDM-his-refined M / C1 / C2 (cm) | PF M / C1 / C2 (cm) | CRLB ratio refined |",
+             "|---|---|---|---|---|---|"]
+    rows = [("clean", {**summary, "trajectories": summary.get("meta", {}).get("trajectories")}),
+            *worlds.items()]
+    for name, w in rows:
+        t1, t3 = w["table1_refined"], w["table3"]
+        m = " / ".join(_f(t1[s].get("m_rmse_cm")) for s in ("single", "trans_dual",
+                                                            "steady_dual"))
+        his, pf = (_t3_cells(t3.get(key, {})) for key in ("cdm_his_refined", "pf"))
+        lines.append(f"| {name} | {w.get('trajectories')} | {m} | {his} | {pf} | "
+                     f"{_f(w['crlb'].get('median_error_ratio_refined'))} |")
+    return [*lines, ""]
+
+
 def write_report(folder: Path, summary: dict, results: Results) -> Path:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -139,6 +167,7 @@ def write_report(folder: Path, summary: dict, results: Results) -> Path:
         "## Experiment #3: historical conditioning (Table III), last window", "",
         *_table3_md(summary["table3"]), "", "![history](exp3_history.png)", "",
         *_onset_md(summary.get("onset", {}), meta.get("onset_trajectories")),
+        *_worlds_md(summary),
         "## Inference time and the physical limit", "",
         f"- CDM inference: p50 {_f(lat['p50'])} ms, p99 {_f(lat['p99'])} ms; with "
         f"refinement p50 {_f(lat_r['p50'])} ms, p99 {_f(lat_r['p99'])} ms.",
