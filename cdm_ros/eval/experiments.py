@@ -215,15 +215,35 @@ class Evaluator:
                 pf_est = self.pf.update(win.q, win.w_hat)
             outputs["pf"] = (pf_est.points_base, None)
         for name, (samples, centres) in outputs.items():
-            table = r.table3[name]
-            table["m_rmse"].append(m_rmse(samples, last.points))
-            k = min(len(last.points), len(samples))
-            if centres is None or len(centres) != k:
-                centres = _centres(samples, k)
-            errors = c_rmse(centres, last.points)[0]
-            table["c_rmse_1"].append(float(errors[0]))
-            table["c_rmse_2"].append(float(errors[1]) if len(errors) > 1 else np.nan)
+            for key, value in score_table3_output(samples, centres, last.points).items():
+                r.table3[name][key].append(value)
         r.examples.setdefault("table3", (last, est, {k: v[0] for k, v in outputs.items()}))
+
+
+def score_table3_output(samples: np.ndarray, centres: np.ndarray | None,
+                        truth: np.ndarray) -> dict[str, float]:
+    """One Table III output scored: m_rmse, c_rmse_1, c_rmse_2 (m; NaN where undefined),
+    failed (1.0 when the output has fewer points than true contacts, which then get no
+    C-RMSE: a method's failure, counted, never a crash) and wrong_count (1.0 when the
+    method's own centres are not one per true contact; its samples' k-means centres are
+    scored instead).
+
+    samples (N, 3) m; centres (k, 3) m or None (then the k-means centres of the samples,
+    k = the true count); truth (n_true, 3) m; base_link.
+    """
+    samples = np.asarray(samples, dtype=float).reshape(-1, 3)
+    n_true = len(truth)
+    out = {"m_rmse": m_rmse(samples, truth) if len(samples) else np.nan,
+           "c_rmse_1": np.nan, "c_rmse_2": np.nan, "failed": float(len(samples) < n_true),
+           "wrong_count": float(centres is not None and len(centres) != n_true)}
+    if out["failed"]:
+        return out
+    if centres is None or len(centres) != n_true:
+        centres = _centres(samples, n_true)
+    errors = c_rmse(centres, truth)[0]
+    out["c_rmse_1"] = float(errors[0])
+    out["c_rmse_2"] = float(errors[1]) if len(errors) > 1 else np.nan
+    return out
 
 
 def _centres(samples: np.ndarray, k: int) -> np.ndarray:
@@ -254,7 +274,9 @@ def summary(results: Results) -> dict:
     for name, rows in results.table3.items():
         t3[name] = {"n": len(rows["m_rmse"]), "m_rmse_cm": _mean(rows["m_rmse"], 100),
                     "c_rmse_1_cm": _mean(rows["c_rmse_1"], 100),
-                    "c_rmse_2_cm": _mean(rows["c_rmse_2"], 100)}
+                    "c_rmse_2_cm": _mean(rows["c_rmse_2"], 100),
+                    "failed": int(sum(rows["failed"])),
+                    "wrong_count": int(sum(rows["wrong_count"]))}
     bound = np.array(results.crlb["bound"])
     ratio = np.array(results.crlb["c_rmse"]) / bound if len(bound) else np.array([])
     ratio_ref = np.array(results.crlb["c_rmse_refined"]) / bound if len(bound) else np.array([])

@@ -1,0 +1,36 @@
+"""Table III scoring: an output too small to score is that method's failure, not a crash."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cdm_ros.eval.experiments import score_table3_output
+
+TRUTH = np.array([[0.1, 0.0, 0.3], [0.0, 0.2, 0.5]])
+
+
+def test_an_empty_output_is_a_counted_failure() -> None:
+    out = score_table3_output(np.zeros((0, 3)), None, TRUTH)
+    assert out["failed"] == 1.0
+    assert all(math.isnan(out[k]) for k in ("m_rmse", "c_rmse_1", "c_rmse_2"))
+
+
+def test_one_point_for_two_contacts_is_a_failure_with_its_m_rmse() -> None:
+    out = score_table3_output(TRUTH[:1], None, TRUTH)
+    assert out["failed"] == 1.0 and math.isnan(out["c_rmse_1"])
+    assert out["m_rmse"] == np.linalg.norm(TRUTH[1] - TRUTH[0]) / 2
+
+
+def test_own_centres_of_the_wrong_count_are_counted_and_the_samples_scored() -> None:
+    samples = np.repeat(TRUTH, 10, axis=0)
+    out = score_table3_output(samples, TRUTH[:1], TRUTH)
+    assert out["wrong_count"] == 1.0 and out["failed"] == 0.0
+    assert out["c_rmse_1"] < 1e-12 and out["c_rmse_2"] < 1e-12
+
+
+def test_a_good_output_scores_its_own_centres() -> None:
+    out = score_table3_output(np.repeat(TRUTH, 5, axis=0), TRUTH + 0.01, TRUTH)
+    assert out["failed"] == 0.0 and out["wrong_count"] == 0.0
+    assert np.isclose(out["c_rmse_1"], 0.01 * np.sqrt(3))
