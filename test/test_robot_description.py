@@ -114,9 +114,15 @@ def test_link_shells_are_non_convex():
 
 
 def test_untouchable_faces_are_few_and_at_the_joints():
+    from cdm_ros.robot.mesh_geometry import face_areas
+
     surface = robot_surface()
     for index, (mesh, touchable) in enumerate(zip(surface.meshes, surface.touchable)):
-        assert 0 < (~touchable).sum() < 0.25 * len(touchable), index
+        # Covered: the joint caps and the sockets where a neighbour's housing sits
+        # (open to the air when the link is alone, so part of its shell): a quarter to
+        # a third of a Kinova link's shell area.
+        area = face_areas(mesh)
+        assert 0.1 < area[~touchable].sum() / area.sum() < 0.35, index
         joints = [np.zeros(3)]
         if index + 1 < len(gp.ARM):
             joints.append(np.array(gp.ARM[index + 1].pos))

@@ -617,6 +617,12 @@ def _face_of(forces: np.ndarray, facets: np.ndarray, tol: float = 1e-9) -> np.nd
     return np.where(scale <= 1e-12, 2 * m + 1, face)
 
 
+SCHUR_RIDGE = 1e-15
+"""Relative ridge on the pair QP's Schur complement (times its trace): enough to keep a
+candidate at the fixed contact's point (A2 = A1, singular) solvable; 1e-12 moved the
+objective of a well-posed but ill-conditioned pair (cond(A) ~ 1e4) by 7e-7 relative."""
+
+
 def pair_qp(kin: Kinematics, w_hat: np.ndarray, fixed: SurfaceContacts, candidates: SurfaceContacts,
             weights: np.ndarray, mu: float, n_edges: int, fixed_force: np.ndarray | None = None,
             max_rounds: int = PAIR_ROUNDS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -661,9 +667,9 @@ def pair_qp(kin: Kinematics, w_hat: np.ndarray, fixed: SurfaceContacts, candidat
         bg = (bt @ g1)  # (n, 3): B^T g1
         h22r = h22[rows] - mix @ sinv @ np.swapaxes(mix, 1, 2)
         # A candidate at the fixed contact's point (A2 = A1) makes the Schur complement
-        # singular: a 1e-12 relative ridge keeps the solve defined and moves nothing
-        # measurable elsewhere.
-        h22r = h22r + np.eye(3) * (1e-12 * np.trace(h22[rows], axis1=1, axis2=2))[:, None, None]
+        # singular: a tiny relative ridge keeps the solve defined (SCHUR_RIDGE).
+        ridge = SCHUR_RIDGE * np.trace(h22[rows], axis1=1, axis2=2)
+        h22r = h22r + np.eye(3) * ridge[:, None, None]
         g2r = g2[rows] - (mix @ (sinv @ bg[..., None]))[..., 0]
         x2 = solve_single_batch(h22r, g2r, e2[rows], c2[rows])
         coef = (sinv @ (bg - (np.swapaxes(mix, 1, 2) @ x2[..., None])[..., 0])[..., None])
