@@ -47,6 +47,9 @@ data_files = [
 launch_files = rel_glob('launch/*.launch.py')
 if launch_files:
     data_files.append(('share/' + package_name + '/launch', launch_files))
+config_files = rel_glob('config/*.yaml')
+if config_files:  # the nodes' parameter file(s), read by launch/cdm.launch.py
+    data_files.append(('share/' + package_name + '/config', config_files))
 data_files += tree_data_files('models', 'share/' + package_name + '/models')
 
 ROS_WHEELS = [
@@ -86,6 +89,7 @@ setup(
         'proxsuite',
         'onnxruntime',
         'rosbags',
+        'ruamel.yaml',  # bag/reader.py (metadata.yaml); rosbags needs it too
         'tqdm',
         'matplotlib',
     ],
@@ -98,8 +102,9 @@ setup(
         'ray': ['ray'],
     },
     zip_safe=True,
-    maintainer='cdm_ros maintainers',
-    maintainer_email='maintainers@cdm-ros.invalid',
+    # A placeholder team address until a maintainer is named (package.xml says the same).
+    maintainer='cdm_ros team',
+    maintainer_email='cdm-ros@users.noreply.github.com',
     description=(
         'Contact Diffusion Model: contact localization on a Kinova Gen3 from proprioception'
     ),
