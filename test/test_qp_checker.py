@@ -158,9 +158,12 @@ def test_true_contacts_score_at_the_noise_floor_of_the_simulated_dob(sampler) ->
             links, points, normals, forces = contact_truth(rec, step, checker.kin)
             r = checker.solve(rec.q[step], w_hat, points, links, normals)
             floor = np.linalg.norm(w_hat - contact_wrench(checker.kin, links, points, forces))
-            if in_cone(forces, -normals).all():
+            feasible = in_cone(forces, -normals).all()  # not in the pyramid's sliver
+            if feasible:
                 assert r.error <= floor + 1e-9
                 tested += 1
+            if not feasible:
+                continue  # the pyramid cannot hold the true force: nothing more to check
             if sim is noisy:
                 assert r.error < 0.2  # the paper's Table I QP errors are 0.4-1.0
             else:

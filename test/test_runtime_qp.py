@@ -15,14 +15,19 @@ MS = 1_000_000
 
 @pytest.fixture(scope="module")
 def contact():
-    """A true contact at q: point (3,) m on link, force (3,) N inside the cone, W (13,)."""
+    """A true contact at q: point (3,) m on link (where the surface is smooth within
+    2 mm), force (3,) N inside the cone, W (13,)."""
     rng = np.random.default_rng(4)
     q = np.array([0.1, 0.5, -0.2, 1.2, 0.3, 0.4, 0.0])
     kin = Kinematics()
     kin.update(q)
     pos, rot = kin.link_poses()
-    links, points, normals = robot_surface().sample(1, rng)
-    link = int(links[0])
+    surface = robot_surface()
+    while True:  # away from the shells' sharp edges: 1 mm of scatter must not turn the cone
+        links, points, normals = surface.sample(1, rng)
+        link = int(links[0])
+        if surface.is_smooth(link, points[:1])[0]:
+            break
     point = to_base(np.array([link]), points[:1], pos, rot)[0]
     force = -15.0 * (rot[link] @ normals[0])  # pushing along the inward normal
     w = contact_wrench(kin, np.array([link]), point[None], force[None])

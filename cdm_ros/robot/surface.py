@@ -93,6 +93,21 @@ class RobotSurface:
         _, face = self._centroid_trees[link].query(np.asarray(points_link, dtype=float))
         return self.touchable[link][face]
 
+    def is_smooth(self, link: int, points_link: np.ndarray, radius_m: float = 3e-3,
+                  max_angle_deg: float = 30.0) -> np.ndarray:
+        """(N,) bool: the shell is smooth around each point (on link `link`, link frame):
+        every face whose centre lies within radius_m has its normal within max_angle_deg
+        of the normal of the face nearest the point. False near the shells' sharp edges
+        and thin rims (Kinova's caps and sockets), where a few mm decide the normal."""
+        points_link = np.atleast_2d(np.asarray(points_link, dtype=float))
+        tree, normals = self._centroid_trees[link], self._normals[link]
+        _, own = tree.query(points_link)
+        cos_max = np.cos(np.radians(max_angle_deg))
+        out = np.empty(len(points_link), dtype=bool)
+        for i, near in enumerate(tree.query_ball_point(points_link, radius_m)):
+            out[i] = bool(np.all(normals[near] @ normals[own[i]] >= cos_max))
+        return out
+
     def signed_distance_link(self, link: int, points_link: np.ndarray
                              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Exact signed distance (N,) to link `link`, closest points (N, 3) and unit
