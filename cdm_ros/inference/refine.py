@@ -25,7 +25,7 @@ from cdm_ros.robot.contact_wrench import wrench_matrices, wrench_point_derivativ
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.surface import RobotSurface, robot_surface
 from cdm_ros.robot.vec import tangent_basis
-from cdm_ros.sim.sensors import DEFAULT_NOISE, SensorNoise
+from cdm_ros.sensor_noise import DEFAULT_NOISE, SensorNoise
 
 
 @dataclass

@@ -26,7 +26,7 @@ from cdm_ros.observation import Observation
 from cdm_ros.qp.checker import QPChecker, QPResult, noise_weights
 from cdm_ros.qp.projection import SurfaceContacts
 from cdm_ros.robot.kinematics import Kinematics
-from cdm_ros.sim.sensors import DEFAULT_NOISE
+from cdm_ros.sensor_noise import DEFAULT_NOISE, SensorNoise
 
 DEFAULT_REFINED = 32
 """Pairs refined per dual-contact inference (at most the smaller k-means cluster's size).
@@ -124,14 +124,19 @@ class Refinement:
     m: pairs refined for a dual estimate; m_single: candidates for a single one.
     single_residual_max: None (default), or the residual (`Refined.residual`) above
     which a single-contact estimate is taken to be dual and refined as such.
+    noise: the sensor noise the residuals are weighted with: the QP weights of the
+    best candidate (1/sigma^2) and, unless `refiner` is given (it keeps its own), the
+    refiner's. Default: the simulated Gen3's sensors (`cdm_ros.sensor_noise`).
     """
 
     def __init__(self, checker: QPChecker | None = None, refiner: SurfaceRefiner | None = None,
                  m: int = DEFAULT_REFINED, single_residual_max: float | None = None,
-                 m_single: int = DEFAULT_REFINED_SINGLE) -> None:
+                 m_single: int = DEFAULT_REFINED_SINGLE,
+                 noise: SensorNoise = DEFAULT_NOISE) -> None:
         self.checker = checker or QPChecker()
-        self.refiner = refiner or SurfaceRefiner()
-        self.weights = noise_weights(DEFAULT_NOISE.sigma_wrench())
+        self.refiner = refiner or SurfaceRefiner(noise=noise)
+        self.noise = noise
+        self.weights = noise_weights(noise.sigma_wrench())
         self.m, self.m_single = m, m_single
         self.single_residual_max = single_residual_max
 

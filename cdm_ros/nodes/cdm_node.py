@@ -33,8 +33,11 @@ publishes or is skipped with a reason.
 Parameters: model_dir ('' = the default search), variant (sdf), seed (0), period_s
 (0.016), refine (true), estimate_onsets (true), n_samples (64), ddim_steps (10),
 ddim_tail ([50, 20, 5]), threads (1), pair_tolerance_s
-(0), gap_threshold_s (0.005), contact_force_threshold_n, contact_torque_threshold_nm
-(defaults: `ContactDetector.from_noise()`), input_timeout_s (0.1 s: an input silent for
+(0), gap_threshold_s (0.005), joint_torque_noise_nm (0.1), base_force_noise_n (0.25),
+base_torque_noise_nm (0.0125) (the sensor noise the refinement weights its residuals and
+QP with, and the default thresholds follow: the simulated Gen3's, `cdm_ros.sensor_noise`;
+set a real robot's), contact_force_threshold_n, contact_torque_threshold_nm (defaults:
+`ContactDetector.from_noise()` of those sigmas), input_timeout_s (0.1 s: an input silent for
 longer makes /diagnostics WARN), input_stale_timeout_s (1.0 s: STALE), sample_period_s
 (0.001 s) and sample_period_tolerance (0.25: joined samples must be 0.75-1.25 ms apart,
 `cdm_ros.runtime.window.StampSpacing`), max_joint_torque_factor (2.0 x the actuator
@@ -60,7 +63,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from cdm_ros.constants import DDIM_STEPS, DDIM_TAIL, LOOP_PERIOD_S, N_SAMPLES
 from cdm_ros.nodes.common import CdmNode, StartupError, cloud_msg, run_node, stamp_msg
 from cdm_ros.runtime import topics as T
-from cdm_ros.runtime.contact_detection import DEFAULT_DETECTOR, ContactDetector
+from cdm_ros.runtime.contact_detection import ContactDetector
 from cdm_ros.runtime.pointcloud import pack_xyz
 from cdm_ros.runtime.stats import ReasonCounter
 from cdm_ros.runtime.ticks import TickLatch
@@ -83,6 +86,7 @@ from cdm_ros.runtime.watchdog import (
     worst,
 )
 from cdm_ros.runtime.window import DEFAULT_PERIOD_TOLERANCE, DEFAULT_SAMPLE_PERIOD_S
+from cdm_ros.sensor_noise import DEFAULT_NOISE, SensorNoise
 
 NODE_NAME = T.CDM_NODE
 MARKER_NS = "cdm_contacts"
@@ -93,8 +97,10 @@ MARKER_COLORS = ((0.9, 0.1, 0.1), (0.1, 0.3, 0.9))
 
 
 def make_engine(node: CdmNode, model_dir: str, variant: str, seed: int, n_samples: int,
-                ddim_steps: int, threads: int, refine: bool, ddim_tail: tuple[int, ...]):
-    """CDMEngine for the parameters; StartupError naming the file when a model is bad."""
+                ddim_steps: int, threads: int, refine: bool, ddim_tail: tuple[int, ...],
+                noise: SensorNoise = DEFAULT_NOISE):
+    """CDMEngine for the parameters (refined with residuals weighted by `noise`);
+    StartupError naming the file when a model is bad."""
     from cdm_ros.inference.model_files import ModelFileError, ModelFiles
 
     try:
@@ -105,9 +111,9 @@ def make_engine(node: CdmNode, model_dir: str, variant: str, seed: int, n_sample
                            ddim_steps=ddim_steps, seed=seed, threads=threads,
                            ddim_tail=ddim_tail)
         if refine:
-            from cdm_ros.inference.refined import RefiningEngine
+            from cdm_ros.inference.refined import Refinement, RefiningEngine
 
-            engine = RefiningEngine(engine)
+            engine = RefiningEngine(engine, Refinement(noise=noise))
     except ModelFileError as err:
         raise StartupError(f"model files: {err}") from err
     except ValueError as err:
@@ -168,12 +174,6 @@ class CdmInferenceNode(CdmNode):
         threads = int(self.param("threads", 1, "onnxruntime threads per network."))
         tolerance = float(self.param("pair_tolerance_s", 0.0, "Stamp pairing tolerance (s)."))
         gap = float(self.param("gap_threshold_s", 0.005, "A larger step empties the window."))
-        force_thr = float(self.param("contact_force_threshold_n",
-                                     DEFAULT_DETECTOR.force_threshold_n,
-                                     "Contact if |F_ext| >= this (N)."))
-        torque_thr = float(self.param("contact_torque_threshold_nm",
-                                      DEFAULT_DETECTOR.torque_threshold_nm,
-                                      "Contact if any |tau_ext| >= this (N m)."))
         input_timeout = float(self.param(
             "input_timeout_s", DEFAULT_INPUT_TIMEOUT_S,
             "An input topic without a valid message for longer (s, wall clock): "
@@ -188,10 +188,11 @@ class CdmInferenceNode(CdmNode):
                                f"{input_timeout}, {stale_timeout}")
         period, period_tolerance = self._spacing_parameters()
         self.bounds = self._bounds_parameter()
+        noise = self._noise_parameters()
+        detector = self._detector_parameters(noise, period)
         engine = make_engine(self, model_dir, variant, seed, n_samples, ddim_steps, threads,
-                             refine, ddim_tail)
-        self.runtime = InferenceRuntime(engine, Kinematics(),
-                                        ContactDetector(force_thr, torque_thr),
+                             refine, ddim_tail, noise)
+        self.runtime = InferenceRuntime(engine, Kinematics(), detector,
                                         round(tolerance * 1e9), gap, estimate_onsets,
                                         period, period_tolerance)
         self.rejected = ReasonCounter()
@@ -225,6 +226,30 @@ class CdmInferenceNode(CdmNode):
             raise StartupError("need sample_period_s > 0 and 0 <= sample_period_tolerance "
                                f"< 0.5, got {period}, {tolerance}")
         return period, tolerance
+
+    def _noise_parameters(self) -> SensorNoise:
+        """The sensor noise the estimators assume (defaults: the simulated Gen3's)."""
+        noise = SensorNoise(
+            float(self.param("joint_torque_noise_nm", DEFAULT_NOISE.joint_torque_nm,
+                             "Std of each joint torque sensor (N m).")),
+            float(self.param("base_force_noise_n", DEFAULT_NOISE.base_force_n,
+                             "Std of each force axis of the base F/T sensor (N).")),
+            float(self.param("base_torque_noise_nm", DEFAULT_NOISE.base_torque_nm,
+                             "Std of each torque axis of the base F/T sensor (N m).")))
+        if min(noise.joint_torque_nm, noise.base_force_n, noise.base_torque_nm) <= 0:
+            raise StartupError("the noise parameters must be > 0")
+        return noise
+
+    def _detector_parameters(self, noise: SensorNoise, sample_period_s: float
+                             ) -> ContactDetector:
+        """The contact thresholds; by default 10 sigma of the DOB's output noise for
+        these sensors (`ContactDetector.from_noise`)."""
+        default = ContactDetector.from_noise(noise, dt=sample_period_s)
+        force = float(self.param("contact_force_threshold_n", default.force_threshold_n,
+                                 "Contact if |F_ext| >= this (N)."))
+        torque = float(self.param("contact_torque_threshold_nm", default.torque_threshold_nm,
+                                  "Contact if any |tau_ext| >= this (N m)."))
+        return ContactDetector(force, torque)
 
     def _bounds_parameter(self) -> PhysicalBounds:
         """The physical bounds on /external_joint_torque and /external_base_wrench."""

@@ -16,6 +16,10 @@ A message that cannot be used (a cloud with an unknown field datatype, without x
 another frame than base_link, NaN/Inf, ...) is dropped with a throttled warning and
 counted (`rejected.<reason>`); the node keeps running and scores the next good cloud.
 
+It scores with the paper's unweighted QP (W = identity in eq. (2)), so its figures
+compare with the paper's and do not depend on a noise model: it has no noise parameters
+(cdm_node's refinement is what weights by the sensor noise).
+
 Parameters: buffer_s (2.0), max_backlog (32 clouds: when scoring falls behind, older
 clouds are dropped, counted), top_m (8: samples per cluster in the dual best-of-samples
 search), seed (0: k-means), pair_tolerance_s (0), input_reliability, count_file.

@@ -13,9 +13,11 @@ axis, 0.1 N m per joint) and k = 10:
 - force: 10 * sqrt(3) * 0.056 N ~ 0.97 N (the norm of three noisy axes is ~sqrt(3)
   sigma), ten times below the smallest contact force of the dataset (10 N);
 - torque: 10 * 0.022 N m ~ 0.22 N m on any joint.
-False alarms from noise alone are then far below one per hour. On a real robot the
-residual of the observer at rest (model and calibration errors) is usually larger than
-its noise: measure it at rest and set the thresholds above it (msg_conventions.md).
+False alarms from noise alone are then far below one per hour. cdm_node derives its
+default thresholds this way from its noise parameters (`joint_torque_noise_nm`,
+`base_force_noise_n`; `cdm_ros.sensor_noise`). On a real robot the residual of the
+observer at rest (model and calibration errors) is usually larger than its noise:
+measure it at rest and set the thresholds above it (msg_conventions.md).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ import numpy as np
 
 from cdm_ros.estimation.dob import DEFAULT_GAIN_BASE, DEFAULT_GAIN_JOINT
 from cdm_ros.robot.contact_wrench import BASE_F, JTS
-from cdm_ros.sim.sensors import DEFAULT_NOISE, SensorNoise
+from cdm_ros.sensor_noise import DEFAULT_NOISE, SensorNoise
 
 DEFAULT_K_SIGMA = 10.0
 

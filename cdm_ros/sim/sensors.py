@@ -1,44 +1,14 @@
 """Sensor noise model of the simulated Gen3: joint torque sensors and the base F/T sensor.
 
-White Gaussian noise, independent per channel and per 1 kHz sample.
-- Joint torque sensors: sigma = 0.1 N m on every joint. A conservative figure for the
-  strain-gauge torque sensors in actuators of this size (the same value the planning
-  prototype used, see shared/design/MEASUREMENTS.md).
-- Base F/T sensor (ATI Mini85, SI-1900-80 calibration): sigma = 0.25 N per force axis and
-  0.0125 N m per torque axis, the sensor's published resolution (1/4 N, 1/80 N m).
-Encoders (q) and joint velocities are taken as exact: their noise is far below these.
+The definition (`SensorNoise`, its default values and `corrupt`) lives in
+`cdm_ros.sensor_noise`, outside the simulator, because the estimators weight their
+residuals with the same model and must not import `cdm_ros.sim`. The simulator draws
+its noise from `DEFAULT_NOISE` (0.1 N m per joint; ATI Mini85: 0.25 N and 0.0125 N m per
+axis), the values the estimators assume by default.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from cdm_ros.sensor_noise import DEFAULT_NOISE, NOISE_FREE, SensorNoise
 
-import numpy as np
-
-from cdm_ros.constants import N_JOINTS
-
-
-@dataclass(frozen=True)
-class SensorNoise:
-    """Standard deviations of the measurement noise."""
-
-    joint_torque_nm: float = 0.1
-    base_force_n: float = 0.25
-    base_torque_nm: float = 0.0125
-
-    def sigma_wrench(self) -> np.ndarray:
-        """(13,) sigma per channel in the W_ext layout: 7 joint torques, base F, base T."""
-        return np.concatenate([np.full(N_JOINTS, self.joint_torque_nm),
-                               np.full(3, self.base_force_n), np.full(3, self.base_torque_nm)])
-
-    def corrupt(self, tau_joint: np.ndarray, ft_base: np.ndarray, rng: np.random.Generator
-                ) -> tuple[np.ndarray, np.ndarray]:
-        """Add noise to true readings: tau_joint (..., 7) N m and ft_base (..., 6) [N, N m]."""
-        tau = tau_joint + rng.normal(0.0, self.joint_torque_nm, np.shape(tau_joint))
-        sig_ft = np.array([self.base_force_n] * 3 + [self.base_torque_nm] * 3)
-        ft = ft_base + rng.normal(size=np.shape(ft_base)) * sig_ft
-        return tau, ft
-
-
-NOISE_FREE = SensorNoise(0.0, 0.0, 0.0)
-DEFAULT_NOISE = SensorNoise()
+__all__ = ["DEFAULT_NOISE", "NOISE_FREE", "SensorNoise"]
