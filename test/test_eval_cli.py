@@ -32,6 +32,9 @@ def test_every_json_key_is_present(report):
         for state in STATES:
             row = result[table][state]
             assert row["n"] == 0 or set(TABLE1_KEYS) <= set(row), (table, state)
+            assert row["n"] == 0 or 0 <= row["coverage_1cm_pct"] <= 100
+            if table == "table1_refined" and row["n"]:
+                assert row["qp_error_published_median"] >= 0
     assert set(result["surface_distance_cm"]) == {"with_sdf", "without_sdf", "published"}
     assert result["surface_distance_cm"]["with_sdf"] > 0
     # the published cloud lies on the links (projected onto its SDF-nearest link)

@@ -54,6 +54,8 @@ from cdm_ros.sim.world import CLEAN, World
 LOOP_STEPS = round(LOOP_PERIOD_S / SIM_DT)
 ONSET_SAMPLER_STREAM = 1
 """Third word of the seed of the sampler's stream in an onset trajectory."""
+COVERAGE_M = 0.01
+"""A true contact is covered when some published sample lies within this distance."""
 TABLE3_ENDS = np.arange(WINDOW_STEPS - 1, TRAJECTORY_STEPS, LOOP_STEPS)
 """Window ends of CDM-his: 59, 75, ..., 299 (16 ms apart, the last at 300 ms)."""
 
@@ -159,7 +161,8 @@ class Evaluator:
         r.latency_refined.append(est.latency_ms + refined.latency_ms)
         # The refined output is what cdm_node publishes: the 64 samples projected onto
         # their links, the refined points in place of the samples they started from.
-        self._score(r.table1_refined[name], refined.cloud_base, refined.n_contacts, win)
+        self._score(r.table1_refined[name], refined.cloud_base, refined.n_contacts, win,
+                    published=refined.centers_base)
         r.surface["with_sdf"].append(self._surface_distance(est.samples_base, win.q))
         r.surface["published"].append(self._surface_distance(refined.cloud_base, win.q))
         if self.engine_nosdf is not None:
@@ -177,8 +180,11 @@ class Evaluator:
                                             if refined.n_contacts == 1 else np.nan)
         r.examples.setdefault(name, (win, est, refined))
 
-    def _score(self, table: dict, samples: np.ndarray, n_pred: int, win: Window) -> None:
-        """Paper's Table I columns; the QP scores the k-means centres of the samples."""
+    def _score(self, table: dict, samples: np.ndarray, n_pred: int, win: Window,
+               published: np.ndarray | None = None) -> None:
+        """Paper's Table I columns (the QP scores the k-means centres of the samples);
+        coverage: every true contact has a sample within COVERAGE_M; with `published`
+        (n_c, 3), the centres cdm_node publishes (its markers), their QP error too."""
         qp = self.checker.check(win.q, win.w_hat, _centres(samples, n_pred))
         table["m_rmse"].append(m_rmse(samples, win.points))
         table["failure"].append(n_pred != len(win.links))
@@ -186,6 +192,11 @@ class Evaluator:
         table["jts_error"].append(qp.jts_error)
         table["base_f_error"].append(qp.base_f_error)
         table["base_t_error"].append(qp.base_t_error)
+        near = np.linalg.norm(win.points[:, None] - samples[None], axis=2).min(axis=1)
+        table["coverage"].append(bool(np.all(near <= COVERAGE_M)))
+        if published is not None:
+            table["qp_error_published"].append(self.checker.check(win.q, win.w_hat,
+                                                                  published).error)
 
     def _surface_distance(self, samples: np.ndarray, q: np.ndarray) -> float:
         self.kin.update(q)
@@ -267,7 +278,12 @@ def summary(results: Results) -> dict:
                 "qp_error": _mean(t["qp_error"]), "jts_error": _mean(t["jts_error"]),
                 "base_f_error": _mean(t["base_f_error"]),
                 "base_t_error": _mean(t["base_t_error"]),
+                "qp_error_median": _median(t["qp_error"]),
+                "coverage_1cm_pct": _mean(t["coverage"], 100),
             }
+            if t.get("qp_error_published"):
+                out[name]["qp_error_published"] = _mean(t["qp_error_published"])
+                out[name]["qp_error_published_median"] = _median(t["qp_error_published"])
         return out
 
     t3 = {}
@@ -294,8 +310,8 @@ def summary(results: Results) -> dict:
                   "failure_rate_pct": _mean(results.onset["failure"], 100)},
         "crlb": {"n": len(bound),
                  "median_bound_cm": float(np.median(bound) * 100) if len(bound) else None,
-                 "median_error_ratio": _nanmedian(ratio),
-                 "median_error_ratio_refined": _nanmedian(ratio_ref)},
+                 "median_error_ratio": _median(ratio),
+                 "median_error_ratio_refined": _median(ratio_ref)},
     }
 
 
@@ -306,8 +322,10 @@ def _mean(values, scale: float = 1.0) -> float | None:
     return float(v.mean() * scale) if len(v) else None
 
 
-def _nanmedian(values: np.ndarray) -> float | None:
-    v = values[np.isfinite(values)]
+def _median(values) -> float | None:
+    """Median of the finite values; None when there are none."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
     return float(np.median(v)) if len(v) else None
 
 

@@ -27,14 +27,17 @@ def _f(v, digits: int = 2) -> str:
 
 def _table1_md(t: dict, refined: dict) -> list[str]:
     lines = ["| state | n | M-RMSE (cm) | refined | paper | failure (%) | paper | QP error | "
-             "JTS (N·m) | base F (N) | base T (N·m) |", "|" + "---|" * 11]
+             "JTS (N·m) | base F (N) | base T (N·m) | QP error published, mean / median | "
+             "coverage 1 cm raw / refined (%) |", "|" + "---|" * 13]
     for s in CONTACT_STATES:
         row, ref, paper = t.get(s, {}), refined.get(s, {}), PAPER_TABLE1[s]
         lines.append(
             f"| {s} | {row.get('n', 0)} | {_f(row.get('m_rmse_cm'))} | "
             f"{_f(ref.get('m_rmse_cm'))} | {paper[0]} | {_f(row.get('failure_rate_pct'))} | "
             f"{paper[1]} | {_f(row.get('qp_error'))} | {_f(row.get('jts_error'))} | "
-            f"{_f(row.get('base_f_error'))} | {_f(row.get('base_t_error'))} |")
+            f"{_f(row.get('base_f_error'))} | {_f(row.get('base_t_error'))} | "
+            f"{_f(ref.get('qp_error_published'))} / {_f(ref.get('qp_error_published_median'))} | "
+            f"{_f(row.get('coverage_1cm_pct'), 1)} / {_f(ref.get('coverage_1cm_pct'), 1)} |")
     return lines
 
 
@@ -158,7 +161,10 @@ def write_report(folder: Path, summary: dict, results: Results) -> Path:
         f"trajectories ({meta.get('seconds')} s). Models: `{meta.get('models')}`.", "",
         "## Experiment #1: null-conditioning, per contact state (Table I)", "",
         *_table1_md(summary["table1"], summary["table1_refined"]), "",
-        "QP errors score the k-means centres of the (unrefined) samples.", "",
+        "QP errors score the k-means centres of the (unrefined) samples, the paper's "
+        "definition; \"published\" scores the centres cdm_node publishes (the best refined "
+        "candidate, its markers). Coverage: windows in which every true contact has a "
+        "sample within 1 cm.", "",
         "![samples](exp1_samples.png)", "", "![errors](errors.png)", "",
         "## Experiment #2: SDF conditioning", "",
         f"Mean distance of the samples to the robot surface: {_f(sd.get('with_sdf'), 3)} cm "
