@@ -172,6 +172,11 @@ def test_cdm_export_writes_a_complete_models_folder(tmp_path: Path) -> None:
     assert {"torch", "onnx", "onnxruntime", "opset"} <= set(card["versions"])
     assert card["versions"]["opset"] >= 17
     assert card["dataset"]["folder"] == "synthetic"
+    surface = card["robot_surface"]
+    assert surface["source"]["repository"] == "Kinovarobotics/ros2_kortex"
+    assert surface["source"]["commit"] == "29dca91166ed"
+    for key in ("mae_shell_mm", "mae_2cm_mm"):
+        assert len(surface["sdf_error_mm"][key]) == 7 and surface["sdf_error_mm"]["mean"][key] > 0
 
 
 def test_card_of_a_fine_tuned_part_counts_the_training_it_started_from(tmp_path: Path) -> None:

@@ -299,8 +299,30 @@ def _started_from(folder: Path, part: str) -> dict:
     return out
 
 
+def robot_surface_card(sdf: nn.Module | None, seed: int = 0) -> dict:
+    """Where the link surfaces come from, and how well the SDF networks know them: mean
+    |d - d_true| (mm) per link on the shell (|d_true| < 2 mm) and within 2 cm of it, on
+    fresh points (exact distances of `robot/mesh_geometry.py`)."""
+    from cdm_ros.model.sdf_data import sample_sdf_points, sdf_metrics
+    from cdm_ros.robot.generate import KINOVA_SOURCE
+    from cdm_ros.robot.surface import robot_surface
+
+    card: dict = {"source": KINOVA_SOURCE,
+                  "derivation": "cdm_ros/robot/shells.py (outer shell of each STL)"}
+    if sdf is not None:
+        data = sample_sdf_points(robot_surface(), 4000, 500, np.random.default_rng(seed))
+        with torch.no_grad():
+            d, g = sdf.query_link(torch.from_numpy(data["x"]))
+        rows = sdf_metrics(d.numpy(), g.numpy(), data)
+        card["sdf_error_mm"] = {key: [round(r[key], 4) for r in rows]
+                                for key in ("mae_shell_mm", "mae_2cm_mm")}
+        card["sdf_error_mm"]["mean"] = {key: round(float(np.mean([r[key] for r in rows])), 4)
+                                        for key in ("mae_shell_mm", "mae_2cm_mm")}
+    return card
+
+
 def write_model_card(out_dir: Path, onnx_files: dict, parts: dict, schedule: NoiseSchedule | None,
-                     dataset: dict | None) -> dict:
+                     dataset: dict | None, robot_surface: dict | None = None) -> dict:
     """model_card.json: files with I/O names and shapes, architectures, parameter counts,
     schedule and sampler, dataset, training steps/time and held-out metrics, versions."""
     card = {
@@ -315,6 +337,7 @@ def write_model_card(out_dir: Path, onnx_files: dict, parts: dict, schedule: Noi
                         "normalization": "normalization.json"},
         "classifier_labels": list(CLASS_NAMES),
         "dataset": dataset,
+        "robot_surface": robot_surface,
         "versions": versions(),
         "runtime_hint": {"onnxruntime_intra_op_num_threads": 1,
                          "why": "single-step graphs are latency-bound; a second thread "
@@ -373,4 +396,5 @@ def export_models(ckpt_dir: Path, out_dir: Path) -> dict:
                 parts[part][f"params_{sub}"] = counts[f"{part}.{sub}"]
     onnx_files = export_and_check(networks, out_dir)
     copy_normalization(ckpt_dir, out_dir)
-    return write_model_card(out_dir, onnx_files, parts, schedule, dataset)
+    return write_model_card(out_dir, onnx_files, parts, schedule, dataset,
+                            robot_surface_card(networks.get("sdf")))

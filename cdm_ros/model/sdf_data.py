@@ -68,7 +68,8 @@ def sdf_metrics(d_pred: np.ndarray, g_pred: np.ndarray, data: dict[str, np.ndarr
     """Per link: errors of predictions d (7, N) and g (7, N, 3) against `data`.
 
     mae_near_mm: mean |d - d_true| over points with |d_true| < 5 cm (target <= 1 mm);
-    mae_far_mm: the same over the other points; angle_g_deg: mean angle between g and the
+    mae_shell_mm: the same on the shell (|d_true| < 2 mm); mae_2cm_mm: within 2 cm of it;
+    mae_far_mm: over the points beyond 5 cm; angle_g_deg: mean angle between g and the
     true g within 5 cm; angle_g_off_surface_deg: the same without |d_true| < 2 mm.
     """
     rows = []
@@ -78,7 +79,10 @@ def sdf_metrics(d_pred: np.ndarray, g_pred: np.ndarray, data: dict[str, np.ndarr
         off = near & (np.abs(d_true) > SIGN_BAND_M)
         err = np.abs(d_pred[link] - d_true) * 1e3
         ang = angle_deg(g_pred[link], data["g"][link])
+        shell, within_2cm = np.abs(d_true) < SIGN_BAND_M, np.abs(d_true) < 0.02
         rows.append({"mae_near_mm": float(err[near].mean()),
+                     "mae_shell_mm": float(err[shell].mean()) if shell.any() else None,
+                     "mae_2cm_mm": float(err[within_2cm].mean()),
                      "mae_far_mm": float(err[~near].mean()) if (~near).any() else 0.0,
                      "angle_g_deg": float(ang[near].mean()),
                      "angle_g_off_surface_deg": float(ang[off].mean())})
