@@ -233,8 +233,8 @@ def generate(out_dir: Path = DESCRIPTION_DIR, kinova_dir: Path | None = None,
                                     else DESCRIPTION_DIR / MESH_SUBDIR / f"{name}.obj")
             continue
         stl = kinova_out / KINOVA_STL[name]
-        shells[name] = sh.derive_shell(stl)
-        save_obj(shells[name], path)
+        save_obj(sh.derive_shell(stl), path)
+        shells[name] = load_obj(path)  # as shipped (6 decimals): the masks are of this mesh
         written.append(path)
         for old in (out_dir / CONVEX_SUBDIR).glob(f"{name}_*.obj"):
             old.unlink()
