@@ -25,6 +25,7 @@ from rclpy.executors import SingleThreadedExecutor
 
 from cdm_ros.bag.writer import BagWriter
 from cdm_ros.nodes.common import CdmNode, StartupError, qos, run_node
+from cdm_ros.nodes.params import Param, check_unique
 from cdm_ros.runtime import topics as T
 
 NODE_NAME = T.RECORDER_NODE
@@ -40,17 +41,26 @@ def _msg_class(msgtype: str):
     return getattr(importlib.import_module(f"{pkg}.msg"), name)
 
 
+PARAMS = check_unique((
+    Param("bag", "", "rosbag2 folder to create (required; must not exist)."),
+    Param("topics", tuple(t.name for t in T.ALL_TOPICS), "Topics to record (of the "
+          "pipeline's: cdm_ros.runtime.topics)."),
+    Param("storage", "mcap", "Storage plugin of the bag.", choices=("mcap", "sqlite3")),
+    Param("published_counts_dir", "", "Folder of the nodes' count files (*.json), stored "
+          "in the bag's metadata for `cdm score` ('' = none)."),
+))
+"""The recorder's parameters (plus `common.COMMON`)."""
+
+
 class RecorderNode(CdmNode):
     publishes_diagnostics = False  # it records /diagnostics; its counts go to the bag
+    PARAMS = PARAMS
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
-        bag = str(self.param("bag", "", "rosbag2 folder to create (required)."))
-        names = list(self.param("topics", [t.name for t in T.ALL_TOPICS],
-                                "Topics to record (of the pipeline's)."))
-        storage = str(self.param("storage", "mcap", "mcap or sqlite3."))
-        self.counts_dir = str(self.param("published_counts_dir", "",
-                                         "Folder of the nodes' count files (*.json)."))
+        bag, names = self.param("bag"), self.param("topics")
+        storage = self.param("storage")
+        self.counts_dir = self.param("published_counts_dir")
         if not bag:
             raise StartupError("parameter 'bag' (output folder) is required")
         unknown = [n for n in names if n not in T.TOPICS_BY_NAME]

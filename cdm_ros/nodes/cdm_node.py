@@ -30,19 +30,9 @@ for (`cdm_ros.runtime.ticks.TickLatch`): served, late (served right after a cycl
 overran) or merged (a tick already waited; `merged_ticks`), and each served cycle
 publishes or is skipped with a reason.
 
-Parameters: model_dir ('' = the default search), variant (sdf), seed (0), period_s
-(0.016), refine (true), estimate_onsets (true), n_samples (64), ddim_steps (10),
-ddim_tail ([50, 20, 5]), threads (1), pair_tolerance_s
-(0), gap_threshold_s (0.005), joint_torque_noise_nm (0.1), base_force_noise_n (0.25),
-base_torque_noise_nm (0.0125) (the sensor noise the refinement weights its residuals and
-QP with, and the default thresholds follow: the simulated Gen3's, `cdm_ros.sensor_noise`;
-set a real robot's), contact_force_threshold_n, contact_torque_threshold_nm (defaults:
-`ContactDetector.from_noise()` of those sigmas), input_timeout_s (0.1 s: an input silent for
-longer makes /diagnostics WARN), input_stale_timeout_s (1.0 s: STALE), sample_period_s
-(0.001 s) and sample_period_tolerance (0.25: joined samples must be 0.75-1.25 ms apart,
-`cdm_ros.runtime.window.StampSpacing`), max_joint_torque_factor (2.0 x the actuator
-limits), max_base_force_n (1000 N), max_base_torque_nm (300 N m) (inputs beyond them are
-rejected: `out_of_bounds`), input_reliability, count_file.
+Parameters: the `PARAMS` table below (types, ranges, defaults, descriptions), plus
+count_file and input_reliability (`common.COMMON`); `--help` prints them, and
+config/cdm_ros.yaml and msg_conventions.md document them.
 A missing or corrupt model file stops the node at startup with exit status 1 and a
 message naming the file.
 """
@@ -62,8 +52,9 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from cdm_ros.constants import DDIM_STEPS, DDIM_TAIL, LOOP_PERIOD_S, N_SAMPLES
 from cdm_ros.nodes.common import CdmNode, StartupError, cloud_msg, run_node, stamp_msg
+from cdm_ros.nodes.params import INT32_MAX, Param, check_unique
 from cdm_ros.runtime import topics as T
-from cdm_ros.runtime.contact_detection import ContactDetector
+from cdm_ros.runtime.contact_detection import DEFAULT_DETECTOR, ContactDetector
 from cdm_ros.runtime.pointcloud import pack_xyz
 from cdm_ros.runtime.stats import ReasonCounter
 from cdm_ros.runtime.ticks import TickLatch
@@ -150,48 +141,89 @@ def markers_msg(stamp_ns: int, centers_base) -> MarkerArray:
     return out
 
 
+PARAMS = check_unique((
+    Param("model_dir", "", "Exported model folder ('' = the default search: "
+          "$CDM_MODELS_DIR, the package share, the checkout's models/)."),
+    Param("variant", "sdf", "Denoiser variant: sdf (the paper's CDM) or nosdf (the "
+          "ablation without the pointwise SDF FiLM).", choices=("sdf", "nosdf")),
+    Param("seed", 0, "Seed of the sampler.", low=0, high=INT32_MAX),
+    Param("period_s", LOOP_PERIOD_S, "Inference period (wall clock).", "s", 0.001, 1.0),
+    Param("refine", True, "Physics refinement of the samples (when the engine offers it)."),
+    Param("estimate_onsets", True, "Estimate the windows in which a contact began too "
+          "(false: report them on /contact_state only, for models not trained on them)."),
+    Param("n_samples", N_SAMPLES, "Samples per inference (n_p).", low=2, high=1024),
+    Param("ddim_steps", DDIM_STEPS, "Uniform DDIM steps.", low=1, high=1000),
+    # An integer array: ROS cannot type an empty list, so [0] stands for "none".
+    Param("ddim_tail", tuple(DDIM_TAIL), "Low-noise DDIM steps after the uniform ones, "
+          "descending, below the last uniform step; [0] = none (the paper's sampler).",
+          low=0, high=999),
+    Param("threads", 1, "onnxruntime threads per network.", low=1, high=64),
+    Param("pair_tolerance_s", 0.0, "Largest stamp difference of the inputs joined into "
+          "one sample.", "s", 0.0, 0.5),
+    Param("gap_threshold_s", 0.005, "A larger step between samples empties the window.",
+          "s", 1e-5, 10.0),
+    Param("joint_torque_noise_nm", DEFAULT_NOISE.joint_torque_nm, "Std of each joint "
+          "torque sensor (default: the simulated Gen3's; set your robot's).", "N m",
+          1e-4, 100.0),
+    Param("base_force_noise_n", DEFAULT_NOISE.base_force_n, "Std of each force axis of "
+          "the base F/T sensor (default: the simulated ATI Mini85's resolution).", "N",
+          1e-4, 1000.0),
+    Param("base_torque_noise_nm", DEFAULT_NOISE.base_torque_nm, "Std of each torque axis "
+          "of the base F/T sensor (default: the simulated ATI Mini85's resolution).",
+          "N m", 1e-5, 100.0),
+    Param("contact_force_threshold_n", DEFAULT_DETECTOR.force_threshold_n, "Contact when "
+          "|F_ext| >= this.", "N", 0.0, 10000.0,
+          default_note="from the noise parameters: 10 sigma of the DOB's output"),
+    Param("contact_torque_threshold_nm", DEFAULT_DETECTOR.torque_threshold_nm, "Contact "
+          "when any |tau_ext_j| >= this.", "N m", 0.0, 1000.0,
+          default_note="from the noise parameters: 10 sigma of the DOB's output"),
+    Param("input_timeout_s", DEFAULT_INPUT_TIMEOUT_S, "An input topic without a valid "
+          "message for longer (wall clock): /diagnostics WARN.", "s", 0.001, 3600.0),
+    Param("input_stale_timeout_s", DEFAULT_STALE_TIMEOUT_S, "An input topic without a "
+          "valid message for longer: /diagnostics STALE (>= input_timeout_s).", "s",
+          0.001, 3600.0),
+    Param("sample_period_s", DEFAULT_SAMPLE_PERIOD_S, "Sensor period: joined samples "
+          "must be this far apart.", "s", 1e-5, 1.0),
+    Param("sample_period_tolerance", DEFAULT_PERIOD_TOLERANCE, "Accepted deviation of a "
+          "step between samples from sample_period_s, as a fraction of it.", "", 0.0,
+          0.49),
+    Param("max_joint_torque_factor", DEFAULT_JOINT_TORQUE_FACTOR, "Largest |tau_ext_j| "
+          "accepted, as a multiple of joint j's actuator limit.", "", 0.01, 100.0),
+    Param("max_base_force_n", DEFAULT_MAX_FORCE_N, "Largest |F_ext| of "
+          "/external_base_wrench accepted.", "N", 0.1, 1e6),
+    Param("max_base_torque_nm", DEFAULT_MAX_TORQUE_NM, "Largest |T_ext| of "
+          "/external_base_wrench accepted.", "N m", 0.01, 1e5),
+))
+"""cdm_node's parameters (plus `common.COMMON`)."""
+
+
 class CdmInferenceNode(CdmNode):
+    PARAMS = PARAMS
+
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
         from cdm_ros.robot.kinematics import Kinematics
         from cdm_ros.runtime.inference import TAU, WRENCH, InferenceRuntime, Q
 
         self.Q, self.TAU, self.WRENCH = Q, TAU, WRENCH
-        model_dir = str(self.param("model_dir", "", "Exported model folder ('' = default)."))
-        variant = str(self.param("variant", "sdf", "Denoiser variant: sdf or nosdf."))
-        seed = int(self.param("seed", 0, "Seed of the sampler."))
-        self.period_s = float(self.param("period_s", LOOP_PERIOD_S, "Inference period (s)."))
-        refine = bool(self.param("refine", True, "Refine the samples (when available)."))
-        estimate_onsets = bool(self.param(
-            "estimate_onsets", True, "Estimate windows in which the contact began too "
-            "(false: report them on /contact_state only, for models not trained on them)."))
-        n_samples = int(self.param("n_samples", N_SAMPLES, "Samples per inference (n_p)."))
-        ddim_steps = int(self.param("ddim_steps", DDIM_STEPS, "Uniform DDIM steps."))
-        # An integer array: ROS cannot type an empty list, so [0] stands for "none".
-        ddim_tail = tuple(int(k) for k in self.param(
-            "ddim_tail", list(DDIM_TAIL),
-            "Low-noise DDIM steps after the uniform ones; [0] = none (the paper's).") if k > 0)
-        threads = int(self.param("threads", 1, "onnxruntime threads per network."))
-        tolerance = float(self.param("pair_tolerance_s", 0.0, "Stamp pairing tolerance (s)."))
-        gap = float(self.param("gap_threshold_s", 0.005, "A larger step empties the window."))
-        input_timeout = float(self.param(
-            "input_timeout_s", DEFAULT_INPUT_TIMEOUT_S,
-            "An input topic without a valid message for longer (s, wall clock): "
-            "/diagnostics WARN."))
-        stale_timeout = float(self.param(
-            "input_stale_timeout_s", DEFAULT_STALE_TIMEOUT_S,
-            "An input topic without a valid message for longer (s): /diagnostics STALE."))
-        if self.period_s <= 0:
-            raise StartupError(f"period_s must be > 0, got {self.period_s}")
-        if not 0 < input_timeout <= stale_timeout:
-            raise StartupError("need 0 < input_timeout_s <= input_stale_timeout_s, got "
-                               f"{input_timeout}, {stale_timeout}")
-        period, period_tolerance = self._spacing_parameters()
-        self.bounds = self._bounds_parameter()
-        noise = self._noise_parameters()
+        self.period_s = self.param("period_s")
+        tolerance, gap = self.param("pair_tolerance_s"), self.param("gap_threshold_s")
+        input_timeout = self.param("input_timeout_s")
+        stale_timeout = self.param("input_stale_timeout_s")
+        if input_timeout > stale_timeout:
+            raise StartupError("need input_timeout_s <= input_stale_timeout_s, got "
+                               f"{input_timeout:g}, {stale_timeout:g}")
+        period, period_tolerance = self.param("sample_period_s"), self.param(
+            "sample_period_tolerance")
+        self.bounds = PhysicalBounds.for_gen3(self.param("max_joint_torque_factor"),
+                                              self.param("max_base_force_n"),
+                                              self.param("max_base_torque_nm"))
+        noise = SensorNoise(self.param("joint_torque_noise_nm"),
+                            self.param("base_force_noise_n"),
+                            self.param("base_torque_noise_nm"))
         detector = self._detector_parameters(noise, period)
-        engine = make_engine(self, model_dir, variant, seed, n_samples, ddim_steps, threads,
-                             refine, ddim_tail, noise)
+        estimate_onsets = self.param("estimate_onsets")
+        engine = self._engine(noise)
         self.runtime = InferenceRuntime(engine, Kinematics(), detector,
                                         round(tolerance * 1e9), gap, estimate_onsets,
                                         period, period_tolerance)
@@ -215,55 +247,22 @@ class CdmInferenceNode(CdmNode):
         self._worker.start()
         self.timer = self.create_timer(self.period_s, self.on_tick)
 
-    def _spacing_parameters(self) -> tuple[float, float]:
-        """sample_period_s (s) and sample_period_tolerance (fraction), checked."""
-        period = float(self.param("sample_period_s", DEFAULT_SAMPLE_PERIOD_S,
-                                  "Sensor period (s): joined samples must be this far apart."))
-        tolerance = float(self.param(
-            "sample_period_tolerance", DEFAULT_PERIOD_TOLERANCE,
-            "Accepted deviation of a step between samples from sample_period_s (fraction)."))
-        if period <= 0 or not 0 <= tolerance < 0.5:
-            raise StartupError("need sample_period_s > 0 and 0 <= sample_period_tolerance "
-                               f"< 0.5, got {period}, {tolerance}")
-        return period, tolerance
-
-    def _noise_parameters(self) -> SensorNoise:
-        """The sensor noise the estimators assume (defaults: the simulated Gen3's)."""
-        noise = SensorNoise(
-            float(self.param("joint_torque_noise_nm", DEFAULT_NOISE.joint_torque_nm,
-                             "Std of each joint torque sensor (N m).")),
-            float(self.param("base_force_noise_n", DEFAULT_NOISE.base_force_n,
-                             "Std of each force axis of the base F/T sensor (N).")),
-            float(self.param("base_torque_noise_nm", DEFAULT_NOISE.base_torque_nm,
-                             "Std of each torque axis of the base F/T sensor (N m).")))
-        if min(noise.joint_torque_nm, noise.base_force_n, noise.base_torque_nm) <= 0:
-            raise StartupError("the noise parameters must be > 0")
-        return noise
+    def _engine(self, noise: SensorNoise):
+        """The sampler's parameters, then the engine (models loaded: the slow part)."""
+        ddim_tail = tuple(k for k in self.param("ddim_tail") if k > 0)
+        return make_engine(self, self.param("model_dir"), self.param("variant"),
+                           self.param("seed"), self.param("n_samples"),
+                           self.param("ddim_steps"), self.param("threads"),
+                           self.param("refine"), ddim_tail, noise)
 
     def _detector_parameters(self, noise: SensorNoise, sample_period_s: float
                              ) -> ContactDetector:
         """The contact thresholds; by default 10 sigma of the DOB's output noise for
         these sensors (`ContactDetector.from_noise`)."""
         default = ContactDetector.from_noise(noise, dt=sample_period_s)
-        force = float(self.param("contact_force_threshold_n", default.force_threshold_n,
-                                 "Contact if |F_ext| >= this (N)."))
-        torque = float(self.param("contact_torque_threshold_nm", default.torque_threshold_nm,
-                                  "Contact if any |tau_ext| >= this (N m)."))
-        return ContactDetector(force, torque)
-
-    def _bounds_parameter(self) -> PhysicalBounds:
-        """The physical bounds on /external_joint_torque and /external_base_wrench."""
-        factor = float(self.param(
-            "max_joint_torque_factor", DEFAULT_JOINT_TORQUE_FACTOR,
-            "Largest |tau_ext_j|, as a multiple of joint j's actuator limit."))
-        force = float(self.param("max_base_force_n", DEFAULT_MAX_FORCE_N,
-                                 "Largest |F_ext| of /external_base_wrench (N)."))
-        torque = float(self.param("max_base_torque_nm", DEFAULT_MAX_TORQUE_NM,
-                                  "Largest |T_ext| of /external_base_wrench (N m)."))
-        if not (factor > 0 and force > 0 and torque > 0):
-            raise StartupError("max_joint_torque_factor, max_base_force_n and "
-                               "max_base_torque_nm must be > 0")
-        return PhysicalBounds.for_gen3(factor, force, torque)
+        return ContactDetector(
+            self.param("contact_force_threshold_n", default.force_threshold_n),
+            self.param("contact_torque_threshold_nm", default.torque_threshold_nm))
 
     # -- inputs
     def _reject(self, topic: str, err: InputRejected) -> None:

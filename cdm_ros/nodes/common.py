@@ -1,34 +1,47 @@
 """What the four nodes and the recorder share: startup/shutdown, QoS, message builders.
 
 Process life cycle (`run_node`):
+- `--help` prints the node's parameters (`params.Param` tables: COMMON below and the
+  node class's PARAMS); a wrong command line, a parameter of the wrong type or out of
+  range, or a `StartupError` (e.g. a missing model file) is one line on stderr and exit
+  status 1 (2 for an argument the node does not know), never a traceback;
 - DDS stays on this machine (`configure_local_dds`) unless the user chose otherwise;
-- rclpy's own signal handlers are not installed: SIGINT/SIGTERM set a flag, the spin
-  loop ends, and the node shuts down in order: it waits (bounded) until its
-  subscribers acknowledged everything it published, writes its count file (parameter
-  `count_file`: messages published per topic and final statistics, JSON), and only
-  then destroys the node. So a recorder that is still running receives every message;
-- a `StartupError` (e.g. a missing model file) is printed to stderr and the process
-  exits with status 1.
+- rclpy's own signal handlers are not installed: SIGINT/SIGTERM set a flag (installed
+  before rclpy.init, so a stop during startup is a flag too; during the imports before
+  that, `cdm_ros.nodes` ends the process quietly), the spin loop ends, and the node shuts
+  down in order: it waits (bounded) until its subscribers acknowledged everything it
+  published, writes its count file (parameter `count_file`: messages published per
+  topic and final statistics, JSON), and only then destroys the node. So a recorder that
+  is still running receives every message.
 
-Cost of rclpy's executor at 1 kHz: every entity of a node is added to the wait set on
-every wait, so the nodes keep the set small (measured here: 163 -> 119 us of CPU per
-message): no parameter services (parameters are read once at startup, from the
-command line or the launch file; `ros2 param` does not reach these nodes), and no
-default QoS-event handlers on their subscriptions and publishers. Incompatible QoS is
-still reported: once per second the node compares the reliability its inputs'
-publishers offer with what it requests and warns once per publisher.
+Parameters: declared from the tables with a ParameterDescriptor (description with
+unit, FloatingPointRange / IntegerRange, read_only: every parameter is read once at
+startup), and the parameter services are on, so `ros2 param list/get/describe` reach
+every node. Their cost: rclpy's executor adds every entity of a node to the wait set on
+every wait, and the services add six. Measured with dob_node fed 10 s of 1 kHz
+/joint_states + /base_ft (10,000 joined samples: 2 messages in, 2 out each), CPU of the
+node process during the feed (/proc utime + stime), three runs each, alternating, on
+the 2-core dev machine while a training job kept both cores busy: 561-667 us per sample
+without the services (mean 624), 619-741 us with them (mean 671): about +50 us (+8 %),
+within the run-to-run spread of that loaded machine (an earlier measurement on an idle
+one gave 119 us per message without services or QoS-event handlers). The subscriptions
+and publishers still get no default QoS-event handlers; incompatible QoS is still
+reported: once per second the node compares the reliability its inputs' publishers
+offer with what it requests and warns once per publisher.
 """
 
 from __future__ import annotations
 
 import array
 import faulthandler
+import os
 import signal
 import sys
 import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -36,7 +49,6 @@ import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
@@ -45,6 +57,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState, PointCloud2, PointField
 
+from cdm_ros.nodes.params import Param, ParameterError, check_unique, help_lines
 from cdm_ros.ros_env import configure_local_dds
 from cdm_ros.runtime import topics as T
 from cdm_ros.runtime.pointcloud import PackedCloud
@@ -58,8 +71,27 @@ ACK_TIMEOUT_S = 3.0
 """Longest wait at shutdown for the subscribers to acknowledge what was published."""
 
 
+HELP_FLAGS = ("-h", "--help")
+EXIT_USAGE = 2
+"""Exit status of a command line the node does not understand (1: it cannot start)."""
+
+COMMON = check_unique((
+    Param("count_file", "", "Write the counts of published messages and the final "
+          "statistics here (JSON) at exit; '' = none."),
+    Param("input_reliability", "reliable", "QoS reliability of the subscriptions "
+          "(best_effort for a driver that publishes best effort).",
+          choices=("reliable", "best_effort")),
+))
+"""Parameters of every node."""
+
+
 class StartupError(RuntimeError):
     """The node cannot start (bad parameter, missing model file): message for the user."""
+
+
+def all_params(node_class: type) -> tuple[Param, ...]:
+    """COMMON + the node class's PARAMS (names unique)."""
+    return check_unique((*COMMON, *getattr(node_class, "PARAMS", ())))
 
 
 # ----------------------------------------------------------------------------- QoS
@@ -204,9 +236,10 @@ class CdmNode(Node):
 
     multithreaded = False
     publishes_diagnostics = True
+    PARAMS: tuple[Param, ...] = ()
+    """The node's own parameters (`COMMON` come first, for every node)."""
 
     def __init__(self, name: str, **kwargs) -> None:
-        kwargs.setdefault("start_parameter_services", False)
         super().__init__(name, **kwargs)
         self.published: Counter = Counter()
         self._watched: dict[str, str] = {}  # topic -> requested reliability
@@ -214,11 +247,9 @@ class CdmNode(Node):
         self._qos_warned: set[tuple[str, str]] = set()
         self.exit_code = 0
         self._pubs: list[CountingPublisher] = []
-        self.count_file = self.param("count_file", "", "Write counts here (JSON) at exit.")
-        self.input_reliability = self.param(
-            "input_reliability", "reliable",
-            "QoS reliability of the subscriptions: reliable or best_effort (for a driver "
-            "that publishes best effort).")
+        self._specs = {p.name: p for p in all_params(type(self))}
+        self.count_file = self.param("count_file")
+        self.input_reliability = self.param("input_reliability")
         self._diagnostics = None
         self.diagnostics_level: int | None = None
         """Level of the last /diagnostics report published (None: none yet)."""
@@ -227,10 +258,36 @@ class CdmNode(Node):
         self._diag_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
         self.started = time.monotonic()
 
+    # -- parameters
+    def param(self, name: str, default: Any = None) -> Any:
+        """Declare parameter `name` of the node's table (`PARAMS`, `COMMON`) and return
+        its value, checked: ParameterError (one line naming it and what it expects) for
+        a wrong type or an out-of-range value. `default` replaces the table's when the
+        node derives it (e.g. from other parameters)."""
+        spec = self._specs[name]
+        if default is not None:
+            spec = replace(spec, default=default)
+        # rclpy keeps the command line's and the parameter files' values in
+        # Node._parameter_overrides (Jazzy's 7.1 as later releases). Reading the value
+        # here lets the table check it (and turn an integer given for a double into a
+        # double) before rclpy's statically typed declaration, which would raise
+        # InvalidParameterTypeException / InvalidParameterValueException tracebacks.
+        override = getattr(self, "_parameter_overrides", {}).get(name)
+        value = spec.check(spec.default if override is None else override.value)
+        self.declare_parameter(name, value, spec.descriptor(), ignore_override=True)
+        return value
+
+    def warn_unknown_parameters(self) -> None:
+        """One warning naming values given for parameters this node does not have (a
+        typo would otherwise be ignored silently)."""
+        given = set(getattr(self, "_parameter_overrides", {}))
+        unknown = sorted(given - set(self._specs) - {"use_sim_time"})
+        if unknown:
+            self.get_logger().warning(
+                f"ignoring unknown parameters {unknown} (`{self.get_name()} --help` lists "
+                "this node's)")
+
     # -- helpers
-    def param(self, name: str, default: Any, description: str = "") -> Any:
-        return self.declare_parameter(
-            name, default, ParameterDescriptor(description=description)).value
 
     def publisher(self, msg_type, topic: T.Topic) -> CountingPublisher:
         pub = CountingPublisher(self, msg_type, topic)
@@ -342,21 +399,84 @@ class CdmNode(Node):
                 "uptime_s": time.monotonic() - self.started, "cpu_s": time.process_time()})
 
 
+def split_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
+    """(the node's own arguments, the ROS arguments) of a command line without the
+    program name: ROS arguments are those of each `--ros-args ... [--]` section."""
+    own, ros, in_ros = [], [], False
+    for arg in argv:
+        if arg == "--ros-args":
+            in_ros = True
+        elif in_ros and arg == "--":
+            in_ros = False
+        else:
+            (ros if in_ros else own).append(arg)
+    return own, ros
+
+
+def node_help(node_class: type, name: str, executable: str) -> str:
+    """`--help`: what the node is, how to give parameters, each with type and default."""
+    doc = (sys.modules[node_class.__module__].__doc__ or "").strip().splitlines()
+    lines = [f"usage: {executable} [--help] [--ros-args [-p NAME:=VALUE] "
+             "[--params-file FILE] [-r FROM:=TO] ...]", ""]
+    if doc:
+        lines += [doc[0], ""]
+    lines += [f"Node name '{name}'. Parameters (read once at startup, so read-only;",
+              "`ros2 param list/get/describe` show them):"]
+    lines += help_lines(all_params(node_class))
+    lines += ["", "Every parameter is documented in the package's parameter file,",
+              "share/cdm_ros/config/cdm_ros.yaml (what `ros2 launch cdm_ros cdm.launch.py`",
+              "uses; give it to one node with --ros-args --params-file FILE)."]
+    return "\n".join(lines)
+
+
+def _error(name: str, message: str) -> None:
+    print(f"{name}: error: {message}", file=sys.stderr, flush=True)
+
+
 def run_node(factory: Callable[[], CdmNode], name: str, args: list[str] | None = None) -> int:
-    """Create the node with `factory`, spin until SIGINT/SIGTERM, shut down in order."""
+    """Create the node with `factory` (its class), spin until SIGINT/SIGTERM, shut down
+    in order. `args`: the command line without the program name (default: sys.argv's).
+
+    `--help` / `-h` (also after --ros-args) prints the parameters, status 0. Arguments
+    of the node's own (before --ros-args) other than those: one line, status 2. A
+    command line rcl refuses, a parameter of the wrong type or out of range, and any
+    StartupError: one line on stderr, status 1. A SIGINT or SIGTERM at any point of
+    the startup stops the node as soon as it is constructed (status 0)."""
     faulthandler.enable()  # a crash in native code (DDS, onnxruntime) prints the stacks
-    configure_local_dds()
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    argv = list(sys.argv[1:] if args is None else args)
+    own, ros = split_args(argv)
+    executable = os.path.basename(sys.argv[0]).removesuffix(".py") or name
+    if any(a in HELP_FLAGS for a in own + ros):
+        try:
+            print(node_help(factory, name, executable), flush=True)
+        except BrokenPipeError:  # `cdm_node --help | head`
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+    if own:
+        _error(name, f"unknown argument {own[0]!r} (parameters go after --ros-args as "
+               f"-p NAME:=VALUE; `{executable} --help` lists them)")
+        return EXIT_USAGE
+    # Our handlers first (before rclpy.init, the node's construction and the model
+    # loading): a stop request during startup is then a flag, not a traceback.
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    configure_local_dds()
+    try:
+        rclpy.init(args=[sys.argv[0], *argv], signal_handler_options=SignalHandlerOptions.NO)
+    except RuntimeError as err:  # rcl's UnknownROSArgsError, RCLError (bad params file)
+        what = ("unknown ROS arguments" if type(err).__name__ == "UnknownROSArgsError"
+                else "ROS arguments")
+        _error(name, f"{what}: {str(err).splitlines()[0] if str(err) else type(err).__name__}")
+        return 1
     node = None
     try:
         try:
             node = factory()
-        except StartupError as err:
-            print(f"{name}: error: {err}", file=sys.stderr, flush=True)
+        except (StartupError, ParameterError) as err:
+            _error(name, str(err))
             return 1
+        node.warn_unknown_parameters()
         executor = (MultiThreadedExecutor(num_threads=2) if node.multithreaded
                     else SingleThreadedExecutor())
         executor.add_node(node)

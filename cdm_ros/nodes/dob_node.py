@@ -13,8 +13,9 @@ and `cdm_ros.estimation.dob.DisturbanceObserver`:
   observer (its integral would be wrong across lost samples), as does a source restart.
 A rejected message is dropped with a throttled warning and counted in /diagnostics.
 
-Parameters: gain_joint, gain_base (1/s, 100), sample_period_s (0.001), pair_tolerance_s
-(0), gap_threshold_s (0.005), ft_frame_id (base_link), input_reliability, count_file.
+Parameters: the `PARAMS` table below (types, ranges, defaults, descriptions), plus
+count_file and input_reliability (`common.COMMON`); `--help` prints them, and
+config/cdm_ros.yaml and msg_conventions.md document them.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 
 from cdm_ros.nodes.common import CdmNode, JointStateBuilder, StartupError, WrenchBuilder, run_node
+from cdm_ros.nodes.params import Param, check_unique
 from cdm_ros.runtime import topics as T
 from cdm_ros.runtime.stats import ReasonCounter
 from cdm_ros.runtime.validation import (
@@ -38,30 +40,43 @@ from cdm_ros.runtime.validation import (
 NODE_NAME = T.DOB_NODE
 
 
+DEFAULT_GAIN_JOINT = DEFAULT_GAIN_BASE = 100.0
+"""= cdm_ros.estimation.dob's defaults (1/s; a test holds them equal): not imported
+from there, which would load Pinocchio for `--help`."""
+
+PARAMS = check_unique((
+    Param("gain_joint", DEFAULT_GAIN_JOINT, "Momentum observer gain K_J.", "1/s",
+          0.001, 10000.0),
+    Param("gain_base", DEFAULT_GAIN_BASE, "Base wrench observer gain K_B.", "1/s",
+          0.001, 10000.0),
+    Param("sample_period_s", 0.001, "Sensor period (the observers' time step).", "s",
+          1e-5, 1.0),
+    Param("pair_tolerance_s", 0.0, "Largest stamp difference between /joint_states and "
+          "/base_ft joined into one sample (below sample_period_s / 2).", "s", 0.0, 0.5),
+    Param("gap_threshold_s", 0.005, "A larger step between samples restarts the "
+          "observer.", "s", 1e-5, 10.0),
+    Param("ft_frame_id", T.BASE_FRAME, "Required frame_id of /base_ft."),
+))
+"""dob_node's parameters (plus `common.COMMON`)."""
+
+
 class DobNode(CdmNode):
+    PARAMS = PARAMS
+
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
-        from cdm_ros.estimation.dob import (
-            DEFAULT_GAIN_BASE,
-            DEFAULT_GAIN_JOINT,
-            DisturbanceObserver,
-        )
+        from cdm_ros.estimation.dob import DisturbanceObserver
         from cdm_ros.runtime.observer import ObserverRuntime
 
-        gain_joint = float(self.param("gain_joint", DEFAULT_GAIN_JOINT,
-                                      "Momentum observer gain K_J (1/s)."))
-        gain_base = float(self.param("gain_base", DEFAULT_GAIN_BASE,
-                                     "Base wrench observer gain K_B (1/s)."))
-        dt = float(self.param("sample_period_s", 0.001, "Sensor period (s)."))
-        tolerance = float(self.param("pair_tolerance_s", 0.0,
-                                     "Largest stamp difference /joint_states-/base_ft (s)."))
-        gap = float(self.param("gap_threshold_s", 0.005,
-                               "A larger step between samples restarts the observer (s)."))
-        self.ft_frame = str(self.param("ft_frame_id", T.BASE_FRAME,
-                                       "Required frame_id of /base_ft."))
-        if not (gain_joint > 0 and gain_base > 0 and dt > 0 and gain_joint * dt < 1
-                and gain_base * dt < 1):
-            raise StartupError("need gains > 0, sample_period_s > 0 and gain * period < 1")
+        gain_joint, gain_base = self.param("gain_joint"), self.param("gain_base")
+        dt = self.param("sample_period_s")
+        tolerance = self.param("pair_tolerance_s")
+        gap = self.param("gap_threshold_s")
+        self.ft_frame = self.param("ft_frame_id")
+        if not (gain_joint * dt < 1 and gain_base * dt < 1):
+            raise StartupError("need gain_joint * sample_period_s < 1 and gain_base * "
+                               f"sample_period_s < 1, got {gain_joint * dt:g}, "
+                               f"{gain_base * dt:g}")
         if not 0 <= tolerance < dt / 2:
             raise StartupError("pair_tolerance_s must be in [0, sample_period_s / 2)")
         self.runtime = ObserverRuntime(DisturbanceObserver(gain_joint, gain_base, dt),

@@ -20,9 +20,9 @@ It scores with the paper's unweighted QP (W = identity in eq. (2)), so its figur
 compare with the paper's and do not depend on a noise model: it has no noise parameters
 (cdm_node's refinement is what weights by the sensor noise).
 
-Parameters: buffer_s (2.0), max_backlog (32 clouds: when scoring falls behind, older
-clouds are dropped, counted), top_m (8: samples per cluster in the dual best-of-samples
-search), seed (0: k-means), pair_tolerance_s (0), input_reliability, count_file.
+Parameters: the `PARAMS` table below (types, ranges, defaults, descriptions), plus
+count_file and input_reliability (`common.COMMON`); `--help` prints them, and
+config/cdm_ros.yaml and msg_conventions.md document them.
 """
 
 from __future__ import annotations
@@ -34,13 +34,8 @@ from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState, PointCloud2
 from visualization_msgs.msg import Marker, MarkerArray
 
-from cdm_ros.nodes.common import (
-    CdmNode,
-    StartupError,
-    diagnostic_array,
-    diagnostic_status,
-    run_node,
-)
+from cdm_ros.nodes.common import CdmNode, diagnostic_array, diagnostic_status, run_node
+from cdm_ros.nodes.params import INT32_MAX, Param, check_unique
 from cdm_ros.runtime import topics as T
 from cdm_ros.runtime.pointcloud import unpack_xyz
 from cdm_ros.runtime.stats import ReasonCounter
@@ -56,19 +51,31 @@ from cdm_ros.runtime.validation import (
 NODE_NAME = T.QP_CHECKER_NODE
 
 
+PARAMS = check_unique((
+    Param("buffer_s", 2.0, "History of q and W_ext_hat kept for the clouds to be "
+          "scored at their stamps.", "s", 0.01, 600.0),
+    Param("max_backlog", 32, "Clouds waiting to be scored at most (when scoring falls "
+          "behind, the oldest are dropped, counted).", low=1, high=100000),
+    Param("top_m", 8, "Samples per cluster in the dual best-of-samples pair search.",
+          low=1, high=1024),
+    Param("seed", 0, "k-means seed.", low=0, high=INT32_MAX),
+    Param("pair_tolerance_s", 0.0, "Largest stamp difference of the inputs joined into "
+          "one sample.", "s", 0.0, 0.5),
+))
+"""qp_checker_node's parameters (plus `common.COMMON`)."""
+
+
 class QPCheckerNode(CdmNode):
+    PARAMS = PARAMS
+
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
         from cdm_ros.runtime.qp_runtime import TAU, WRENCH, Q, QPRuntime
 
         self.Q, self.TAU, self.WRENCH = Q, TAU, WRENCH
-        buffer_s = float(self.param("buffer_s", 2.0, "History of q and W_ext_hat kept (s)."))
-        backlog = int(self.param("max_backlog", 32, "Clouds waiting at most (older: dropped)."))
-        top_m = int(self.param("top_m", 8, "Samples per cluster in the dual pair search."))
-        seed = int(self.param("seed", 0, "k-means seed."))
-        tolerance = float(self.param("pair_tolerance_s", 0.0, "Stamp pairing tolerance (s)."))
-        if buffer_s <= 0 or top_m < 1 or backlog < 1:
-            raise StartupError("buffer_s must be > 0, top_m >= 1 and max_backlog >= 1")
+        buffer_s, backlog = self.param("buffer_s"), self.param("max_backlog")
+        top_m, seed = self.param("top_m"), self.param("seed")
+        tolerance = self.param("pair_tolerance_s")
         self.runtime = QPRuntime(buffer_s=buffer_s, tolerance_ns=round(tolerance * 1e9),
                                  top_m=top_m, seed=seed, max_pending=backlog)
         self.runtime.warm_up()

@@ -15,10 +15,10 @@ real-time factor or scheduling jitter (a late sample is published late, never
 re-stamped), so with real_time_factor 1 they follow the wall clock, and below 1 they
 fall behind it.
 
-Parameters: seed (0), scenarios (0 = forever), real_time_factor (1.0), pause_s (0.2),
-sensor_noise (true), wait_for_subscribers (0: start at once; N: wait until
-/joint_states has N subscribers and the other topics at least one), wait_timeout_s (60),
-count_file. With `scenarios` > 0 the node exits (status 0) after the last rest.
+Parameters: the `PARAMS` table below (types, ranges, defaults, descriptions), plus
+count_file and input_reliability (`common.COMMON`); `--help` prints them, and
+config/cdm_ros.yaml and msg_conventions.md document them.
+With `scenarios` > 0 the node exits (status 0) after the last rest.
 """
 
 from __future__ import annotations
@@ -40,6 +40,7 @@ from cdm_ros.nodes.common import (
     WrenchBuilder,
     run_node,
 )
+from cdm_ros.nodes.params import INT32_MAX, Param, check_unique
 from cdm_ros.runtime import topics as T
 from cdm_ros.runtime.pointcloud import pack_truth
 
@@ -49,24 +50,36 @@ MAX_LAG_S = 0.5
 publishing the backlog in one burst (no sample is skipped; the stamps stay 1 ms apart)."""
 
 
+PARAMS = check_unique((
+    Param("seed", 0, "Seed of the scenarios and the sensor noise.", low=0, high=INT32_MAX),
+    Param("scenarios", 0, "Scenarios to play (0: forever; N: exit after the last rest).",
+          low=0, high=INT32_MAX),
+    Param("real_time_factor", 1.0, "Publishing rate / 1 kHz (wall clock).", "", 0.001,
+          1000.0),
+    Param("pause_s", 0.2, "Rest between scenarios (simulated time).", "s", 0.0, 3600.0),
+    Param("sensor_noise", True, "Add the sensors' noise (cdm_ros.sensor_noise's defaults)."),
+    Param("wait_for_subscribers", 0, "Before publishing, wait until /joint_states has "
+          "this many subscribers and the other topics one (0: start at once).", low=0,
+          high=1000),
+    Param("wait_timeout_s", 60.0, "Longest wait for subscribers (then publishing "
+          "anyway).", "s", 0.0, 86400.0),
+))
+"""sim_driver_node's parameters (plus `common.COMMON`)."""
+
+
 class SimDriverNode(CdmNode):
+    PARAMS = PARAMS
+
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
         from cdm_ros.runtime.sim_stream import SimStream
         from cdm_ros.sim.sensors import DEFAULT_NOISE, NOISE_FREE
 
-        self.seed = int(self.param("seed", 0, "Seed of the scenarios and the sensor noise."))
-        self.scenarios = int(self.param("scenarios", 0, "Scenarios to play (0: forever)."))
-        self.rtf = float(self.param("real_time_factor", 1.0,
-                                    "Publishing rate / 1 kHz (wall clock)."))
-        self.pause_s = float(self.param("pause_s", 0.2, "Rest between scenarios (s)."))
-        noise = bool(self.param("sensor_noise", True, "Add the sensors' noise."))
-        self.wait_for = int(self.param("wait_for_subscribers", 0,
-                                       "Wait for this many /joint_states subscribers."))
-        self.wait_timeout_s = float(self.param("wait_timeout_s", 60.0,
-                                               "Longest wait for subscribers (s)."))
-        if self.rtf <= 0:
-            raise StartupError(f"real_time_factor must be > 0, got {self.rtf}")
+        self.seed, self.scenarios = self.param("seed"), self.param("scenarios")
+        self.rtf, self.pause_s = self.param("real_time_factor"), self.param("pause_s")
+        noise = self.param("sensor_noise")
+        self.wait_for = self.param("wait_for_subscribers")
+        self.wait_timeout_s = self.param("wait_timeout_s")
         try:
             self.stream = SimStream(self.seed, self.scenarios, self.pause_s,
                                     DEFAULT_NOISE if noise else NOISE_FREE)
