@@ -116,5 +116,6 @@ def test_score_cli_reports_lost_messages(tmp_path, capsys) -> None:
     make_bag(tmp_path / "lost", lose_one=True)
     assert score_cli.run(argparse.Namespace(bag=str(tmp_path / "lost"), json=None,
                                             seed=0)) == 1
-    assert "messages lost: {'/contact_state': 1}" in capsys.readouterr().out
-    assert score_cli.run(argparse.Namespace(bag=str(tmp_path), json=None, seed=0)) == 2
+    assert "messages lost: {'/contact_state': 1}" in capsys.readouterr().err
+    assert score_cli.run(argparse.Namespace(bag=str(tmp_path), json=None, seed=0)) == 1
+    assert "not a rosbag2 folder" in capsys.readouterr().err

@@ -4,8 +4,14 @@ Prints, per contact state of the window (single / trans_dual / steady_dual, from
 /contact_truth at each cycle's stamp): windows, detection rate, M-RMSE and C-RMSE (cm),
 QP error, classifier accuracy; then the inference latency p50/p99 and deadline misses,
 and per topic the messages published (the nodes' count files, stored in the bag by the
-recorder) against those recorded. Exit status 0, or 1 when a message was lost.
-See `cdm_ros.eval.score` for the definitions.
+recorder) against those recorded. See `cdm_ros.eval.score` for the definitions.
+
+A bag whose recorder was stopped mid-write (the mcap file cut short, or no
+metadata.yaml) is scored on what it holds, after one warning on stderr saying how many
+messages were recovered. A bag that cannot be read (no bag there, a half-written
+metadata.yaml, a file that is not MCAP) is one line on stderr naming the file.
+Exit status 0; 1 when the bag cannot be read or a message was lost (published but not
+in the bag, which includes what a cut-short bag lost).
 """
 
 from __future__ import annotations
@@ -13,6 +19,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
+import warnings
 from pathlib import Path
 
 
@@ -32,19 +40,42 @@ def _jsonable(obj):
     return obj
 
 
-def run(args: argparse.Namespace) -> int:
-    from cdm_ros.eval.score import format_report, lost_messages, score_bag
+def _err(message: str) -> None:
+    print(f"cdm score: {message}", file=sys.stderr, flush=True)
 
-    bag = Path(args.bag)
-    if not (bag / "metadata.yaml").is_file():
-        print(f"cdm score: {bag} is not a rosbag2 folder (no metadata.yaml)")
-        return 2
-    report = score_bag(bag, seed=args.seed)
+
+def _score(bag: Path, seed: int) -> dict:
+    """score_bag(bag), each TruncatedBagWarning printed as one line on stderr (other
+    warnings shown as Python would)."""
+    from cdm_ros.bag.reader import TruncatedBagWarning
+    from cdm_ros.eval.score import score_bag
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", TruncatedBagWarning)
+        try:
+            return score_bag(bag, seed=seed)
+        finally:
+            for w in caught:
+                if issubclass(w.category, TruncatedBagWarning):
+                    _err(f"warning: {w.message}")
+                else:
+                    warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+
+
+def run(args: argparse.Namespace) -> int:
+    from cdm_ros.bag.reader import BagError
+    from cdm_ros.eval.score import format_report, lost_messages
+
+    try:
+        report = _score(Path(args.bag), args.seed)
+    except BagError as err:
+        _err(f"error: {err}")
+        return 1
     print(format_report(report))
     if args.json:
         Path(args.json).write_text(json.dumps(_jsonable(report), indent=2) + "\n")
     lost = lost_messages(report)
     if lost:
-        print(f"cdm score: messages lost: {lost}")
+        _err(f"messages lost: {lost}")
         return 1
     return 0
