@@ -200,3 +200,145 @@ def test_init_from_brings_its_normalization_and_refuses_another(tmp_path: Path) 
     Normalization([0.0] * 13, [1.0] * 13, [0.0, 0.0, 0.4], 0.2).save(mine / "normalization.json")
     with pytest.raises(SystemExit, match="normalisation"):
         load_train_data(_train_args(tmp_path, mine, started))
+
+
+# Recorded with the code before the shards were memory-mapped and training went
+# distributed (commit 514d01d, torch 2.13 CPU, 1 thread): the update of 3 steps of each part
+# on windows read from a dataset folder. The update (not the weights) is fingerprinted: a
+# different batch or draw order flips signs of Adam's first steps (an O(1) change), while
+# another CPU's float rounding moves it by far less than the tolerance.
+RECORDED_UPDATES: dict[str, tuple[float, float]] = {
+    "sdf": (0.313753647896192, -0.0001362836728731054),
+    "classifier": (0.4499506135689444, -0.001517550121207023),
+    "denoiser": (20.55061935332806, -0.3475310136284264),
+}
+
+
+def _update_fingerprint(before: dict, after: dict) -> tuple[float, float]:
+    """(sum |delta|, sum delta * s) over the floating-point weights, s fixed +-1 signs."""
+    keys = [k for k in sorted(before) if before[k].is_floating_point()]
+    delta = torch.cat([(after[k].double() - before[k].double()).flatten() for k in keys])
+    signs = torch.from_numpy(np.random.default_rng(0).choice([-1.0, 1.0], delta.numel()))
+    return float(delta.abs().sum()), float((delta * signs).sum())
+
+
+def _dataset_folder(tmp_path: Path, n: int = 200, cuts: tuple[int, ...] = (0, 120, 200),
+                    seed: int = 9) -> Path:
+    """Synthetic windows written as a dataset folder, one shard per [cuts[i], cuts[i+1])."""
+    from cdm_ros.dataset.shards import SAMPLE_FIELDS, write_shard
+
+    src = synthetic_windows(n, seed).arrays
+    folder = tmp_path / "data"
+    folder.mkdir()
+    for i, (a, b) in enumerate(itertools.pairwise(cuts)):
+        arrays = {k: src[k][a:b] if k in src else np.zeros((b - a, 1), np.float32)
+                  for k in SAMPLE_FIELDS}
+        write_shard(folder / f"shard_{i:05d}.npz", arrays, {"seed": seed})
+    return folder
+
+
+def _parts_on_a_dataset_folder(tmp_path: Path, read: str) -> list:
+    from cdm_ros.model.data import WindowData
+
+    train, val = WindowData.load(_dataset_folder(tmp_path), read).split_by_trajectory(0.1, 0)
+    data = TrainData(train, val, train.normalization(), {"folder": "synthetic"})
+    classifier = ClassifierPart(data, 0, CPU, ClassifierConfig(hidden=(32,)), batch=16)
+    if read != "memory":  # the SDF part reads no windows
+        return [classifier, denoiser_part(data)]
+    sdf = SdfPart(robot_surface(), 0, CPU, width=16, n_freq=3, n_near=2000, n_far=500,
+                  batch=64, n_held_out=100)
+    sdf.validate = lambda model: {}
+    return [sdf, classifier, denoiser_part(data)]
+
+
+@pytest.mark.parametrize("read", ["memory", "mmap", "stream"])
+def test_same_seed_same_update_as_before_distributed_training(read: str,
+                                                              tmp_path: Path) -> None:
+    got = {}
+    for part in _parts_on_a_dataset_folder(tmp_path, read):
+        before = {k: v.clone() for k, v in part.model.state_dict().items()}
+        train_part(part, tmp_path / "out", seed=0, steps=3, show_progress=False)
+        got[part.name] = _update_fingerprint(before, part.model.state_dict())
+    for name, (total, signed) in RECORDED_UPDATES.items():
+        if name in got:
+            assert got[name][0] == pytest.approx(total, rel=1e-6), name
+            assert abs(got[name][1] - signed) <= 1e-6 * total, name
+
+
+def _same_windows(a, b) -> None:
+    from cdm_ros.model.data import FIELDS
+
+    assert len(a) == len(b) and a.summary() == b.summary()
+    idx = np.random.default_rng(0).integers(0, len(a), 50)
+    for k in FIELDS:
+        np.testing.assert_array_equal(np.asarray(a.arrays[k]), np.asarray(b.arrays[k]))
+        np.testing.assert_array_equal(a.arrays[k][idx], b.arrays[k][idx])
+
+
+@pytest.mark.parametrize("read", ["mmap", "stream"])
+def test_mapped_and_streamed_windows_equal_the_in_memory_ones(read: str, tmp_path: Path,
+                                                              monkeypatch) -> None:
+    from cdm_ros.model import data as data_module
+    from cdm_ros.model.data import WindowData
+
+    monkeypatch.setattr(data_module, "SCAN_CHUNK", 37)  # scans cross chunks and shards
+    folder = _dataset_folder(tmp_path, 300, (0, 120, 121, 250, 300))
+    mem, other = WindowData.load(folder, "memory"), WindowData.load(folder, read)
+    _same_windows(mem, other)
+    (train_m, val_m), (train_o, val_o) = (w.split_by_trajectory(0.2, 1) for w in (mem, other))
+    _same_windows(train_m, train_o)
+    _same_windows(val_m, val_o)
+    assert train_m.normalization(3) == train_o.normalization(3)
+    for world in (2, 3):
+        shards = [train_o.shard(r, world) for r in range(world)]
+        for rank, shard in enumerate(shards):
+            _same_windows(train_m.shard(rank, world), shard)
+        ids = np.concatenate([np.asarray(s.arrays["trajectory"]) for s in shards])
+        np.testing.assert_array_equal(ids, np.asarray(train_m.arrays["trajectory"]))
+    picked = np.sort(np.random.default_rng(2).choice(len(train_o), 40, replace=False))
+    _same_windows(train_m.subset(picked), train_o.subset(picked))
+    cp, cp_mem = other.arrays["contact_points"], mem.arrays["contact_points"]
+    np.testing.assert_array_equal(cp[np.array([5, 1]), 0], cp_mem[[5, 1], 0])
+    np.testing.assert_array_equal(cp[-1], cp_mem[-1])
+
+
+def _rss_file_kb() -> int | None:
+    status = Path("/proc/self/status")
+    if not status.exists():
+        return None
+    for line in status.read_text().splitlines():
+        if line.startswith("RssFile:"):
+            return int(line.split()[1])
+    return None
+
+
+def test_streamed_reads_keep_nothing_mapped(tmp_path: Path) -> None:
+    """Streaming is what bounds a process's memory whatever the dataset's size: reading
+    rows all over the shards, many times, leaves none of their pages in this process's
+    RSS (a mapped read would: the kernel counts touched mapped pages)."""
+    from cdm_ros.model.data import WindowData
+
+    if _rss_file_kb() is None:
+        pytest.skip("no /proc/self/status")
+    folder = _dataset_folder(tmp_path, 4000, (0, 1000, 2000, 3000, 4000))
+    norm = WindowData.load(folder).normalization()
+    windows = WindowData.load(folder, "stream")
+    rng = np.random.default_rng(0)
+    windows.global_features(rng.integers(0, len(windows), 64), norm)  # opens every shard
+    before = _rss_file_kb()
+    for _ in range(20):
+        windows.global_features(rng.integers(0, len(windows), 1000), norm)
+    # the shards' wrench fields are 12.5 MB; mapped reads ("mmap") measured 1.4 MB more
+    # RSS here, streamed ones 0 (the margin is for code pages faulted in meanwhile)
+    assert _rss_file_kb() - before < 512
+
+
+def test_a_compressed_shard_is_refused_by_the_mapped_reader(tmp_path: Path) -> None:
+    from cdm_ros.dataset.shards import SAMPLE_FIELDS, read_shard, shard_layout
+
+    folder = _dataset_folder(tmp_path, 40, (0, 40))
+    arrays, meta = read_shard(folder / "shard_00000.npz")
+    squeezed = tmp_path / "squeezed.npz"
+    np.savez_compressed(squeezed, meta=np.array(json.dumps(meta)), **arrays)
+    with pytest.raises(ValueError, match="compressed"):
+        shard_layout(squeezed, tuple(SAMPLE_FIELDS))

@@ -8,13 +8,20 @@ a JSON string (format version, seed, trajectory range, sample count).
 Writes are atomic: a shard is written to `shard_NNNNN.npz.tmp` and renamed into place
 after it is complete and re-read, so a killed run never leaves a file that reads as a
 valid shard; `*.tmp` files are ignored and overwritten on resume.
+
+Memory mapping: `np.savez` stores its members uncompressed (ZIP_STORED), so each field's
+.npy lies byte for byte inside the shard file. `shard_layout` finds where (the zip's local
+header, then the .npy header) without reading the data, and training maps the arrays
+there (`cdm_ros.model.data`): the same files, no conversion, no copy.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import struct
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -107,3 +114,61 @@ def load_dataset(folder: Path, fields: tuple[str, ...] | None = None
     keys = fields or (*SAMPLE_FIELDS, *(k for k in OPTIONAL_FIELDS
                                         if all(k in p for p in parts)))
     return {k: np.concatenate([p[k] for p in parts]) for k in keys}
+
+
+@dataclass(frozen=True)
+class MemberLayout:
+    """Where one field's array lies inside a shard file (a stored .npz member)."""
+
+    offset: int
+    """Bytes from the start of the shard file to the array's first element."""
+    dtype: np.dtype
+    shape: tuple[int, ...]
+    fortran_order: bool
+
+    @property
+    def nbytes(self) -> int:
+        return int(np.prod(self.shape, dtype=np.int64)) * self.dtype.itemsize
+
+
+_LOCAL_HEADER = struct.Struct("<4s22xHH")
+"""A zip local file header: signature, 22 bytes we skip, name length, extra length."""
+
+
+def _member_layout(f, info: zipfile.ZipInfo) -> MemberLayout:
+    """The layout of the .npy stored as zip member `info` of the open file `f`."""
+    if info.compress_type != zipfile.ZIP_STORED:
+        raise ValueError(f"member {info.filename} is compressed: it cannot be memory-mapped")
+    f.seek(info.header_offset)
+    signature, name_len, extra_len = _LOCAL_HEADER.unpack(f.read(_LOCAL_HEADER.size))
+    if signature != b"PK\x03\x04":
+        raise ValueError(f"member {info.filename}: no local file header")
+    f.seek(info.header_offset + _LOCAL_HEADER.size + name_len + extra_len)
+    version = np.lib.format.read_magic(f)
+    read_header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                   else np.lib.format.read_array_header_2_0)
+    shape, fortran_order, dtype = read_header(f)
+    if dtype.hasobject:
+        raise ValueError(f"member {info.filename}: object arrays cannot be mapped")
+    return MemberLayout(f.tell(), dtype, tuple(shape), bool(fortran_order))
+
+
+def shard_layout(path: Path, fields: tuple[str, ...]) -> tuple[dict[str, MemberLayout], dict]:
+    """(layout of each of `fields`, meta) of one shard, reading only its headers.
+
+    Raises ValueError if the file is not a valid shard of this format, lacks a field, or
+    stores one compressed (the writer never does).
+    """
+    try:
+        with open(path, "rb") as f, zipfile.ZipFile(f) as z:
+            meta = json.loads(str(np.load(z.open("meta.npy"), allow_pickle=False)))
+            members = {info.filename[:-4]: info for info in z.infolist()}
+            layout = {k: _member_layout(f, members[k]) for k in fields}
+    except (OSError, KeyError, EOFError, zipfile.BadZipFile, struct.error) as err:
+        raise ValueError(f"{path}: not a valid shard ({err!r})") from err
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from err
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise ValueError(f"{path}: format version {meta.get('format_version')}, "
+                         f"expected {FORMAT_VERSION}")
+    return layout, meta

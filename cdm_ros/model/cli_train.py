@@ -23,6 +23,33 @@ waiting on each other (on a shared machine `--threads 2` measured 4-18x slower t
 (A 40-minute classifier overfits: 43.7k steps gave 3.1 % held-out failure, 11.4k 2.3 %.)
 or, in one process (about half the steps per part):
   cdm train --data data/train_s0 --out runs/s1 --part all --minutes 100 --threads 1
+
+Data that does not fit in memory (`--data-read`, model/data.py): `memory` reads every
+shard into the process (the first release's path); `stream` reads each batch's rows
+from the shard files with pread, so a process's memory does not grow with the dataset;
+`mmap` maps the shards (the page cache, shared by the processes of a machine; the
+kernel counts the pages a process touched in its RSS, which then grows towards the
+dataset's size, reclaimably). `auto` (default): memory when 3x the shards' bytes per
+process fit in MemAvailable, else stream. The trained weights are the same in every
+mode. Peak RSS per process (ru_maxrss), measured on the 2-core development machine
+(torch 2.13 CPU, --threads 1, 30 classifier steps at batch 512 / 40 denoiser_nosdf
+steps at batch 256) on stand-ins for the datasets: one 7.3 MB shard of 2088 windows
+(the tiny dataset's windows tiled, the size of a 250-trajectory shard) linked 200 times
+(50k trajectories, 1.46 GB) and 4000 times (1M trajectories, 29.2 GB):
+                          tiny       50k            1M
+  memory  classifier      531 MB     3807 MB        (70 GB, from 17.4 MB per shard)
+          while training             1877 MB        (27 GB, from 6.7 MB per shard)
+  stream  classifier      534 MB     535 MB         556 MB
+          denoiser_nosdf             645 MB         659 MB
+  mmap    classifier      536 MB     2486 MB        24444 MB (24.0 GB of it mapped shards)
+The stream figures grow by 5.5 kB per shard (the 1-byte state label of its 2088
+windows, its layout and open file): about 0.67 GB at the paper's 6.144M trajectories.
+A run that computes the normalisation (the first on an --out folder: 50,000 windows,
+data.NORM_MAX_WINDOWS, whatever the dataset's size) peaks at 1.23 GB / 1.26 GB
+(50k / 1M) while it does. Streaming cost per step here: within the machine's noise
+(classifier 0.049 s vs 0.047 s in memory, denoiser_nosdf 0.089-0.094 s vs 0.092-0.097
+s; a batch's reads take 2-4 ms) while the shards are in the page cache; a dataset
+larger than the machine's memory pays a random disk read per row and field.
 """
 
 from __future__ import annotations
@@ -37,7 +64,7 @@ from pathlib import Path
 import torch
 
 from cdm_ros.diffusion import DEFAULT_SCHEDULE, NoiseSchedule
-from cdm_ros.model.data import WindowData
+from cdm_ros.model.data import READ_MODES, WindowData
 from cdm_ros.model.denoiser import DenoiserConfig
 from cdm_ros.model.parts import (
     PART_NAMES,
@@ -60,6 +87,11 @@ VAL_FRACTION = 0.05
 """Share of trajectories held out for validation when no --val-data is given."""
 
 SCHEDULES = ("linear", "cosine")
+
+MEMORY_PEAK_FACTOR = 3.0
+"""`--data-read auto` reads into memory when this many times the dataset's bytes, per
+process on the machine, fit in its available memory (measured: the in-memory path
+peaks at 2.6x the shards' bytes while it concatenates and splits them)."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -84,6 +116,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="torch CPU threads (default: all cores; on a machine shared "
                              "with other jobs 1 can be several times faster)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--data-read", choices=("auto", *READ_MODES), default="auto",
+                        help="how training reads the shards: memory (all in this process), "
+                             "mmap (mapped: the page cache, shared by the processes of a "
+                             "machine), stream (pread per batch: memory bounded whatever the "
+                             "dataset's size); auto: memory if it fits, else stream")
     parser.add_argument("--init-from", type=Path,
                         help="start the weights from this `cdm train --out` folder's "
                              "checkpoints (a longer run on top of a finished one)")
@@ -94,13 +131,44 @@ def make_schedule(name: str) -> NoiseSchedule:
     return NoiseSchedule.linear() if name == "linear" else NoiseSchedule.cosine()
 
 
-def load_train_data(args: argparse.Namespace) -> TrainData:
-    """Windows, train/held-out split and normalisation (computed once, then reused)."""
+def _available_bytes() -> int | None:
+    """MemAvailable of /proc/meminfo (bytes), None where there is none."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def dataset_bytes(folder: Path) -> int:
+    """Bytes of a dataset folder's shard files."""
+    return sum(p.stat().st_size for p in Path(folder).glob("shard_*.npz"))
+
+
+def choose_read(args: argparse.Namespace, local_processes: int = 1) -> str:
+    """The read mode: --data-read, or under `auto` memory when MEMORY_PEAK_FACTOR x the
+    data (training and held-out folders) x the processes on this machine fits in its
+    available memory, else stream."""
+    if args.data_read != "auto":
+        return args.data_read
+    size = dataset_bytes(args.data) + (0 if args.val_data is None
+                                       else dataset_bytes(args.val_data))
+    available = _available_bytes()
+    fits = available is None or MEMORY_PEAK_FACTOR * size * local_processes <= available
+    return "memory" if fits else "stream"
+
+
+def load_train_data(args: argparse.Namespace, read: str | None = None) -> TrainData:
+    """Windows, train/held-out split and normalisation (computed once, then reused);
+    read: the read mode (default: `choose_read`)."""
     if args.data is None:
         raise SystemExit("cdm train: --data is required for this part")
-    windows = WindowData.load(args.data)
+    read = read or choose_read(args)
+    windows = WindowData.load(args.data, read)
     if args.val_data is not None:
-        train, val = windows, WindowData.load(args.val_data)
+        train, val = windows, WindowData.load(args.val_data, read)
         val_desc = str(args.val_data)
     else:
         train, val = windows.split_by_trajectory(VAL_FRACTION, args.seed)
@@ -168,9 +236,10 @@ def run(args: argparse.Namespace) -> int:
     deadline = None if args.minutes is None else time.monotonic() + 60 * args.minutes
     data = None
     if any(n != "sdf" for n in names):
-        data = load_train_data(args)
-        print(f"data: {data.train.summary()['samples']} training windows, "
-              f"{data.val.summary()['samples']} held out")
+        read = choose_read(args)
+        data = load_train_data(args, read)
+        print(f"data: {len(data.train)} training windows, {len(data.val)} held out "
+              f"(read: {read})")
     for i, name in enumerate(names):
         minutes = None
         if deadline is not None:  # this part's share of what is left
