@@ -234,7 +234,7 @@ def generate(out_dir: Path = DESCRIPTION_DIR, kinova_dir: Path | None = None,
             continue
         stl = kinova_out / KINOVA_STL[name]
         save_obj(sh.derive_shell(stl), path)
-        shells[name] = load_obj(path)  # as shipped (6 decimals): the masks are of this mesh
+        shells[name] = load_obj(path)  # as shipped (6 decimals): pieces and masks of this
         written.append(path)
         for old in (out_dir / CONVEX_SUBDIR).glob(f"{name}_*.obj"):
             old.unlink()
