@@ -10,21 +10,22 @@
 # stops the node at startup with one line naming the parameter (exit status 1); a double
 # parameter also takes an integer (1 is 1.0).
 #
+# No `/**` section, on purpose: rcl applies the sections in the order their names first
+# appear, and `-p name:=value` lands in `/**`; with a `/**` section first, a `-p` given
+# after this file would lose to the node's own section.
+#
 # A real robot: set cdm's noise parameters to your sensors' (the defaults are the
 # simulated Gen3's joint torque sensors and ATI Mini85 F/T sensor), and
-# input_reliability to best_effort if your driver publishes best effort.
-
-/**:
-  ros__parameters:
-    # QoS reliability of the subscriptions (best_effort for a driver that publishes best
-    # effort). Expects one of reliable, best_effort.
-    input_reliability: "reliable"
+# input_reliability to best_effort (in each node) if your driver publishes best effort.
 
 sim_driver:
   ros__parameters:
     # Write the counts of published messages and the final statistics here (JSON) at
     # exit; '' = none. Expects a string.
     count_file: ""
+    # QoS reliability of the subscriptions (best_effort for a driver that publishes best
+    # effort). Expects one of reliable, best_effort.
+    input_reliability: "reliable"
     # Seed of the scenarios and the sensor noise. Expects an integer in [0, 2147483647].
     seed: 0
     # Scenarios to play (0: forever; N: exit after the last rest). Expects an integer in
@@ -49,6 +50,9 @@ dob:
     # Write the counts of published messages and the final statistics here (JSON) at
     # exit; '' = none. Expects a string.
     count_file: ""
+    # QoS reliability of the subscriptions (best_effort for a driver that publishes best
+    # effort). Expects one of reliable, best_effort.
+    input_reliability: "reliable"
     # Momentum observer gain K_J. Expects a double in [0.001, 10000] 1/s.
     gain_joint: 100.0
     # Base wrench observer gain K_B. Expects a double in [0.001, 10000] 1/s.
@@ -69,6 +73,9 @@ cdm:
     # Write the counts of published messages and the final statistics here (JSON) at
     # exit; '' = none. Expects a string.
     count_file: ""
+    # QoS reliability of the subscriptions (best_effort for a driver that publishes best
+    # effort). Expects one of reliable, best_effort.
+    input_reliability: "reliable"
     # Exported model folder ('' = the default search: $CDM_MODELS_DIR, the package
     # share, the checkout's models/). Expects a string.
     model_dir: ""
@@ -146,6 +153,9 @@ qp_checker:
     # Write the counts of published messages and the final statistics here (JSON) at
     # exit; '' = none. Expects a string.
     count_file: ""
+    # QoS reliability of the subscriptions (best_effort for a driver that publishes best
+    # effort). Expects one of reliable, best_effort.
+    input_reliability: "reliable"
     # History of q and W_ext_hat kept for the clouds to be scored at their stamps.
     # Expects a double in [0.01, 600] s.
     buffer_s: 2.0
@@ -166,8 +176,12 @@ cdm_recorder:
     # Write the counts of published messages and the final statistics here (JSON) at
     # exit; '' = none. Expects a string.
     count_file: ""
-    # rosbag2 folder to create (required; must not exist). Expects a string.
-    bag: ""
+    # QoS reliability of the subscriptions (best_effort for a driver that publishes best
+    # effort). Expects one of reliable, best_effort.
+    input_reliability: "reliable"
+    # rosbag2 folder to create (required; must not exist). Expects a string. Given per
+    # run on the command line (-p bag:=DIR; the launch file's record:=DIR).
+    # bag: ""
     # Topics to record (of the pipeline's: cdm_ros.runtime.topics). Expects an array of
     # strings.
     topics: ["/joint_states", "/base_ft", "/contact_truth", "/external_joint_torque",

@@ -58,7 +58,7 @@ def test_integers_bools_strings_arrays() -> None:
     with pytest.raises(ParameterError, match=r"'seed' expects an integer in \[0, 2147483647\]"
                                              r", got 'abc' \(a string\)"):
         seed.check("abc")
-    with pytest.raises(ParameterError, match="got 1.5"):
+    with pytest.raises(ParameterError, match=r"got 1\.5"):
         seed.check(1.5)  # a double is not silently truncated
     with pytest.raises(ParameterError, match="got False"):
         seed.check(False)  # a bool is not an integer
@@ -111,13 +111,12 @@ def _config() -> dict:
 def test_parameter_file_has_every_parameter_with_its_default() -> None:
     config = _config()
     text = (ROOT / "config" / "cdm_ros.yaml").read_text()
-    assert set(config) == {"/**", *NODE_MODULES}
-    everyone = config["/**"]["ros__parameters"]
-    assert set(everyone) <= {p.name for p in COMMON}
+    # no `/**` section: a `-p` after the file would lose to the node sections (below)
+    assert set(config) == set(NODE_MODULES)
     for node in NODE_MODULES:
-        given = {**everyone, **config[node]["ros__parameters"]}
+        given = config[node]["ros__parameters"]
         for p in node_params(node):
-            if p.default_note:  # derived by the node: documented, commented out
+            if p.default_note:  # derived or per run: documented, commented out
                 assert re.search(rf"^ +# {p.name}: ", text, re.M), (node, p.name)
                 assert p.name not in given
                 continue
@@ -177,6 +176,16 @@ def test_bad_values_are_one_line_and_exit_1() -> None:
         assert proc.returncode == 1, (module, arg, out, err)
         assert err.strip().startswith(expected), (module, arg, err)
         assert len(err.strip().splitlines()) == 1 and "Traceback" not in out + err
+
+
+def test_a_value_given_after_the_parameter_file_wins() -> None:
+    """`--params-file config/cdm_ros.yaml -p gain_joint:=3000.0`: the -p value reaches
+    the node (3000 x 1 ms breaks the observer's limit, so the node says so and exits)."""
+    result = _run("cdm_ros.nodes.dob_node", "--ros-args", "--params-file",
+                  str(ROOT / "config" / "cdm_ros.yaml"), "-p", "gain_joint:=3000.0")
+    assert result.returncode == 1
+    assert result.stderr.strip() == ("dob: error: need gain_joint * sample_period_s < 1 "
+                                     "and gain_base * sample_period_s < 1, got 3, 0.1")
 
 
 def test_help_lists_parameters_and_exits_0() -> None:
@@ -249,15 +258,16 @@ def test_parameter_services(tmp_path) -> None:
         procs["cdm"] = start_node("cdm_ros.nodes.cdm_node", tmp_path / "cdm.log",
                                   {"model_dir": model_dir, "base_force_noise_n": 0.5})
     probe = Probe("param_client_probe")
+
+    def call(future):
+        assert probe.spin_until(future.done, 30.0), "no answer from the parameter service"
+        return future.result()
+
     try:
-        for node, proc in procs.items():
+        for node in procs:
             client = AsyncParameterClient(probe.node, node)
             assert probe.spin_until(client.services_are_ready, 60.0), \
                 f"{node}: no parameter services\n" + (tmp_path / f"{node}.log").read_text()
-
-            def call(future):
-                assert probe.spin_until(future.done, 30.0), node
-                return future.result()
 
             names = set(call(client.list_parameters()).result.names)
             assert {p.name for p in node_params(node)} <= names, node

@@ -42,7 +42,8 @@ def _msg_class(msgtype: str):
 
 
 PARAMS = check_unique((
-    Param("bag", "", "rosbag2 folder to create (required; must not exist)."),
+    Param("bag", "", "rosbag2 folder to create (required; must not exist).",
+          default_note="required: give it per run, -p bag:=DIR"),
     Param("topics", tuple(t.name for t in T.ALL_TOPICS), "Topics to record (of the "
           "pipeline's: cdm_ros.runtime.topics)."),
     Param("storage", "mcap", "Storage plugin of the bag.", choices=("mcap", "sqlite3")),

@@ -47,7 +47,9 @@ class Param:
     read_only: bool = True
     """The node reads the value once at startup (all of them today)."""
     default_note: str = ""
-    """How the default is derived, when the node computes it (shown by --help)."""
+    """Why the default is not simply the value used: derived by the node from other
+    parameters, or required per run (shown by --help; such parameters are commented out
+    in config/cdm_ros.yaml, so that the file does not fix them)."""
 
     # -- type
     @property
