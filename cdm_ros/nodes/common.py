@@ -284,8 +284,8 @@ class CdmNode(Node):
         unknown = sorted(given - set(self._specs) - {"use_sim_time"})
         if unknown:
             self.get_logger().warning(
-                f"ignoring unknown parameters {unknown} (`{self.get_name()} --help` lists "
-                "this node's)")
+                f"ignoring unknown parameters {unknown} (the node's --help lists its "
+                "parameters)")
 
     # -- helpers
 
