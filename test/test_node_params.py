@@ -297,3 +297,34 @@ def test_parameter_services(tmp_path) -> None:
     assert codes == {node: 0 for node in procs}, codes
     if model_dir is None:
         pytest.skip(f"cdm_node part: {why}")
+
+
+def test_declaration_by_rclpy_is_one_line_too() -> None:
+    """The path for an rclpy without Node._parameter_overrides (rclpy applies the
+    override): its refusals are one ParameterError line too, values come through."""
+    import rclpy
+    from rclpy.context import Context
+
+    from cdm_ros.nodes.common import CdmNode
+
+    class Tiny(CdmNode):
+        publishes_diagnostics = False
+        PARAMS = (Param("gain", 1.0, "Gain.", "1/s", 0.0, 10.0),
+                  Param("level", 1.0, "Level.", "", 0.0, 10.0),
+                  Param("big", 1.0, "Big.", "", 0.0, 10.0))
+
+    context = Context()
+    rclpy.init(args=["tiny", "--ros-args", "-p", "gain:=abc", "-p", "level:=3.0",
+                     "-p", "big:=30.0"], context=context)
+    try:
+        node = Tiny("tiny", context=context)
+        specs = {p.name: p for p in Tiny.PARAMS}
+        assert node._declare_by_rclpy(specs["level"]) == 3.0
+        with pytest.raises(ParameterError, match=r"^parameter 'gain' expects a double in "
+                                                 r"\[0, 10\] 1/s \(.*\)$"):
+            node._declare_by_rclpy(specs["gain"])
+        with pytest.raises(ParameterError, match=r"^parameter 'big' expects a double"):
+            node._declare_by_rclpy(specs["big"])
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)

@@ -272,10 +272,28 @@ class CdmNode(Node):
         # here lets the table check it (and turn an integer given for a double into a
         # double) before rclpy's statically typed declaration, which would raise
         # InvalidParameterTypeException / InvalidParameterValueException tracebacks.
-        override = getattr(self, "_parameter_overrides", {}).get(name)
+        overrides = getattr(self, "_parameter_overrides", None)
+        if overrides is None:  # another rclpy: let it apply the override, report a refusal
+            return self._declare_by_rclpy(spec)
+        override = overrides.get(name)
         value = spec.check(spec.default if override is None else override.value)
         self.declare_parameter(name, value, spec.descriptor(), ignore_override=True)
         return value
+
+    def _declare_by_rclpy(self, spec: Param) -> Any:
+        """Declaration with rclpy applying the override (no integer-for-double then)."""
+        from rclpy.exceptions import (
+            InvalidParameterTypeException,
+            InvalidParameterValueException,
+        )
+
+        try:
+            value = self.declare_parameter(spec.name, spec.check(spec.default),
+                                           spec.descriptor()).value
+        except (InvalidParameterTypeException, InvalidParameterValueException) as err:
+            raise ParameterError(f"parameter '{spec.name}' expects {spec.expects()} "
+                                 f"({' '.join(str(err).split())})") from None
+        return spec.check(value)
 
     def warn_unknown_parameters(self) -> None:
         """One warning naming values given for parameters this node does not have (a
