@@ -50,6 +50,15 @@ SUBCOMMANDS: dict[str, Subcommand] = {
     "score": Subcommand(
         "cdm_ros.eval.score_cli", "score a recorded rosbag against truth"
     ),
+    "calibrate": Subcommand(
+        "cdm_ros.bag.calibrate", "estimate the sensors' noise and F/T bias from a rosbag"
+    ),
+    "render": Subcommand(
+        "cdm_ros.eval.render", "draw the robot and the estimates at an instant of a rosbag"
+    ),
+    "replay": Subcommand(
+        "cdm_ros.bag.replay", "run the estimators offline on a rosbag's inputs"
+    ),
 }
 
 
