@@ -28,6 +28,10 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
+  <!-- For seeing it only: the launch file starts each when installed and logs one line
+       otherwise (cdm.launch.py robot_state_publisher:=, rviz:=) -->
+  <exec_depend>robot_state_publisher</exec_depend>
+  <exec_depend>rviz2</exec_depend>
 
   <!-- Python libraries: Debian/Ubuntu packages -->
   <exec_depend>python3-numpy</exec_depend>

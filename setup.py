@@ -50,6 +50,9 @@ if launch_files:
 config_files = rel_glob('config/*.yaml')
 if config_files:  # the nodes' parameter file(s), read by launch/cdm.launch.py
     data_files.append(('share/' + package_name + '/config', config_files))
+rviz_files = rel_glob('rviz/*.rviz')
+if rviz_files:  # RViz configuration, used by launch/cdm.launch.py rviz:=true
+    data_files.append(('share/' + package_name + '/rviz', rviz_files))
 data_files += tree_data_files('models', 'share/' + package_name + '/models')
 
 ROS_WHEELS = [

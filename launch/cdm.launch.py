@@ -1,8 +1,10 @@
 """Launch the CDM pipeline: sim driver -> DOB -> CDM inference -> QP checker [-> recorder].
 
     ros2 launch cdm_ros cdm.launch.py [params_file:=FILE] [use_sim:=true] [record:=DIR]
-        [seed:=] [refine:=] [estimate_onsets:=] [real_time_factor:=] [scenarios:=]
-        [pause_s:=] [model_dir:=] [variant:=] [period_s:=] [input_reliability:=]
+        [joint_states_topic:=/joint_states] [base_ft_topic:=/base_ft] [rviz:=false]
+        [robot_state_publisher:=true] [seed:=] [refine:=] [estimate_onsets:=]
+        [real_time_factor:=] [scenarios:=] [pause_s:=] [model_dir:=] [variant:=]
+        [period_s:=] [pair_tolerance_s:=] [input_reliability:=]
 
 Every node reads the parameter file (default: the installed config/cdm_ros.yaml, where
 every parameter is documented); a launch argument given a value overrides that
@@ -11,11 +13,21 @@ nodes and parameters as `cdm demo` (cdm_ros/demo.py). With ``use_sim:=false`` th
 simulated driver is not started, so a real Gen3 driver can publish /joint_states and
 /base_ft instead (see msg_conventions.md; input_reliability:=best_effort if it publishes
 best effort). ``record:=DIR`` also records every topic into the rosbag2 DIR.
+
+``joint_states_topic:=`` and ``base_ft_topic:=`` remap the inputs /joint_states and
+/base_ft in every node (and the recorder), e.g. ``base_ft_topic:=/ft_data`` for a net F/T
+driver's broadcaster. robot_state_publisher (URDF: the package's gen3.urdf, its mesh
+paths made absolute file:// URIs) and, with ``rviz:=true``, RViz with the installed
+rviz/cdm.rviz are started when those packages are installed; one log line otherwise.
 """
 
 # ruff: noqa: I001  (`launch` is ROS's package, not this repo's launch/ folder)
+import importlib.util
+import re
+from pathlib import Path
+
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, ExecuteProcess, OpaqueFunction
+from launch.actions import DeclareLaunchArgument, ExecuteProcess, LogInfo, OpaqueFunction
 from launch.conditions import IfCondition
 from launch.substitutions import (
     FindExecutable,
@@ -35,6 +47,13 @@ ARGUMENTS = (
     ('use_sim', 'true', 'Start the MuJoCo sim driver; false when a real driver publishes '
                         '/joint_states and /base_ft.'),
     ('record', '', 'Record every topic into this new rosbag2 folder (empty: no recording).'),
+    ('joint_states_topic', '/joint_states', 'Topic of the joint states (remaps '
+                                            '/joint_states in every node).'),
+    ('base_ft_topic', '/base_ft', 'Topic of the base F/T wrench (remaps /base_ft in every '
+                                  'node).'),
+    ('robot_state_publisher', 'true', 'Start robot_state_publisher with the package\'s '
+                                      'URDF (when installed).'),
+    ('rviz', 'false', 'Start RViz with rviz/cdm.rviz (when installed).'),
 )
 """Launch-level arguments."""
 
@@ -52,6 +71,9 @@ OVERRIDES = (
     ('model_dir', ('cdm',), 'str', 'Exported model folder.'),
     ('variant', ('cdm',), 'str', 'Denoiser variant: sdf or nosdf.'),
     ('period_s', ('cdm',), '', 'cdm_node inference period (s).'),
+    ('pair_tolerance_s', ('dob', 'cdm', 'qp_checker'), '',
+     'Largest stamp difference of the inputs joined into one sample (s; drivers with '
+     'their own clocks).'),
     ('input_reliability', ('dob', 'cdm', 'qp_checker'), 'str',
      "QoS reliability of the nodes' subscriptions (best_effort for a best-effort driver)."),
 )
@@ -75,6 +97,78 @@ def overrides(context, node: str) -> dict:
     return out
 
 
+def remappings() -> list:
+    """The input topics' remaps (launch arguments joint_states_topic, base_ft_topic)."""
+    return [('/joint_states', LaunchConfiguration('joint_states_topic')),
+            ('/base_ft', LaunchConfiguration('base_ft_topic'))]
+
+
+def installed(package: str) -> bool:
+    """Whether ROS package `package` is installed (in the ament index)."""
+    try:
+        from ament_index_python.packages import (
+            PackageNotFoundError,
+            get_package_share_directory,
+        )
+    except ImportError:
+        return False
+    try:
+        get_package_share_directory(package)
+    except PackageNotFoundError:
+        return False
+    return True
+
+
+def package_urdf() -> Path:
+    """The installed cdm_ros/robot/description/gen3.urdf (inside the Python package)."""
+    spec = importlib.util.find_spec(PACKAGE)
+    return Path(next(iter(spec.submodule_search_locations))) / 'robot' / 'description' / \
+        'gen3.urdf'
+
+
+MESH = re.compile(r'(<mesh\b[^>]*\bfilename=")([^"]+)(")')
+
+
+def rviz_robot_description(urdf: Path) -> str:
+    """The URDF text with every relative mesh filename an absolute file:// URI (what
+    robot_state_publisher's users, RViz, resolve); package:// and file:// stay. The file
+    itself is unchanged (Pinocchio and MuJoCo read the relative paths)."""
+    base = Path(urdf).resolve().parent
+
+    def absolute(m: re.Match) -> str:
+        name = m.group(2)
+        if '://' in name:
+            return m.group(0)
+        return m.group(1) + (base / name).resolve().as_uri() + m.group(3)
+
+    return MESH.sub(absolute, Path(urdf).read_text())
+
+
+def viewers(context) -> list:
+    """robot_state_publisher and RViz, each only when installed (one log line if not)."""
+    actions = []
+    if LaunchConfiguration('robot_state_publisher').perform(context).lower() == 'true':
+        if installed('robot_state_publisher'):
+            actions.append(Node(
+                package='robot_state_publisher', executable='robot_state_publisher',
+                output='screen', remappings=[('/joint_states',
+                                              LaunchConfiguration('joint_states_topic'))],
+                parameters=[{'robot_description': rviz_robot_description(package_urdf())}]))
+        else:
+            actions.append(LogInfo(msg='cdm.launch.py: robot_state_publisher is not '
+                                       'installed; not started (no TF of the links)'))
+    if LaunchConfiguration('rviz').perform(context).lower() == 'true':
+        if installed('rviz2'):
+            actions.append(Node(
+                package='rviz2', executable='rviz2', output='screen',
+                arguments=['-d', PathJoinSubstitution([FindPackageShare(PACKAGE), 'rviz',
+                                                       'cdm.rviz'])]))
+        else:
+            actions.append(LogInfo(msg='cdm.launch.py: rviz2 is not installed; rviz:=true '
+                                       'ignored'))
+    return actions
+
+
 def nodes(context) -> list:
     params_file = LaunchConfiguration('params_file')
     actions = []
@@ -82,10 +176,11 @@ def nodes(context) -> list:
         actions.append(Node(
             package=PACKAGE, executable=executable, name=name, output='screen',
             parameters=[params_file, overrides(context, name)],
+            remappings=remappings(),
             condition=IfCondition(LaunchConfiguration('use_sim'))
             if name == 'sim_driver' else None,
         ))
-    return actions
+    return actions + viewers(context)
 
 
 def generate_launch_description() -> LaunchDescription:
@@ -100,7 +195,9 @@ def generate_launch_description() -> LaunchDescription:
         ExecuteProcess(
             cmd=[FindExecutable(name='python3'), '-m', 'cdm_ros.bag.recorder', '--ros-args',
                  '--params-file', LaunchConfiguration('params_file'),
-                 '-p', ['bag:=', record]],
+                 '-p', ['bag:=', record],
+                 '-r', ['/joint_states:=', LaunchConfiguration('joint_states_topic')],
+                 '-r', ['/base_ft:=', LaunchConfiguration('base_ft_topic')]],
             name='cdm_recorder',
             output='screen',
             condition=IfCondition(PythonExpression(["'", record, "' != ''"])),

@@ -9,9 +9,11 @@ launch arguments from a dict (the launch context).
 from __future__ import annotations
 
 import importlib.util
+import re
 import sys
 import types
 from pathlib import Path
+from urllib.parse import unquote, urlparse
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -29,7 +31,8 @@ class LaunchConfiguration(Recorded):
 def _stub_modules(monkeypatch) -> None:
     names = {
         "launch": ["LaunchDescription"],
-        "launch.actions": ["DeclareLaunchArgument", "ExecuteProcess", "OpaqueFunction"],
+        "launch.actions": ["DeclareLaunchArgument", "ExecuteProcess", "LogInfo",
+                           "OpaqueFunction"],
         "launch.conditions": ["IfCondition"],
         "launch.substitutions": ["FindExecutable", "PathJoinSubstitution",
                                  "PythonExpression"],
@@ -67,7 +70,8 @@ def _launch(monkeypatch):
 def _nodes(entities, context: dict) -> dict[str, dict]:
     opaque = next(e for e in entities if type(e).__name__ == "OpaqueFunction")
     actions = opaque.kwargs["function"](context)
-    return {a.kwargs["executable"]: a.kwargs for a in actions if type(a).__name__ == "Node"}
+    return {a.kwargs["executable"]: a.kwargs for a in actions if type(a).__name__ == "Node"
+            and a.kwargs["package"] == "cdm_ros"}
 
 
 def test_launch_description(monkeypatch) -> None:
@@ -112,3 +116,70 @@ def test_launch_arguments_override_declared_parameters(monkeypatch) -> None:
     only_seed = _nodes(entities, {"seed": "3"})
     assert set(only_seed["cdm_node"]["parameters"][1]) == {"seed"}
     assert only_seed["dob_node"]["parameters"][1] == {}
+
+
+def _actions(launch_file, context: dict) -> list:
+    entities = launch_file.generate_launch_description().args[0]
+    opaque = next(e for e in entities if type(e).__name__ == "OpaqueFunction")
+    return opaque.kwargs["function"](context)
+
+
+def test_input_topics_are_remapped_in_every_node(monkeypatch) -> None:
+    launch_file = _launch(monkeypatch)
+    entities = launch_file.generate_launch_description().args[0]
+    declared = {e.args[0]: e.kwargs["default_value"] for e in entities
+                if type(e).__name__ == "DeclareLaunchArgument"}
+    assert declared["joint_states_topic"] == "/joint_states"
+    assert declared["base_ft_topic"] == "/base_ft"
+    for executable, kwargs in _nodes(entities, {}).items():
+        remaps = {src: dst.args[0] for src, dst in kwargs["remappings"]}
+        assert remaps == {"/joint_states": "joint_states_topic",
+                          "/base_ft": "base_ft_topic"}, executable
+    recorder = next(e for e in entities if type(e).__name__ == "ExecuteProcess")
+    cmd = recorder.kwargs["cmd"]
+    remapped = [cmd[i + 1] for i, a in enumerate(cmd) if a == "-r"]
+    assert [r[0] for r in remapped] == ["/joint_states:=", "/base_ft:="]
+    assert [r[1].args[0] for r in remapped] == ["joint_states_topic", "base_ft_topic"]
+
+
+def test_viewers_only_when_installed(monkeypatch) -> None:
+    launch_file = _launch(monkeypatch)
+    context = {"robot_state_publisher": "true", "rviz": "true"}
+    monkeypatch.setattr(launch_file, "installed", lambda package: False)
+    logs = [a for a in _actions(launch_file, context) if type(a).__name__ == "LogInfo"]
+    assert len(logs) == 2
+    assert "robot_state_publisher is not installed" in logs[0].kwargs["msg"]
+    assert "rviz2 is not installed" in logs[1].kwargs["msg"]
+    monkeypatch.setattr(launch_file, "installed", lambda package: True)
+    actions = _actions(launch_file, context)
+    by_package = {a.kwargs["package"]: a.kwargs for a in actions
+                  if type(a).__name__ == "Node"}
+    rsp = by_package["robot_state_publisher"]
+    description = rsp["parameters"][0]["robot_description"]
+    assert "<robot" in description and 'filename="meshes/' not in description
+    rviz = by_package["rviz2"]["arguments"]
+    assert rviz[0] == "-d" and rviz[1].args[0][1:] == ["rviz", "cdm.rviz"]
+    assert (ROOT / "rviz" / "cdm.rviz").is_file()
+    without = _actions(launch_file, {"robot_state_publisher": "false", "rviz": "false"})
+    assert {a.kwargs["package"] for a in without if type(a).__name__ == "Node"} == {
+        "cdm_ros"}
+
+
+def test_rviz_robot_description_has_absolute_mesh_uris(monkeypatch, tmp_path) -> None:
+    launch_file = _launch(monkeypatch)
+    urdf = launch_file.package_urdf()
+    assert urdf.is_file()
+    text = launch_file.rviz_robot_description(urdf)
+    uris = re.findall(r'<mesh\b[^>]*filename="([^"]+)"', text)
+    assert uris and all(u.startswith("file:///") for u in uris)
+    for uri in uris:  # every mesh exists where the URI points
+        assert Path(unquote(urlparse(uri).path)).is_file(), uri
+    assert "kinova/base_link.STL" in text and ".obj" in text
+    # the URDF itself keeps its relative paths (Pinocchio and MuJoCo read them)
+    assert 'filename="meshes/kinova/base_link.STL"' in urdf.read_text()
+    other = tmp_path / "r.urdf"
+    other.write_text('<robot><mesh filename="package://p/a.stl"/>'
+                     '<mesh scale="1 1 1" filename="m/b.stl"/></robot>')
+    out = launch_file.rviz_robot_description(other)
+    assert 'filename="package://p/a.stl"' in out
+    assert f'filename="{(tmp_path / "m" / "b.stl").as_uri()}"' in out
