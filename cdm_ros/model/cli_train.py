@@ -24,6 +24,30 @@ waiting on each other (on a shared machine `--threads 2` measured 4-18x slower t
 or, in one process (about half the steps per part):
   cdm train --data data/train_s0 --out runs/s1 --part all --minutes 100 --threads 1
 
+Several processes (DistributedDataParallel; model/train.py and model/distributed.py):
+- `--nproc N` starts N processes on this machine (gloo on the CPU; NCCL with --device
+  cuda, one GPU each), each with --threads (default: the cores shared out);
+- the same command under torchrun, here 2 machines of 4 GPUs (run on both, NODE_RANK
+  0 and 1; OUT and the data on a file system both see):
+    torchrun --nnodes 2 --node-rank $NODE_RANK --nproc-per-node 4 \
+      --master-addr node0 --master-port 29500 -m cdm_ros.cli train \
+      --data /shared/data/train_s0 --out /shared/runs/s1 --device cuda --minutes 600
+- or srun, one task per GPU (the job script exports the rendezvous; SLURM_PROCID,
+  SLURM_NTASKS, SLURM_LOCALID give each task its rank):
+    export MASTER_ADDR=$(scontrol show hostnames "$SLURM_JOB_NODELIST" | head -n 1)
+    export MASTER_PORT=29500
+    srun --nodes 2 --ntasks-per-node 4 --gpus-per-node 4 .venv/bin/cdm train \
+      --data /shared/data/train_s0 --out /shared/runs/s1 --device cuda --minutes 600
+Rules: --batch (or the part's default) is per process, the global batch is N x batch;
+the learning rate is the part's, not scaled with N (AdamW, see model/train.py; --lr to
+change it). Each rank draws from its own contiguous 1/N of the training windows (of
+the SDF point pools); rank 0 validates on the whole held-out set while the others wait,
+and alone writes data.json, normalization.json, checkpoints, logs and metrics.json
+(atomically; metrics.json gives world_size, global_batch, samples_seen). A run resumes
+or starts from --init-from as one process does, on the same world size (another one is
+refused: it would draw other batches). Under --minutes every rank takes rank 0's clock,
+so all stop at the same step. The log's first line says `world size N`.
+
 Data that does not fit in memory (`--data-read`, model/data.py): `memory` reads every
 shard into the process (the first release's path); `stream` reads each batch's rows
 from the shard files with pread, so a process's memory does not grow with the dataset;
@@ -58,14 +82,18 @@ import argparse
 import dataclasses
 import json
 import os
+import sys
 import time
 from pathlib import Path
 
 import torch
+from torch.multiprocessing import ProcessExitedException, ProcessRaisedException
 
 from cdm_ros.diffusion import DEFAULT_SCHEDULE, NoiseSchedule
+from cdm_ros.model import distributed
 from cdm_ros.model.data import READ_MODES, WindowData
 from cdm_ros.model.denoiser import DenoiserConfig
+from cdm_ros.model.distributed import SINGLE, World
 from cdm_ros.model.parts import (
     PART_NAMES,
     ClassifierPart,
@@ -112,9 +140,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "of the training trajectories, by trajectory id)")
     parser.add_argument("--schedule", choices=SCHEDULES, default=DEFAULT_SCHEDULE,
                         help=f"noise schedule of the denoisers (default {DEFAULT_SCHEDULE})")
-    parser.add_argument("--threads", type=int, default=os.cpu_count() or 1,
-                        help="torch CPU threads (default: all cores; on a machine shared "
+    parser.add_argument("--threads", type=int,
+                        help="torch CPU threads per process (default: the machine's cores "
+                             "shared out among its training processes; on a machine shared "
                              "with other jobs 1 can be several times faster)")
+    parser.add_argument("--nproc", default="1", metavar="N",
+                        help="training processes to start on this machine (DDP: gloo on "
+                             "the CPU, NCCL with --device cuda, one GPU each); under "
+                             "torchrun or srun leave it out (module docstring)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.add_argument("--data-read", choices=("auto", *READ_MODES), default="auto",
                         help="how training reads the shards: memory (all in this process), "
@@ -160,9 +193,11 @@ def choose_read(args: argparse.Namespace, local_processes: int = 1) -> str:
     return "memory" if fits else "stream"
 
 
-def load_train_data(args: argparse.Namespace, read: str | None = None) -> TrainData:
+def load_train_data(args: argparse.Namespace, read: str | None = None,
+                    world: World = SINGLE) -> TrainData:
     """Windows, train/held-out split and normalisation (computed once, then reused);
-    read: the read mode (default: `choose_read`)."""
+    read: the read mode (default: `choose_read`). Under several processes rank 0 alone
+    writes data.json and normalization.json; the others read them after it has."""
     if args.data is None:
         raise SystemExit("cdm train: --data is required for this part")
     read = read or choose_read(args)
@@ -185,21 +220,25 @@ def load_train_data(args: argparse.Namespace, read: str | None = None) -> TrainD
         raise SystemExit(f"cdm train: {args.out} was trained on other data ({data_json})")
     # Atomic writes: two `cdm train --part ...` may start side by side on one OUT (they
     # write the same content).
-    write_json_atomic(data_json, source, sort_keys=False)
+    if world.is_main:
+        write_json_atomic(data_json, source, sort_keys=False)
     norm_path = args.out / "normalization.json"
     init_norm = None if args.init_from is None else args.init_from / "normalization.json"
     started = Normalization.load(init_norm) if init_norm and init_norm.exists() else None
-    if norm_path.exists():
+    norm = None
+    if world.is_main and not norm_path.exists():
+        # the inputs as the started networks know them, or this data's statistics
+        norm = started or train.normalization(args.seed)
+        tmp = norm_path.with_name(f"{norm_path.name}.{os.getpid()}.tmp")
+        norm.save(tmp)
+        os.replace(tmp, norm_path)
+    world.barrier()
+    if norm is None:
         norm = Normalization.load(norm_path)
         if started is not None and started != norm:
             raise SystemExit(f"cdm train: {norm_path} differs from {init_norm}; networks "
                              "started from --init-from need the normalisation they were "
                              "trained with (use a new --out folder)")
-    else:  # the inputs as the started networks know them, or this data's statistics
-        norm = started or train.normalization(args.seed)
-        tmp = norm_path.with_name(f"{norm_path.name}.{os.getpid()}.tmp")
-        norm.save(tmp)
-        os.replace(tmp, norm_path)
     return TrainData(train, val, norm, source)
 
 
@@ -227,28 +266,87 @@ def _new_part(name: str, args: argparse.Namespace, data: TrainData | None,
                         device, config=DenoiserConfig(use_sdf=use_sdf), **batch)
 
 
-def run(args: argparse.Namespace) -> int:
+def _nproc(text: str) -> int | None:
+    """--nproc as a count >= 1, or None for anything else."""
+    try:
+        n = int(text)
+    except ValueError:
+        return None
+    return n if n >= 1 else None
+
+
+def _refusal(args: argparse.Namespace, nproc: int | None,
+             place: World | None) -> str | None:
+    """Why these settings cannot start (one line), or None."""
+    if nproc is None:
+        return f"--nproc must be a whole number of processes, 1 or more (got {args.nproc!r})"
+    if place is not None and place.size > 1 and nproc > 1:
+        return (f"--nproc {nproc} under a launcher that started {place.size} processes "
+                "(WORLD_SIZE or SLURM_NTASKS): leave --nproc out")
     if args.device == "cuda" and not torch.cuda.is_available():
-        raise SystemExit("cdm train: --device cuda but CUDA is not available")
-    device = torch.device(args.device)
-    torch.set_num_threads(args.threads)
+        return "--device cuda but CUDA is not available"
+    if args.device == "cuda" and nproc > torch.cuda.device_count():
+        return f"--nproc {nproc} on {torch.cuda.device_count()} GPU(s): one process per GPU"
+    if args.part != "sdf" and args.data is None:
+        return "--data is required for this part"
+    return None
+
+
+def run(args: argparse.Namespace) -> int:
+    """`cdm train`: one process, --nproc N started here, or one rank of torchrun/srun."""
+    nproc = _nproc(args.nproc)
+    try:
+        place = distributed.world_from_env()
+    except distributed.LaunchError as err:
+        print(f"cdm train: {err}", file=sys.stderr)
+        return 2
+    refusal = _refusal(args, nproc, place)
+    if refusal is not None:
+        print(f"cdm train: {refusal}", file=sys.stderr)
+        return 2
+    if nproc > 1:
+        try:
+            distributed.spawn(nproc, args.device, train_ranks, (args,))
+        except (ProcessExitedException, ProcessRaisedException) as err:
+            print(f"cdm train: a training process failed: {err}", file=sys.stderr)
+            return 1
+        return 0
+    if place is not None and place.size > 1:
+        with distributed.initialized(place, args.device) as world:
+            return train_ranks(world, args)
+    return train_ranks(SINGLE, args)
+
+
+def train_ranks(world: World, args: argparse.Namespace) -> int:
+    """Train the parts of `args` as `world`'s rank (every rank runs this)."""
+    device = world.device if world.distributed else torch.device(args.device)
+    threads = args.threads or max(1, (os.cpu_count() or 1) // world.local_size)
+    torch.set_num_threads(threads)
+    say = print if world.is_main else (lambda *a, **k: None)
+    say(f"cdm train: world size {world.size}"
+        + (f" ({world.backend}; batch per process, global batch {world.size} x batch)"
+           if world.distributed else "") + f", {threads} thread(s) per process")
     names = list(PART_NAMES) if args.part == "all" else [args.part]
     deadline = None if args.minutes is None else time.monotonic() + 60 * args.minutes
     data = None
     if any(n != "sdf" for n in names):
-        read = choose_read(args)
-        data = load_train_data(args, read)
-        print(f"data: {len(data.train)} training windows, {len(data.val)} held out "
-              f"(read: {read})")
+        read = choose_read(args, world.local_size)
+        data = load_train_data(args, read, world)
+        say(f"data: {len(data.train)} training windows, {len(data.val)} held out "
+            f"(read: {read})")
     for i, name in enumerate(names):
         minutes = None
-        if deadline is not None:  # this part's share of what is left
+        if deadline is not None:  # this part's share of what is left (rank 0's counts)
             left = max(0.0, deadline - time.monotonic()) / 60
             shares = [PART_SHARES[n] for n in names[i:]]
             minutes = left * shares[0] / sum(shares)
         part = build_part(name, args, data, device)
         result = train_part(part, args.out, args.seed, steps=args.steps, minutes=minutes,
-                            show_progress=not args.quiet, init_from=args.init_from)
-        print(f"[{name}] {result['steps']} steps in {result['train_time_s']:.0f} s "
-              f"({result['steps_per_s']:.1f} steps/s) -> {args.out / name}")
+                            show_progress=not args.quiet, init_from=args.init_from,
+                            world=world)
+        # metrics.json of a part finished before world sizes were recorded: one process
+        size = result.get("world_size", 1)
+        say(f"[{name}] {result['steps']} steps in {result['train_time_s']:.0f} s "
+            f"({result['steps_per_s']:.1f} steps/s, world size {size}, global batch "
+            f"{result.get('global_batch', result['batch'])}) -> {args.out / name}")
     return 0

@@ -8,11 +8,15 @@
 Parts are built from a `TrainData` (windows, split, normalisation) and write into
 OUT/<part>/ through `train.train_part`. `load_trained` rebuilds a trained network
 (its EMA weights) from its checkpoint, for the next parts and for export.
+
+Distributed training (`Part.shard`): a rank keeps a contiguous block of 1/N of the
+training windows (classifier, denoisers) or of the SDF point pools, disjoint from the
+other ranks'; the held-out data stays whole (rank 0 validates on all of it).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -93,14 +97,24 @@ class SdfPart(Part):
     def config(self) -> dict:
         return dict(self.sizes)
 
-    def loss(self, rng: np.random.Generator) -> torch.Tensor:
+    def shard(self, rank: int, size: int) -> None:
+        """Rank `rank`'s block of every link's point pool (x, d, n: (7, n, .))."""
+        n = self.pool["x"].shape[1]
+        lo, hi = rank * n // size, (rank + 1) * n // size
+        self.pool = {k: v[:, lo:hi] for k, v in self.pool.items()}
+
+    def batch(self, rng: np.random.Generator) -> dict[str, torch.Tensor]:
+        """`hyper.batch` pool points per link: x (7, B, 3) m, link frame; d (7, B) m;
+        n (7, B, 3) unit normals."""
         n = self.pool["x"].shape[1]
         idx = _tensor(rng.integers(0, n, (N_LINKS, self.hyper.batch)), self.device)
         rows = torch.arange(N_LINKS, device=self.device)[:, None]
-        x, d, normal = (self.pool[k][rows, idx] for k in ("x", "d", "n"))
-        d_pred, n_pred = self.model.forward_link(x)
-        distance_cm = (d_pred - d).abs().mean() * 100
-        return distance_cm + SDF_NORMAL_WEIGHT * (1 - (n_pred * normal).sum(-1)).mean()
+        return {k: self.pool[k][rows, idx] for k in ("x", "d", "n")}
+
+    def batch_loss(self, model: nn.Module, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        d_pred, n_pred = model.forward_link(batch["x"])
+        distance_cm = (d_pred - batch["d"]).abs().mean() * 100
+        return distance_cm + SDF_NORMAL_WEIGHT * (1 - (n_pred * batch["n"]).sum(-1)).mean()
 
     @torch.no_grad()
     def validate(self, model: nn.Module) -> dict:
@@ -137,11 +151,17 @@ class ClassifierPart(Part):
     def config(self) -> dict:
         return {"classifier": self.model.config.to_dict(), "data": self.data.source}
 
-    def loss(self, rng: np.random.Generator) -> torch.Tensor:
+    def shard(self, rank: int, size: int) -> None:
+        self.data = replace(self.data, train=self.data.train.shard(rank, size))
+
+    def batch(self, rng: np.random.Generator) -> dict[str, torch.Tensor]:
+        """gf (B, GLOBAL_FEATURE_DIM) float32, y (B,) int64 (1: dual)."""
         idx = rng.integers(0, len(self.data.train), self.hyper.batch)
         gf = _tensor(self.data.train.global_features(idx, self.data.norm), self.device)
-        y = _tensor(self.data.train.dual_labels(idx), self.device)
-        return nn.functional.cross_entropy(self.model(gf), y)
+        return {"gf": gf, "y": _tensor(self.data.train.dual_labels(idx), self.device)}
+
+    def batch_loss(self, model: nn.Module, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        return nn.functional.cross_entropy(model(batch["gf"]), batch["y"])
 
     @torch.no_grad()
     def validate(self, model: nn.Module) -> dict:
@@ -235,10 +255,13 @@ class DenoiserPart(Part):
                                                       _tensor(rot, self.device))
         return batch
 
-    def loss(self, rng: np.random.Generator) -> torch.Tensor:
-        b = self.batch(rng)
-        eps_pred = self.model(b["gf"], b["history"], b["x_k"], b.get("sdf_feat"), b["k"])
-        return nn.functional.mse_loss(eps_pred, b["eps"])
+    def shard(self, rank: int, size: int) -> None:
+        self.data = replace(self.data, train=self.data.train.shard(rank, size))
+
+    def batch_loss(self, model: nn.Module, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        eps_pred = model(batch["gf"], batch["history"], batch["x_k"], batch.get("sdf_feat"),
+                         batch["k"])
+        return nn.functional.mse_loss(eps_pred, batch["eps"])
 
     def validate(self, model: nn.Module) -> dict:
         model.eval()

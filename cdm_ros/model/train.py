@@ -17,7 +17,26 @@ follows the step count; with `--minutes` the decay's progress is the larger of t
 step fraction and the fraction of the time budget spent (with `--minutes` alone, the
 clock only), so it ends exactly when the budget does, whatever the machine's load.
 Runs planned by steps alone never look at the clock: they are deterministic.
-All random draws of a part come from one NumPy generator seeded by (seed, part).
+All random draws of a one-process run come from one NumPy generator seeded by
+(seed, part).
+
+Distributed (`world`, see distributed.py): DistributedDataParallel over the ranks;
+- each rank draws its batches from its own disjoint block of the training data
+  (`Part.shard`), with the generator `distributed.rank_rng(seed, part, rank, step)`;
+- the batch of a part is per process: the global batch is world size x batch. The
+  learning rate is the part's, not scaled with the world size: AdamW's steps do not
+  grow with the gradient's scale the way SGD's do (the linear scaling rule is SGD's),
+  the parts' peak rates were tuned at their default batches and are near the edge of
+  stability already (warm-up 200-500 steps), and a run with N ranks of batch b then is
+  a one-process run of batch N x b (test_model_distributed). --lr scales it by hand;
+- every rank keeps model, EMA and optimiser identical (DDP averages the gradients
+  before the clipping, which therefore sees the global batch's gradient); rank 0 alone
+  validates (on the whole held-out set, the others wait at the next all-reduce) and
+  writes the checkpoint, log.jsonl and metrics.json (atomically); every rank reads the
+  checkpoint to resume or start (--init-from) as one process does;
+- one all-reduce per step gives every rank the mean loss (logged) and rank 0's clock:
+  under a time budget every rank then takes the same learning rate and stops at the
+  same step (a rank that stopped alone would leave the others waiting forever).
 """
 
 from __future__ import annotations
@@ -34,6 +53,8 @@ import torch
 from tqdm import tqdm
 
 from cdm_ros.model import checkpoint
+from cdm_ros.model.distributed import SINGLE, World, rank_rng
+from cdm_ros.runtime.stats import write_json_atomic
 
 CKPT_EVERY_S = 120.0
 """Seconds between periodic checkpoints."""
@@ -62,17 +83,31 @@ class Hyper:
 class Part:
     """One trainable network: what `train_part` needs from it.
 
-    Subclasses set `name`, `hyper`, `model` and implement `loss`; `validate` and
-    `progress` are optional.
+    Subclasses set `name`, `hyper`, `model` and implement `batch` and `batch_loss`
+    (and `shard` to train distributed); `validate` and `progress` are optional.
     """
 
     name: str
     hyper: Hyper
     model: torch.nn.Module
 
-    def loss(self, rng: np.random.Generator) -> torch.Tensor:
-        """The loss of one batch drawn with rng (all randomness from rng)."""
+    def batch(self, rng: np.random.Generator) -> dict[str, torch.Tensor]:
+        """One training batch drawn with rng (all randomness from rng), on the device."""
         raise NotImplementedError
+
+    def batch_loss(self, model: torch.nn.Module, batch: dict[str, torch.Tensor]
+                   ) -> torch.Tensor:
+        """The loss of `batch` under `model` (the part's network; a mean over the batch,
+        so the mean of equal-sized batches' losses is their union's)."""
+        raise NotImplementedError
+
+    def loss(self, rng: np.random.Generator) -> torch.Tensor:
+        """The loss of one batch drawn with rng."""
+        return self.batch_loss(self.model, self.batch(rng))
+
+    def shard(self, rank: int, size: int) -> None:
+        """Keep only rank `rank`'s share of `size` disjoint shares of the training data."""
+        raise NotImplementedError(f"{self.name} cannot be trained on several processes")
 
     def validate(self, model: torch.nn.Module) -> dict:
         """Held-out metrics of `model` (the EMA copy); {} if the part has none."""
@@ -128,6 +163,28 @@ def _is_finished(state: dict) -> bool:
     return over_time or (state["planned"] is not None and state["step"] >= state["planned"])
 
 
+class _LossNet(torch.nn.Module):
+    """The part's network behind a forward that returns a batch's loss: what DDP wraps.
+    DDP synchronises gradients only for what runs through its forward, and the parts
+    call their networks in their own ways (the SDF nets through forward_link)."""
+
+    def __init__(self, part: Part) -> None:
+        super().__init__()
+        self.model = part.model
+        self.part = part  # not a Module: a plain attribute
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        return self.part.batch_loss(self.model, batch)
+
+
+def _loss_net(part: Part, world: World) -> torch.nn.Module:
+    net = _LossNet(part)
+    if not world.distributed:
+        return net
+    device_ids = [world.device.index] if world.backend == "nccl" else None
+    return torch.nn.parallel.DistributedDataParallel(net, device_ids=device_ids)
+
+
 def n_params(model: torch.nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
 
@@ -140,18 +197,23 @@ def _architecture(config: dict) -> dict:
 
 def train_part(part: Part, out_dir: Path, seed: int, steps: int | None = None,
                minutes: float | None = None, stop_at: int | None = None,
-               show_progress: bool = True, init_from: Path | None = None) -> dict:
+               show_progress: bool = True, init_from: Path | None = None,
+               world: World = SINGLE) -> dict:
     """Train `part` into OUT/<part.name>/ (resuming from its checkpoint); returns metrics.
 
     steps: schedule length in steps (default `part.hyper.steps`, unless a time budget
-    alone is given); minutes: time budget of the part, counting earlier sessions;
-    stop_at: stop this session after that step without finishing (tests of resume).
-    init_from: a `cdm train --out` folder whose checkpoint of this part starts the
-    weights (its EMA, for model and EMA alike) of a fresh run: a longer run that builds
-    on a finished one, with its own optimiser, schedule and budget.
+    alone is given); minutes: time budget of the part, counting earlier sessions (rank
+    0's is taken); stop_at: stop this session after that step without finishing (tests
+    of resume). init_from: a `cdm train --out` folder whose checkpoint of this part
+    starts the weights (its EMA, for model and EMA alike) of a fresh run: a longer run
+    that builds on a finished one, with its own optimiser, schedule and budget.
+    world: this process's place in a distributed run (module docstring); every rank
+    calls train_part with the same arguments.
     """
     part_dir = Path(out_dir) / part.name
     part_dir.mkdir(parents=True, exist_ok=True)
+    if world.distributed:
+        part.shard(world.rank, world.size)
     path = part_dir / checkpoint.CKPT_NAME
     hyper = part.hyper
     model = part.model
@@ -160,7 +222,7 @@ def train_part(part: Part, out_dir: Path, seed: int, steps: int | None = None,
         p.requires_grad_(False)
     opt = torch.optim.AdamW(_param_groups(model, hyper.weight_decay), lr=hyper.lr)
     rng = np.random.default_rng([seed, sum(part.name.encode())])
-    budget_s = None if minutes is None else 60.0 * minutes
+    budget_s = None if minutes is None else world.broadcast([60.0 * minutes])[0]
     planned = steps if steps is not None else (None if budget_s else hyper.steps)
     state = {"step": 0, "planned": planned, "elapsed_s": 0.0, "history": [],
              "loss": None, "budget_s": budget_s}
@@ -170,6 +232,8 @@ def train_part(part: Part, out_dir: Path, seed: int, steps: int | None = None,
                 "seed": seed, "steps": steps}
     if init_from is not None:
         settings["init_from"] = str(init_from)
+    if world.distributed:  # a resume on another world size would draw other batches
+        settings["world_size"] = world.size
     if path.exists():
         ckpt = checkpoint.load(path)
         if ckpt["settings"] != settings:
@@ -196,13 +260,20 @@ def train_part(part: Part, out_dir: Path, seed: int, steps: int | None = None,
         model.load_state_dict(start["ema"])
         ema.load_state_dict(start["ema"])
 
+    world.barrier()  # every rank has read the checkpoint before rank 0 writes one
+    net = _loss_net(part, world)
+
     def save() -> None:
+        if not world.is_main:
+            return
         checkpoint.save_atomic({"settings": settings, "model": model.state_dict(),
                                 "ema": ema.state_dict(), "optimizer": opt.state_dict(),
                                 "numpy_rng": rng.bit_generator.state,
                                 "torch_rng": torch.get_rng_state(), "state": state}, path)
 
     def log(entry: dict) -> None:
+        if not world.is_main:
+            return
         with open(part_dir / "log.jsonl", "a") as f:
             f.write(json.dumps(entry) + "\n")
 
@@ -213,23 +284,27 @@ def train_part(part: Part, out_dir: Path, seed: int, steps: int | None = None,
     elapsed_before = state["elapsed_s"]
     last_ckpt = last_val = time.monotonic()
     bar = tqdm(total=state["planned"], initial=state["step"], desc=part.name,
-               dynamic_ncols=True, mininterval=1.0, disable=not show_progress)
+               dynamic_ncols=True, mininterval=1.0,
+               disable=not (show_progress and world.is_main))
     model.train()
     while not finished() and (stop_at is None or state["step"] < stop_at):
         time_fraction = 0.0 if budget_s is None else state["elapsed_s"] / budget_s
         for group in opt.param_groups:
             group["lr"] = hyper.lr * lr_factor(state["step"], state["planned"], hyper,
                                                time_fraction)
-        loss = part.loss(rng)
+        draws = rank_rng(seed, part.name, world.rank, state["step"]) if world.distributed \
+            else rng
+        loss = net(part.batch(draws))
         opt.zero_grad(set_to_none=True)
-        loss.backward()
+        loss.backward()  # under DDP: the gradients averaged over the ranks
         torch.nn.utils.clip_grad_norm_(model.parameters(), hyper.grad_clip)
         opt.step()
         _ema_update(ema, model, state["step"], hyper.ema_decay)
         state["step"] += 1
         now = time.monotonic()
-        state["elapsed_s"] = elapsed_before + now - session_start
-        value = float(loss.detach())
+        value, (elapsed,) = world.step_sync(float(loss.detach()),
+                                            [elapsed_before + now - session_start])
+        state["elapsed_s"] = elapsed
         running = state["loss"]
         state["loss"] = value if running is None else 0.98 * running + 0.02 * value
         bar.update(1)
@@ -241,7 +316,7 @@ def train_part(part: Part, out_dir: Path, seed: int, steps: int | None = None,
             estimate = state["step"] + int((budget_s - state["elapsed_s"]) * rate)
             bar.total = estimate if state["planned"] is None else min(estimate,
                                                                       state["planned"])
-        if now - last_val >= hyper.val_every_s and not finished():
+        if world.is_main and now - last_val >= hyper.val_every_s and not finished():
             metrics = part.validate(ema)
             if metrics:
                 entry = {"step": state["step"], "elapsed_s": state["elapsed_s"],
@@ -250,7 +325,7 @@ def train_part(part: Part, out_dir: Path, seed: int, steps: int | None = None,
                 log(entry)
                 bar.write(f"[{part.name}] step {state['step']}: {part.progress(metrics)}")
             last_val = time.monotonic()
-        if now - last_ckpt >= CKPT_EVERY_S:
+        if world.is_main and now - last_ckpt >= CKPT_EVERY_S:
             save()
             last_ckpt = now
     bar.close()
@@ -259,19 +334,33 @@ def train_part(part: Part, out_dir: Path, seed: int, steps: int | None = None,
     stopped_early = stop_at is not None and not finished()
     save()
     if stopped_early:
+        world.barrier()
         return {"step": state["step"], "stopped_at": stop_at}
+    if world.is_main:
+        result = _finish(part, ema, state, seed, world, time.monotonic() - session_start,
+                         part_dir / "metrics.json")
+    world.barrier()  # the others wait for rank 0's final validation and metrics
+    return result if world.is_main else json.loads((part_dir / "metrics.json").read_text())
+
+
+def _finish(part: Part, ema: torch.nn.Module, state: dict, seed: int, world: World,
+            session_s: float, metrics_path: Path) -> dict:
+    """Final validation (EMA weights) and OUT/<part>/metrics.json; the metrics."""
     final = part.validate(ema)
-    session_s = time.monotonic() - session_start
+    hyper = part.hyper
     result = {
         "part": part.name, "steps": state["step"], "planned_steps": state["planned"],
         "train_time_s": round(state["elapsed_s"], 1),
         "steps_per_s": round(state["step"] / max(state["elapsed_s"], 1e-9), 2),
-        "batch": hyper.batch, "params": n_params(model), "final_loss": state["loss"],
+        "batch": hyper.batch, "world_size": world.size,
+        "global_batch": world.size * hyper.batch,
+        "samples_seen": state["step"] * world.size * hyper.batch,
+        "params": n_params(part.model), "final_loss": state["loss"],
         "validation": final, "config": part.config(), "hyper": asdict(hyper),
         "seed": seed, "history": state["history"],
         "last_session_s": round(session_s, 1),
     }
-    (part_dir / "metrics.json").write_text(json.dumps(result, indent=2) + "\n")
+    write_json_atomic(metrics_path, result, sort_keys=False)
     if final:
         print(f"[{part.name}] final: {part.progress(final)}")
     return result
