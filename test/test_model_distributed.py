@@ -143,6 +143,16 @@ def _rank_worker(world: World, out: str) -> None:
         else:
             report["share"][name] = part.pool["x"].shape[1]
         report["digest"][name] = _digest(part.model.state_dict())
+    # a run stopped after 2 steps and resumed, and a run started from the finished one
+    root = Path(out)
+    train_part(make_part("classifier"), root / "resumed", seed=0, steps=STEPS, stop_at=2,
+               show_progress=False, world=world)
+    resumed = make_part("classifier")
+    train_part(resumed, root / "resumed", seed=0, steps=STEPS, show_progress=False,
+               world=world)
+    report["resumed_digest"] = _digest(resumed.model.state_dict())
+    train_part(make_part("classifier"), root / "started", seed=0, steps=STEPS, stop_at=0,
+               show_progress=False, init_from=root, world=world)
     # under a time budget (1.2 s): the ranks must stop together, at rank 0's clock
     budgeted = train_part(make_part("classifier"), Path(out) / "budget", seed=0,
                           minutes=0.02, show_progress=False, world=world)
@@ -238,8 +248,8 @@ def test_only_rank_zero_writes(two_ranks) -> None:
     writes = [w for r in reports for w in r["writes"]]
     assert writes and all(rank == 0 for rank, _ in writes), writes
     written = {Path(path).relative_to(out).as_posix() for _, path in writes}
-    assert written == {f"{p}/{f}" for p in (*PARTS, "budget/classifier")
-                       for f in ("ckpt.pt", "metrics.json")}
+    assert written == {f"{p}/{f}" for p in (*PARTS, "budget/classifier", "resumed/classifier")
+                       for f in ("ckpt.pt", "metrics.json")} | {"started/classifier/ckpt.pt"}
     assert not list(out.rglob("*.tmp"))
 
 
@@ -250,6 +260,23 @@ def test_every_part_trains_on_two_processes_with_identical_replicas(two_ranks) -
         saved = checkpoint.load(out / name / "ckpt.pt")
         assert saved["state"]["step"] == STEPS and saved["settings"]["world_size"] == WORLD
         assert _digest(saved["model"]) == reports[0]["digest"][name]
+
+
+def test_a_resumed_two_process_run_ends_as_an_uninterrupted_one(two_ranks) -> None:
+    out, reports = two_ranks
+    for report in reports:
+        assert report["resumed_digest"] == report["digest"]["classifier"]
+    saved = checkpoint.load(out / "resumed" / "classifier" / "ckpt.pt")
+    assert _digest(saved["model"]) == reports[0]["digest"]["classifier"]
+
+
+def test_init_from_starts_a_two_process_run_at_the_finished_runs_ema(two_ranks) -> None:
+    out, _ = two_ranks
+    finished = checkpoint.load(out / "classifier" / "ckpt.pt")
+    started = checkpoint.load(out / "started" / "classifier" / "ckpt.pt")
+    assert started["state"]["step"] == 0
+    assert _digest(started["model"]) == _digest(finished["ema"])
+    assert _digest(started["ema"]) == _digest(finished["ema"])
 
 
 def test_under_a_time_budget_every_rank_stops_at_the_same_step(two_ranks) -> None:
