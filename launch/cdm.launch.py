@@ -2,7 +2,8 @@
 
     ros2 launch cdm_ros cdm.launch.py [params_file:=FILE] [use_sim:=true] [record:=DIR]
         [joint_states_topic:=/joint_states] [base_ft_topic:=/base_ft] [rviz:=false]
-        [robot_state_publisher:=true] [seed:=] [refine:=] [estimate_onsets:=]
+        [robot_state_publisher:=true] [use_sim_time:=false] [seed:=] [refine:=]
+        [estimate_onsets:=]
         [real_time_factor:=] [scenarios:=] [pause_s:=] [model_dir:=] [variant:=]
         [period_s:=] [pair_tolerance_s:=] [input_reliability:=]
 
@@ -19,6 +20,9 @@ best effort). ``record:=DIR`` also records every topic into the rosbag2 DIR.
 driver's broadcaster. robot_state_publisher (URDF: the package's gen3.urdf, its mesh
 paths made absolute file:// URIs) and, with ``rviz:=true``, RViz with the installed
 rviz/cdm.rviz are started when those packages are installed; one log line otherwise.
+``use_sim_time:=true`` puts every node on /clock (with ``use_sim:=false`` and
+``ros2 bag play --clock BAG``: the inference timer and the recorder's bag times follow
+the bag's clock; the pairing uses the header stamps in any case).
 """
 
 # ruff: noqa: I001  (`launch` is ROS's package, not this repo's launch/ folder)
@@ -54,6 +58,8 @@ ARGUMENTS = (
     ('robot_state_publisher', 'true', 'Start robot_state_publisher with the package\'s '
                                       'URDF (when installed).'),
     ('rviz', 'false', 'Start RViz with rviz/cdm.rviz (when installed).'),
+    ('use_sim_time', 'false', 'Every node (and the recorder) on the /clock topic\'s time: '
+                              'with use_sim:=false and `ros2 bag play --clock BAG`.'),
 )
 """Launch-level arguments."""
 
@@ -87,9 +93,16 @@ NODES = (
 )
 
 
+def sim_time(context) -> dict:
+    """{'use_sim_time': True} with use_sim_time:=true, else nothing (the node's default)."""
+    if LaunchConfiguration('use_sim_time').perform(context).lower() == 'true':
+        return {'use_sim_time': True}
+    return {}
+
+
 def overrides(context, node: str) -> dict:
     """The launch arguments given a value, for `node` (ParameterValue, typed)."""
-    out = {}
+    out = sim_time(context)
     for name, nodes, value_type, _ in OVERRIDES:
         if node in nodes and LaunchConfiguration(name).perform(context) != '':
             out[name] = ParameterValue(LaunchConfiguration(name),
@@ -153,7 +166,8 @@ def viewers(context) -> list:
                 package='robot_state_publisher', executable='robot_state_publisher',
                 output='screen', remappings=[('/joint_states',
                                               LaunchConfiguration('joint_states_topic'))],
-                parameters=[{'robot_description': rviz_robot_description(package_urdf())}]))
+                parameters=[{'robot_description': rviz_robot_description(package_urdf()),
+                             **sim_time(context)}]))
         else:
             actions.append(LogInfo(msg='cdm.launch.py: robot_state_publisher is not '
                                        'installed; not started (no TF of the links)'))
@@ -196,6 +210,7 @@ def generate_launch_description() -> LaunchDescription:
             cmd=[FindExecutable(name='python3'), '-m', 'cdm_ros.bag.recorder', '--ros-args',
                  '--params-file', LaunchConfiguration('params_file'),
                  '-p', ['bag:=', record],
+                 '-p', ['use_sim_time:=', LaunchConfiguration('use_sim_time')],
                  '-r', ['/joint_states:=', LaunchConfiguration('joint_states_topic')],
                  '-r', ['/base_ft:=', LaunchConfiguration('base_ft_topic')]],
             name='cdm_recorder',

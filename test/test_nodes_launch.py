@@ -183,3 +183,21 @@ def test_rviz_robot_description_has_absolute_mesh_uris(monkeypatch, tmp_path) ->
     out = launch_file.rviz_robot_description(other)
     assert 'filename="package://p/a.stl"' in out
     assert f'filename="{(tmp_path / "m" / "b.stl").as_uri()}"' in out
+
+
+def test_use_sim_time_reaches_every_node_and_the_recorder(monkeypatch) -> None:
+    launch_file = _launch(monkeypatch)
+    entities = launch_file.generate_launch_description().args[0]
+    for kwargs in _nodes(entities, {"use_sim_time": "true"}).values():
+        assert kwargs["parameters"][1]["use_sim_time"] is True
+    for kwargs in _nodes(entities, {"use_sim_time": "false"}).values():
+        assert "use_sim_time" not in kwargs["parameters"][1]
+    monkeypatch.setattr(launch_file, "installed", lambda package: True)
+    rsp = next(a for a in _actions(launch_file, {"use_sim_time": "true",
+                                                 "robot_state_publisher": "true"})
+               if type(a).__name__ == "Node" and a.kwargs["package"] != "cdm_ros")
+    assert rsp.kwargs["parameters"][0]["use_sim_time"] is True
+    recorder = next(e for e in entities if type(e).__name__ == "ExecuteProcess")
+    cmd = recorder.kwargs["cmd"]
+    values = [cmd[i + 1] for i, a in enumerate(cmd) if a == "-p"]
+    assert any(v[0] == "use_sim_time:=" and v[1].args[0] == "use_sim_time" for v in values)
