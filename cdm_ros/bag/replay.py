@@ -226,9 +226,9 @@ def run(args: argparse.Namespace) -> int:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             counts = replay(args.bag, args.out, engine, args.period_samples, args.seed)
-        for w in caught:
-            if isinstance(w.message, TruncatedBagWarning):
-                print(f"cdm replay: warning: {w.message}", file=sys.stderr)
+        for text in dict.fromkeys(str(w.message) for w in caught
+                                  if isinstance(w.message, TruncatedBagWarning)):
+            print(f"cdm replay: warning: {text}", file=sys.stderr)  # once per bag
     except (BagError, CalibrationError, ReplayError) as err:
         print(f"cdm replay: {err}", file=sys.stderr)
         return 1
