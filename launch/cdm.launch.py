@@ -166,7 +166,9 @@ def viewers(context) -> list:
                 package='robot_state_publisher', executable='robot_state_publisher',
                 output='screen', remappings=[('/joint_states',
                                               LaunchConfiguration('joint_states_topic'))],
-                parameters=[{'robot_description': rviz_robot_description(package_urdf()),
+                # value_type=str: launch_ros would read the XML as YAML otherwise
+                parameters=[{'robot_description': ParameterValue(
+                    rviz_robot_description(package_urdf()), value_type=str),
                              **sim_time(context)}]))
         else:
             actions.append(LogInfo(msg='cdm.launch.py: robot_state_publisher is not '

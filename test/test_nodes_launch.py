@@ -155,7 +155,9 @@ def test_viewers_only_when_installed(monkeypatch) -> None:
     by_package = {a.kwargs["package"]: a.kwargs for a in actions
                   if type(a).__name__ == "Node"}
     rsp = by_package["robot_state_publisher"]
-    description = rsp["parameters"][0]["robot_description"]
+    value = rsp["parameters"][0]["robot_description"]
+    assert value.kwargs["value_type"] is str  # not parsed as YAML by launch_ros
+    description = value.args[0]
     assert "<robot" in description and 'filename="meshes/' not in description
     rviz = by_package["rviz2"]["arguments"]
     assert rviz[0] == "-d" and rviz[1].args[0][1:] == ["rviz", "cdm.rviz"]
