@@ -67,3 +67,7 @@ CONTACT_STATES: tuple[str, ...] = ("single", "trans_dual", "steady_dual")
 """Labels of the paper's dataset figure, in this order (integer codes 0, 1, 2)."""
 
 STATE_SINGLE, STATE_TRANS_DUAL, STATE_STEADY_DUAL = 0, 1, 2
+
+DEVICES: tuple[str, ...] = ("cpu", "cuda")
+"""Where the runtime's networks run: onnxruntime's CPU provider, or its CUDA provider
+(with the CPU one behind it for any operator CUDA lacks)."""

@@ -103,6 +103,9 @@ cdm:
     ddim_tail: [50, 20, 5]
     # onnxruntime threads per network. Expects an integer in [1, 64].
     threads: 1
+    # Where the networks run: cpu, or cuda (onnxruntime's CUDA provider; falls back to the
+    # CPU with one warning where it is not available). Expects one of cpu, cuda.
+    device: cpu
     # Largest stamp difference of the inputs joined into one sample. Expects a double in
     # [0, 0.5] s.
     pair_tolerance_s: 0.0

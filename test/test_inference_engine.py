@@ -108,3 +108,25 @@ def test_corrupt_model_file_is_named(model_dir, tmp_path):
     (broken / "normalization.json").write_text("{broken")
     with pytest.raises(ModelFileError, match=r"normalization\.json"):
         CDMEngine(broken)
+
+
+def test_cuda_falls_back_to_the_cpu_with_a_reason_where_onnxruntime_has_no_cuda() -> None:
+    import onnxruntime as ort
+
+    from cdm_ros.inference.model_files import execution_providers
+
+    assert execution_providers("cpu") == (["CPUExecutionProvider"], None)
+    providers, note = execution_providers("cuda")
+    if "CUDAExecutionProvider" in ort.get_available_providers():
+        assert providers[0] == "CUDAExecutionProvider" and note is None
+    else:
+        assert providers == ["CPUExecutionProvider"]
+        assert note.startswith("device cuda:") and "\n" not in note
+    with pytest.raises(ValueError, match="cpu, cuda"):
+        execution_providers("tpu")
+
+
+def test_an_engine_asked_for_cuda_runs_and_says_where(model_dir) -> None:
+    engine = CDMEngine(model_dir, device="cuda")
+    assert engine.providers[-1] == "CPUExecutionProvider"
+    assert (engine.device_note is None) == ("CUDAExecutionProvider" in engine.providers)

@@ -23,7 +23,7 @@ import numpy as np
 from cdm_ros.clustering import kmeans
 from cdm_ros.constants import DDIM_STEPS, DDIM_TAIL, N_SAMPLES
 from cdm_ros.diffusion import DDIMSampler, NoiseSchedule
-from cdm_ros.inference.model_files import ModelFiles
+from cdm_ros.inference.model_files import ModelFiles, execution_providers
 from cdm_ros.model.features import quat_to_rotation, sdf_feature_vector
 from cdm_ros.observation import Observation, global_features
 
@@ -63,9 +63,10 @@ _ONNX_DTYPES = {"tensor(float)": np.float32, "tensor(int64)": np.int64,
 class _Session:
     """An onnxruntime session fed positionally, with dtypes taken from the model."""
 
-    def __init__(self, files: ModelFiles, name: str, threads: int) -> None:
+    def __init__(self, files: ModelFiles, name: str, threads: int,
+                 providers: list[str] | None = None) -> None:
         self.name = name
-        self.session = files.session(name, threads)
+        self.session = files.session(name, threads, providers)
         self.inputs = [(i.name, _ONNX_DTYPES[i.type]) for i in self.session.get_inputs()]
 
     def __call__(self, *arrays: np.ndarray) -> list[np.ndarray]:
@@ -80,17 +81,22 @@ class CDMEngine:
 
     def __init__(self, model_dir: Path | None = None, variant: str = "sdf",
                  n_samples: int = N_SAMPLES, ddim_steps: int = DDIM_STEPS, seed: int = 0,
-                 threads: int = 1, ddim_tail: tuple[int, ...] = DDIM_TAIL) -> None:
+                 threads: int = 1, ddim_tail: tuple[int, ...] = DDIM_TAIL,
+                 device: str = "cpu") -> None:
+        """device: "cpu" or "cuda" (`model_files.execution_providers`); when CUDA cannot
+        be used the engine runs on the CPU and `device_note` says why (else None)."""
         if variant not in VARIANTS:
             raise ValueError(f"variant must be one of {sorted(VARIANTS)}")
         self.files = ModelFiles.open(model_dir)
+        providers, self.device_note = execution_providers(device)
         self.norm = self.files.normalization
         encoder, denoiser = VARIANTS[variant]
         self.use_sdf = variant == "sdf"
-        self.encoder = _Session(self.files, encoder, threads)
-        self.denoiser = _Session(self.files, denoiser, threads)
-        self.classifier = _Session(self.files, "classifier", threads)
-        self.sdf = _Session(self.files, "sdf", threads)
+        self.encoder = _Session(self.files, encoder, threads, providers)
+        self.denoiser = _Session(self.files, denoiser, threads, providers)
+        self.classifier = _Session(self.files, "classifier", threads, providers)
+        self.sdf = _Session(self.files, "sdf", threads, providers)
+        self.providers = self.sdf.session.get_providers()
         schedule = NoiseSchedule.from_config(self.files.card["schedule"])
         sampler_card = self.files.card.get("sampler", {})
         self.sampler = DDIMSampler(schedule, ddim_steps,

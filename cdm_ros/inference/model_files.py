@@ -16,10 +16,29 @@ from pathlib import Path
 
 import onnxruntime as ort
 
+from cdm_ros.constants import DEVICES
 from cdm_ros.observation import Normalization
 
 MODEL_CARD = "model_card.json"
 NORMALIZATION = "normalization.json"
+
+
+def execution_providers(device: str) -> tuple[list[str], str | None]:
+    """onnxruntime providers for `device` ("cpu" or "cuda") and, when CUDA was asked for
+    but this onnxruntime cannot use it (the CPU wheel, no GPU, no CUDA libraries), the
+    one-line reason the CPU is used instead (None otherwise). ValueError for another
+    device name."""
+    if device not in DEVICES:
+        raise ValueError(f"device must be one of {', '.join(DEVICES)}, got {device!r}")
+    if device == "cpu":
+        return ["CPUExecutionProvider"], None
+    available = ort.get_available_providers()
+    if "CUDAExecutionProvider" in available:
+        return ["CUDAExecutionProvider", "CPUExecutionProvider"], None
+    return ["CPUExecutionProvider"], (
+        "device cuda: onnxruntime here has no CUDA provider (available: "
+        f"{', '.join(available)}; install onnxruntime-gpu on a CUDA machine); running on "
+        "the CPU")
 
 
 class ModelFileError(RuntimeError):
@@ -64,9 +83,15 @@ class ModelFiles:
             raise ModelFileError(f"{folder / NORMALIZATION}: unexpected content ({err})") from err
         return cls(folder, card, norm)
 
-    def session(self, name: str, threads: int = 1) -> ort.InferenceSession:
-        """An onnxruntime session for `<name>.onnx` (single-threaded by default: the
-        networks are small and one core per call gives the steadiest latency)."""
+    def session(self, name: str, threads: int = 1,
+                providers: list[str] | None = None) -> ort.InferenceSession:
+        """An onnxruntime session for `<name>.onnx`. Options, and why: one intra-op
+        thread by default (the networks are small; a second thread adds synchronisation
+        and tail latency on 2 shared cores, model card `runtime_hint`), one inter-op
+        thread and sequential execution (the graphs are chains), every graph
+        optimisation (fused at load, nothing at run time), the default memory arena
+        (its buffers are reused from call to call at these fixed shapes). providers:
+        `execution_providers(...)[0]`, the CPU by default."""
         path = self.folder / f"{name}.onnx"
         if not path.is_file():
             raise ModelFileError(f"{path}: missing (run `cdm export`)")
@@ -77,7 +102,8 @@ class ModelFiles:
         opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         opts.log_severity_level = 3
         try:
-            return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+            return ort.InferenceSession(str(path), opts,
+                                        providers=providers or ["CPUExecutionProvider"])
         except Exception as err:  # onnxruntime raises its own exception types
             raise ModelFileError(f"{path}: not a loadable ONNX model ({err})") from err
 

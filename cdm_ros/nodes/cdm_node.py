@@ -50,7 +50,7 @@ from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import Int8
 from visualization_msgs.msg import Marker, MarkerArray
 
-from cdm_ros.constants import DDIM_STEPS, DDIM_TAIL, LOOP_PERIOD_S, N_SAMPLES
+from cdm_ros.constants import DDIM_STEPS, DDIM_TAIL, DEVICES, LOOP_PERIOD_S, N_SAMPLES
 from cdm_ros.nodes.common import CdmNode, StartupError, cloud_msg, run_node, stamp_msg
 from cdm_ros.nodes.params import INT32_MAX, Param, check_unique
 from cdm_ros.runtime import topics as T
@@ -89,7 +89,7 @@ MARKER_COLORS = ((0.9, 0.1, 0.1), (0.1, 0.3, 0.9))
 
 def make_engine(node: CdmNode, model_dir: str, variant: str, seed: int, n_samples: int,
                 ddim_steps: int, threads: int, refine: bool, ddim_tail: tuple[int, ...],
-                noise: SensorNoise = DEFAULT_NOISE):
+                noise: SensorNoise = DEFAULT_NOISE, device: str = "cpu"):
     """CDMEngine for the parameters (refined with residuals weighted by `noise`);
     StartupError naming the file when a model is bad."""
     from cdm_ros.inference.model_files import ModelFileError, ModelFiles
@@ -100,7 +100,9 @@ def make_engine(node: CdmNode, model_dir: str, variant: str, seed: int, n_sample
 
         engine = CDMEngine(files.folder, variant=variant, n_samples=n_samples,
                            ddim_steps=ddim_steps, seed=seed, threads=threads,
-                           ddim_tail=ddim_tail)
+                           ddim_tail=ddim_tail, device=device)
+        if engine.device_note:
+            node.get_logger().warning(engine.device_note)
         if refine:
             from cdm_ros.inference.refined import Refinement, RefiningEngine
 
@@ -109,8 +111,14 @@ def make_engine(node: CdmNode, model_dir: str, variant: str, seed: int, n_sample
         raise StartupError(f"model files: {err}") from err
     except ValueError as err:
         raise StartupError(str(err)) from err
-    node.get_logger().info(f"models loaded from {files.folder} (variant {variant})")
+    node.get_logger().info(f"models loaded from {files.folder} (variant {variant}, "
+                           f"onnxruntime {', '.join(engine_providers(engine))})")
     return engine
+
+
+def engine_providers(engine) -> list[str]:
+    """The onnxruntime providers of a CDMEngine or of the one a RefiningEngine wraps."""
+    return list(getattr(engine, "engine", engine).providers)
 
 
 def markers_msg(stamp_ns: int, centers_base) -> MarkerArray:
@@ -158,6 +166,9 @@ PARAMS = check_unique((
           "descending, below the last uniform step; [0] = none (the paper's sampler).",
           low=0, high=999),
     Param("threads", 1, "onnxruntime threads per network.", low=1, high=64),
+    Param("device", "cpu", "Where the networks run: cpu, or cuda (onnxruntime's CUDA "
+          "provider; falls back to the CPU with one warning where it is not available).",
+          choices=DEVICES),
     Param("pair_tolerance_s", 0.0, "Largest stamp difference of the inputs joined into "
           "one sample.", "s", 0.0, 0.5),
     Param("gap_threshold_s", 0.005, "A larger step between samples empties the window.",
@@ -253,7 +264,7 @@ class CdmInferenceNode(CdmNode):
         return make_engine(self, self.param("model_dir"), self.param("variant"),
                            self.param("seed"), self.param("n_samples"),
                            self.param("ddim_steps"), self.param("threads"),
-                           self.param("refine"), ddim_tail, noise)
+                           self.param("refine"), ddim_tail, noise, self.param("device"))
 
     def _detector_parameters(self, noise: SensorNoise, sample_period_s: float
                              ) -> ContactDetector:
