@@ -67,6 +67,10 @@ dob:
     gap_threshold_s: 0.005
     # Required frame_id of /base_ft. Expects a string.
     ft_frame_id: "base_link"
+    # Bias of the base F/T reading [Fx, Fy, Fz, Tx, Ty, Tz], subtracted from every /base_ft
+    # sample before the observer (`cdm calibrate` estimates it from a recording at rest).
+    # Expects an array of doubles each in [-1000, 1000] N, N m.
+    base_ft_bias: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 
 cdm:
   ros__parameters:
@@ -115,6 +119,10 @@ cdm:
     # Std of each joint torque sensor (default: the simulated Gen3's; set your robot's).
     # Expects a double in [0.0001, 100] N m.
     joint_torque_noise_nm: 0.1
+    # Std of each joint torque sensor, joint_1..joint_7 (`cdm calibrate` estimates them);
+    # all 0 = joint_torque_noise_nm on every joint. Expects an array of doubles each in
+    # [0, 100] N m.
+    joint_torque_noise_per_joint_nm: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
     # Std of each force axis of the base F/T sensor (default: the simulated ATI Mini85's
     # resolution). Expects a double in [0.0001, 1000] N.
     base_force_noise_n: 0.25

@@ -124,3 +124,50 @@ def test_cdm_node_engine_refines_with_its_noise() -> None:
     engine = make_engine(_Node(), model_dir, "sdf", 0, 64, 10, 1, True, (50, 20, 5), NOISY)
     np.testing.assert_allclose(engine.refinement.weights, 1 / NOISY.sigma_wrench() ** 2)
     np.testing.assert_allclose(engine.refinement.refiner.sigma, NOISY.sigma_wrench())
+
+
+def test_per_joint_sigmas_reach_the_weights_and_the_noisiest_joint_sets_the_threshold() -> None:
+    import numpy as np
+
+    from cdm_ros.runtime.contact_detection import ContactDetector
+    from cdm_ros.sensor_noise import SensorNoise
+
+    per_joint = (0.05, 0.06, 0.07, 0.08, 0.09, 0.10, 0.30)
+    noise = SensorNoise(per_joint, 0.25, 0.0125)
+    np.testing.assert_array_equal(noise.sigma_wrench()[:7], per_joint)
+    assert ContactDetector.from_noise(noise).torque_threshold_nm == pytest.approx(
+        ContactDetector.from_noise(SensorNoise(0.30, 0.25, 0.0125)).torque_threshold_nm)
+
+
+def test_a_scalar_sigma_draws_the_simulators_stream_unchanged() -> None:
+    import numpy as np
+
+    from cdm_ros.sensor_noise import SensorNoise
+
+    tau, _ = SensorNoise(0.1).corrupt(np.zeros((5, 7)), np.zeros((5, 6)),
+                                      np.random.default_rng(3))
+    rng = np.random.default_rng(3)
+    np.testing.assert_array_equal(tau, rng.normal(0.0, 0.1, (5, 7)))
+
+
+def test_cdm_node_takes_seven_per_joint_sigmas_or_none() -> None:
+    from cdm_ros.nodes.cdm_node import joint_noise
+    from cdm_ros.nodes.common import StartupError
+
+    assert joint_noise(0.1, [0.0] * 7) == 0.1
+    assert joint_noise(0.1, [0.2] * 7) == (0.2,) * 7
+    for bad in ([0.2] * 6, [0.2] * 6 + [0.0]):
+        with pytest.raises(StartupError, match="7 values"):
+            joint_noise(0.1, bad)
+
+
+def test_a_double_array_parameter_is_checked_element_by_element() -> None:
+    from cdm_ros.nodes.params import Param, ParameterError
+
+    p = Param("bias", (0.0,) * 3, "A bias.", "N", -10.0, 10.0)
+    assert p.kind == "double_array"
+    assert p.check([1, 2.5, -3]) == [1.0, 2.5, -3.0]
+    with pytest.raises(ParameterError, match="'bias' expects an array of doubles each in"):
+        p.check([1.0, 20.0, 0.0])
+    with pytest.raises(ParameterError):
+        p.check(["a"])

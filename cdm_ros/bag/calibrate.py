@@ -36,10 +36,10 @@ passes in all), so a robot noisier than the defaults is not all "contact".
 
 Output: JSON with keys joint_torque_sigma (7, N m), base_force_sigma (N),
 base_torque_sigma (N m), base_ft_bias (6, [N, N m]) and the counts used; a parameter
-file in config/cdm_ros.yaml's format for cdm_node (`joint_torque_noise_nm` is the
-largest per-joint sigma: cdm_node's noise model has one torque sigma for every joint,
-and the largest keeps the contact thresholds above every joint's noise; the per-joint
-values and the bias are written as comments, as no node takes them yet).
+file in config/cdm_ros.yaml's format: cdm_node's joint_torque_noise_per_joint_nm (and
+joint_torque_noise_nm, the largest of them, for a node without per-joint values),
+base_force_noise_n, base_torque_noise_nm, and dob_node's base_ft_bias (the reading's
+offset above the true wrench, which dob_node subtracts).
 """
 
 from __future__ import annotations
@@ -234,21 +234,22 @@ def _rms(v: np.ndarray) -> float:
 
 
 def parameter_yaml(cal: Calibration, bag: str) -> str:
-    """cdm_node's noise parameters in config/cdm_ros.yaml's format."""
-    per_joint = ", ".join(f"{v:.4g}" for v in cal.joint_torque_sigma)
-    bias = ", ".join(f"{v:.4g}" for v in cal.base_ft_bias)
+    """The noise and bias parameters of cdm_node and dob_node, in config/cdm_ros.yaml's
+    format."""
+    per_joint = ", ".join(f"{v:.6g}" for v in cal.joint_torque_sigma)
+    bias = ", ".join(f"{v:.6g}" for v in cal.base_ft_bias)
     return (
         f"# cdm calibrate {bag}: {cal.samples_used} of {cal.samples} samples without "
         "contact.\n"
         "# Give it after config/cdm_ros.yaml: --params-file config/cdm_ros.yaml "
         "--params-file <this file>.\n"
-        f"# Per-joint torque sigma (N m): [{per_joint}]; cdm_node takes one value for\n"
-        "# every joint: the largest.\n"
-        f"# F/T bias [N, N m], base_link (read above the true wrench): [{bias}];\n"
-        "# no node subtracts it yet: re-bias the sensor (or subtract it in its driver).\n"
+        "dob:\n"
+        "  ros__parameters:\n"
+        f"    base_ft_bias: [{bias}]\n"
         "cdm:\n"
         "  ros__parameters:\n"
         f"    joint_torque_noise_nm: {float(cal.joint_torque_sigma.max()):.6g}\n"
+        f"    joint_torque_noise_per_joint_nm: [{per_joint}]\n"
         f"    base_force_noise_n: {cal.base_force_sigma:.6g}\n"
         f"    base_torque_noise_nm: {cal.base_torque_sigma:.6g}\n")
 

@@ -116,6 +116,18 @@ def make_engine(node: CdmNode, model_dir: str, variant: str, seed: int, n_sample
     return engine
 
 
+def joint_noise(every_joint_nm: float, per_joint_nm: list[float]
+                ) -> float | tuple[float, ...]:
+    """The joint torque sigma(s) for SensorNoise: the 7 per-joint values when given (all
+    positive), else the one value; StartupError for a wrong count or a mix of zeros."""
+    if not any(per_joint_nm):
+        return every_joint_nm
+    if len(per_joint_nm) != 7 or min(per_joint_nm) <= 0:
+        raise StartupError("joint_torque_noise_per_joint_nm needs 7 values > 0 (or all 0), "
+                           f"got {list(per_joint_nm)}")
+    return tuple(float(v) for v in per_joint_nm)
+
+
 def engine_providers(engine) -> list[str]:
     """The onnxruntime providers of a CDMEngine or of the one a RefiningEngine wraps."""
     return list(getattr(engine, "engine", engine).providers)
@@ -176,6 +188,9 @@ PARAMS = check_unique((
     Param("joint_torque_noise_nm", DEFAULT_NOISE.joint_torque_nm, "Std of each joint "
           "torque sensor (default: the simulated Gen3's; set your robot's).", "N m",
           1e-4, 100.0),
+    Param("joint_torque_noise_per_joint_nm", (0.0,) * 7, "Std of each joint torque sensor, "
+          "joint_1..joint_7 (`cdm calibrate` estimates them); all 0 = "
+          "joint_torque_noise_nm on every joint.", "N m", 0.0, 100.0),
     Param("base_force_noise_n", DEFAULT_NOISE.base_force_n, "Std of each force axis of "
           "the base F/T sensor (default: the simulated ATI Mini85's resolution).", "N",
           1e-4, 1000.0),
@@ -229,7 +244,8 @@ class CdmInferenceNode(CdmNode):
         self.bounds = PhysicalBounds.for_gen3(self.param("max_joint_torque_factor"),
                                               self.param("max_base_force_n"),
                                               self.param("max_base_torque_nm"))
-        noise = SensorNoise(self.param("joint_torque_noise_nm"),
+        noise = SensorNoise(joint_noise(self.param("joint_torque_noise_nm"),
+                                        self.param("joint_torque_noise_per_joint_nm")),
                             self.param("base_force_noise_n"),
                             self.param("base_torque_noise_nm"))
         detector = self._detector_parameters(noise, period)

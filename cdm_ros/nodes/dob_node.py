@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import sys
 
+import numpy as np
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 
@@ -56,6 +57,9 @@ PARAMS = check_unique((
     Param("gap_threshold_s", 0.005, "A larger step between samples restarts the "
           "observer.", "s", 1e-5, 10.0),
     Param("ft_frame_id", T.BASE_FRAME, "Required frame_id of /base_ft."),
+    Param("base_ft_bias", (0.0,) * 6, "Bias of the base F/T reading [Fx, Fy, Fz, Tx, Ty, "
+          "Tz], subtracted from every /base_ft sample before the observer (`cdm "
+          "calibrate` estimates it from a recording at rest).", "N, N m", -1000.0, 1000.0),
 ))
 """dob_node's parameters (plus `common.COMMON`)."""
 
@@ -73,6 +77,9 @@ class DobNode(CdmNode):
         tolerance = self.param("pair_tolerance_s")
         gap = self.param("gap_threshold_s")
         self.ft_frame = self.param("ft_frame_id")
+        self.ft_bias = np.asarray(self.param("base_ft_bias"), dtype=float)
+        if self.ft_bias.shape != (6,):
+            raise StartupError(f"base_ft_bias needs 6 values [N, N m], got {list(self.ft_bias)}")
         if not (gain_joint * dt < 1 and gain_base * dt < 1):
             raise StartupError("need gain_joint * sample_period_s < 1 and gain_base * "
                                f"sample_period_s < 1, got {gain_joint * dt:g}, "
@@ -114,7 +121,7 @@ class DobNode(CdmNode):
 
     def on_ft(self, msg: WrenchStamped) -> None:
         try:
-            wrench = read_wrench(msg, self.ft_frame)
+            wrench = read_wrench(msg, self.ft_frame) - self.ft_bias
             stamp = self._stamp("base_ft", msg)
             outputs = self.runtime.add_ft(stamp, wrench)
         except InputRejected as err:

@@ -9,7 +9,7 @@ tests that hold config/cdm_ros.yaml and msg_conventions.md to it. Nothing here n
 ROS except `Param.descriptor`.
 
 Types follow the default: bool, int (integer), float (double), str (string), a tuple of
-int or str (integer / string array). A double parameter also takes an integer
+int, float or str (integer / double / string array). A double parameter also takes an integer
 (`-p period_s:=1` is 1.0): ROS types `1` as an integer, and refusing it would only
 annoy. Ranges are inclusive, as ROS's FloatingPointRange / IntegerRange.
 """
@@ -54,7 +54,8 @@ class Param:
     # -- type
     @property
     def kind(self) -> str:
-        """ROS type name: bool, integer, double, string, integer_array, string_array."""
+        """ROS type name: bool, integer, double, string, integer_array, double_array,
+        string_array."""
         d = self.default
         if isinstance(d, bool):
             return "bool"
@@ -69,11 +70,14 @@ class Param:
         if isinstance(d, tuple) and d and all(isinstance(v, int) and not isinstance(v, bool)
                                               for v in d):
             return "integer_array"
+        if isinstance(d, tuple) and d and all(isinstance(v, float) for v in d):
+            return "double_array"
         raise TypeError(f"parameter {self.name}: unsupported default {d!r}")
 
     def expects(self) -> str:
         """What a value must be, in words: 'a double in [0.001, 1] s'."""
         article = {"integer": "an integer", "integer_array": "an array of integers",
+                   "double_array": "an array of doubles",
                    "string_array": "an array of strings", "bool": "a bool (true or false)",
                    "double": "a double", "string": "a string"}[self.kind]
         text = article
@@ -82,7 +86,7 @@ class Param:
         if self.low is not None or self.high is not None:
             low = "-inf" if self.low is None else _fmt(self.low)
             high = "inf" if self.high is None else _fmt(self.high)
-            each = " each" if self.kind == "integer_array" else ""
+            each = " each" if self.kind in ("integer_array", "double_array") else ""
             text += f"{each} in [{low}, {high}]"
         if self.unit:
             text += f" {self.unit}"
@@ -98,12 +102,14 @@ class Param:
         ok = {"bool": lambda v: isinstance(v, bool), "integer": _is_int,
               "double": lambda v: isinstance(v, float), "string": lambda v: isinstance(v, str),
               "integer_array": lambda v: _is_array(v, _is_int),
+              "double_array": lambda v: _is_array(v, lambda e: _is_int(e)
+                                                  or isinstance(e, float)),
               "string_array": lambda v: _is_array(v, lambda e: isinstance(e, str))}[kind]
         if not ok(value):
             raise self._error(value)
         if kind.endswith("_array"):
-            value = list(value)
-        numbers = value if kind == "integer_array" else [value] if kind in (
+            value = [float(v) for v in value] if kind == "double_array" else list(value)
+        numbers = value if kind in ("integer_array", "double_array") else [value] if kind in (
             "integer", "double") else []
         if any(not self._in_range(v) for v in numbers):
             raise self._error(value)
@@ -133,7 +139,8 @@ class Param:
         desc = ParameterDescriptor(description=self.help_text(), read_only=self.read_only)
         if self.choices:
             desc.additional_constraints = "one of: " + ", ".join(self.choices)
-        elif self.kind == "integer_array" and (self.low is not None or self.high is not None):
+        elif self.kind in ("integer_array", "double_array") and (
+                self.low is not None or self.high is not None):
             desc.additional_constraints = "each element " + self.expects().split(" each ")[1]
         if self.kind == "double" and (self.low is not None or self.high is not None):
             desc.floating_point_range = [FloatingPointRange(

@@ -54,7 +54,8 @@ class ContactDetector:
                    k_sigma: float = DEFAULT_K_SIGMA) -> ContactDetector:
         """Thresholds at k_sigma times the observer's output noise (module docstring)."""
         sigma_f = noise.base_force_n * observer_noise_gain(gain_base, dt)
-        sigma_tau = noise.joint_torque_nm * observer_noise_gain(gain_joint, dt)
+        # One threshold for every joint: the noisiest joint's (no false contact there).
+        sigma_tau = float(noise.joint_sigmas.max()) * observer_noise_gain(gain_joint, dt)
         return cls(k_sigma * math.sqrt(3.0) * sigma_f, k_sigma * sigma_tau)
 
     def in_contact(self, wrench: np.ndarray) -> bool:
