@@ -42,7 +42,9 @@ def rel_glob(pattern):
 
 data_files = [
     ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
-    ('share/' + package_name, ['package.xml']),
+    # The licences travel with the package (Kinova's, for their meshes, also sits beside
+    # the meshes in the Python package).
+    ('share/' + package_name, ['package.xml', 'LICENSE', 'NOTICE']),
 ]
 launch_files = rel_glob('launch/*.launch.py')
 if launch_files:
