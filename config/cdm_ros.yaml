@@ -90,6 +90,10 @@ cdm:
     seed: 0
     # Inference period (wall clock). Expects a double in [0.001, 1] s.
     period_s: 0.016
+    # Time a cycle may spend up to the refined estimate; the refinement stops iterating at
+    # it and the cycle counts as degraded (degraded_cycles); 0 = period_s - CYCLE_MARGIN_S
+    # (2 ms, kept for publishing). Expects a double in [0, 1] s.
+    cycle_budget_s: 0.0
     # Physics refinement of the samples (when the engine offers it). Expects a bool
     # (true or false).
     refine: true

@@ -128,3 +128,22 @@ def test_refines_identifiable_dual_contacts_jointly():
         assert out.residual[0] < 1e-3
         assert np.linalg.norm(out.points_base[0] - points, axis=1).max() < 1e-3
         checked += 1
+
+
+def test_a_past_deadline_stops_the_iterations_and_keeps_the_projected_start():
+    """Anytime: no iteration starts after the deadline; what comes back is the start,
+    projected onto its link (a valid, if unrefined, estimate), and says so."""
+    import time
+
+    sampler, rng = ScenarioSampler(), np.random.default_rng(3)
+    kin, refiner = Kinematics(), SurfaceRefiner(iterations=6)
+    sc = sampler.sample(rng)
+    links, points, _, forces = sc.contacts_base(kin)
+    w = contact_wrench(kin, links[:1], points[:1], forces[:1])
+    start = points[:1] + 0.01 * rng.normal(size=(1, 3))
+    cut = refiner.refine(kin, w, links[None, :1], start[None], deadline_s=time.perf_counter())
+    full = refiner.refine(kin, w, links[None, :1], start[None])
+    assert cut.iterations == 0 and full.iterations == 6
+    projected, _ = refiner.project(links[:1], start, *kin.link_poses())
+    np.testing.assert_allclose(cut.points_base[0], projected, atol=1e-12)
+    assert full.residual[0] < cut.residual[0]

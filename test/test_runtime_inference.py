@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from cdm_ros.constants import WINDOW_STEPS
@@ -183,3 +185,38 @@ def test_source_restarts_are_counted() -> None:
     assert rt.cycle().kind == "none"
     rt.restart()
     assert rt.diagnostics()["source_restarts"] == 2
+
+
+class AnytimeEngine(FakeEngine):
+    """Takes the runtime's deadline; degraded when it is already past."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.deadlines: list[float | None] = []
+
+    def step(self, obs, deadline_s: float | None = None) -> Estimate:
+        from dataclasses import replace
+
+        self.deadlines.append(deadline_s)
+        est = super().step(obs)
+        return replace(est, degraded=deadline_s is not None and time.perf_counter() > deadline_s)
+
+
+def test_the_budget_reaches_the_engine_and_cut_cycles_are_counted_as_degraded() -> None:
+    engine = AnytimeEngine()
+    rt = InferenceRuntime(engine, Kinematics(), ContactDetector(1.0, 0.2), budget_s=0.014)
+    feed(rt, 1, WINDOW_STEPS, force=5.0)
+    started = time.perf_counter()
+    assert rt.cycle(started).kind == "contact"
+    assert engine.deadlines == [started + 0.014]
+    assert rt.diagnostics()["degraded_cycles"] == 0
+    feed(rt, WINDOW_STEPS + 1, 1, force=5.0)
+    assert rt.cycle(started - 1.0).kind == "contact"  # a cycle that began 1 s ago
+    assert rt.diagnostics()["degraded_cycles"] == 1
+
+
+def test_without_a_budget_the_engine_is_called_as_before() -> None:
+    engine = FakeEngine()  # step(obs) only
+    rt = runtime(engine)
+    feed(rt, 1, WINDOW_STEPS, force=5.0)
+    assert rt.cycle().kind == "contact" and rt.diagnostics()["degraded_cycles"] == 0

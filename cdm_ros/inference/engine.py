@@ -54,6 +54,8 @@ class ContactEstimate:
     a sample is on."""
     labels: np.ndarray | None = None
     """(n_p,) k-means cluster of each sample (index into centers_base), when computed."""
+    degraded: bool = False
+    """A deadline cut the work short (the refinement's iterations, `RefiningEngine`)."""
 
 
 _ONNX_DTYPES = {"tensor(float)": np.float32, "tensor(int64)": np.int64,
@@ -111,8 +113,11 @@ class CDMEngine:
         self.history = self.rng.standard_normal((self.n_samples, 3)).astype(np.float32)
         self.history_informed = False
 
-    def step(self, obs: Observation) -> ContactEstimate:
-        """One iteration of Algorithm 2: sample with the current history, then update it."""
+    def step(self, obs: Observation, deadline_s: float | None = None) -> ContactEstimate:
+        """One iteration of Algorithm 2: sample with the current history, then update it.
+        deadline_s is accepted for the runtime's sake and not used: the sampler's 13
+        network calls are the fixed part of the cycle (the refinement is the anytime
+        part, `RefiningEngine`)."""
         t0 = time.perf_counter()
         features = self._features(obs)
         p_dual = self.classify_features(features)

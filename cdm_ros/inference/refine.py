@@ -17,6 +17,7 @@ friction-cone QP of the checker gives the final forces.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,6 +45,9 @@ class Refined:
     """(m,) sqrt(E): noise-weighted residual norm (dimensionless; ~sqrt(13) = pure noise)."""
     travel_m: np.ndarray
     """(m, n_c) distance each point moved."""
+    iterations: int = 0
+    """Levenberg-Marquardt iterations run (fewer than planned when a deadline stopped
+    them: the points are then where the last accepted step left them)."""
 
 
 class SurfaceRefiner:
@@ -87,7 +91,8 @@ class SurfaceRefiner:
 
     def refine(self, kin: Kinematics, w_hat: np.ndarray, link_ids: np.ndarray,
                points_base: np.ndarray, prior_m: float | np.ndarray | None = None,
-               normals_base: np.ndarray | None = None) -> Refined:
+               normals_base: np.ndarray | None = None,
+               deadline_s: float | None = None) -> Refined:
         """Refine m candidates of n_c contacts: link_ids (m, n_c), points (m, n_c, 3)
         base_link (off-surface points are first projected onto their link, unless their
         outward normals (m, n_c, 3) are given: then they are taken as on the surface);
@@ -99,7 +104,11 @@ class SurfaceRefiner:
         proximal to both contacts repeat it, so only the joints between the two links add
         information): along such directions the data is flat and the prior keeps the
         points where CDM (or the history) put them instead of letting them wander to
-        another exact solution."""
+        another exact solution.
+
+        deadline_s: a `time.perf_counter()` instant; no iteration starts after it (the
+        refinement is anytime: every iteration only lowers each candidate's cost, so it
+        returns the best found so far; `Refined.iterations` says how many ran)."""
         links = np.asarray(link_ids, dtype=int)
         m, n_c = links.shape
         pos, rot = kin.link_poses()
@@ -120,7 +129,11 @@ class SurfaceRefiner:
 
         cost = (resid**2).sum(1) + prior_cost(p)
         damping = np.full(m, 1e-3)
+        done = 0
         for _ in range(self.iterations):
+            if deadline_s is not None and time.perf_counter() >= deadline_s:
+                break
+            done += 1
             tangents = tangent_basis(nrm)  # (m n_c, 2, 3)
             d = wrench_point_derivative(kin, flat_links, p, forces.reshape(-1, 3))
             d_t = np.einsum("nkj,nij->nki", d, tangents) / self.sigma[None, :, None]
@@ -155,4 +168,4 @@ class SurfaceRefiner:
             damping = np.where(better, damping * 0.3, damping * 10.0)
         residual = np.sqrt(np.maximum(cost - prior_cost(p), 0.0))
         return Refined(p.reshape(m, n_c, 3), links, nrm.reshape(m, n_c, 3), forces, residual,
-                       np.linalg.norm(p - start, axis=1).reshape(m, n_c))
+                       np.linalg.norm(p - start, axis=1).reshape(m, n_c), done)

@@ -79,6 +79,8 @@ class RefinedEstimate:
     """(n_p, 3) the published cloud: every CDM sample projected onto the surface of its
     (SDF-nearest) link, the refined points in place of the samples they started from
     (`merged_cloud` of the projected samples)."""
+    degraded: bool = False
+    """A deadline stopped the refinement's iterations early (the best so far is used)."""
 
     def merged_cloud(self, samples_base: np.ndarray) -> np.ndarray:
         """The n_p samples with the refined points in place of their starting samples;
@@ -155,7 +157,8 @@ class Refinement:
 
     def __call__(self, est: ContactEstimate, q: np.ndarray, w_hat: np.ndarray,
                  anchor: Anchor | None = None,
-                 pair: tuple[Anchor, Anchor] | None = None) -> RefinedEstimate:
+                 pair: tuple[Anchor, Anchor] | None = None,
+                 deadline_s: float | None = None) -> RefinedEstimate:
         """Refine `est` (at joint angles q (7,) rad, DOB wrench w_hat (13,)).
 
         anchor: a contact known from history (the latest refined single contact). With
@@ -168,6 +171,8 @@ class Refinement:
         it as one more candidate (both contacts tracked).
         With `single_residual_max` set, a single estimate whose best refined residual is
         above it is refined again as a dual one (the returned n_contacts says which).
+        deadline_s: a `time.perf_counter()` instant after which no refinement iteration
+        starts (`SurfaceRefiner.refine`); the result says whether it cut any (`degraded`).
         """
         t0 = time.perf_counter()
         contacts = self._project(est, q)
@@ -179,7 +184,7 @@ class Refinement:
             cand = self._single_candidates(q, w_hat, contacts)
             if anchor is not None:
                 cand = _with_tracked(cand, [anchor], kin, self.refiner)
-            out, best = self._refine(kin, w_hat, cand)
+            out, best = self._refine(kin, w_hat, cand, deadline_s)
             if self.single_residual_max is not None \
                     and out.residual[best] > self.single_residual_max:
                 n_c = 2
@@ -187,21 +192,22 @@ class Refinement:
             cand = self._dual_candidates(kin, w_hat, est, contacts, anchor)
             if pair is not None:
                 cand = _with_tracked(cand, list(pair), kin, self.refiner)
-            out, best = self._refine(kin, w_hat, cand)
+            out, best = self._refine(kin, w_hat, cand, deadline_s)
         qp = self.checker.solve(q, w_hat, out.points_base[best], out.link_ids[best],
                                 out.normals_base[best], self.weights)
         points = out.points_base.reshape(-1, 3)
         cloud = _merged_cloud(contacts.points, cand.pick, points)
         return RefinedEstimate(points, n_c, out.points_base[best], out.residual,
                                out.forces_base, qp, (time.perf_counter() - t0) * 1e3,
-                               cand.pick, out.link_ids[best], cloud)
+                               cand.pick, out.link_ids[best], cloud,
+                               out.iterations < self.refiner.iterations)
 
-    def _refine(self, kin: Kinematics, w_hat: np.ndarray, cand: _Candidates
-                ) -> tuple[Refined, int]:
+    def _refine(self, kin: Kinematics, w_hat: np.ndarray, cand: _Candidates,
+                deadline_s: float | None = None) -> tuple[Refined, int]:
         """The refined candidates and the index of the best (data and prior together,
         as refined)."""
         out = self.refiner.refine(kin, w_hat, cand.links, cand.points, cand.prior_m,
-                                  normals_base=cand.normals)
+                                  normals_base=cand.normals, deadline_s=deadline_s)
         objective = out.residual**2
         if cand.prior_m is not None:
             objective = objective + (out.travel_m**2 / cand.prior_m**2).sum(1)
@@ -329,12 +335,14 @@ class RefiningEngine:
         self.engine.reset_history()
         self.anchor = self.pair = None
 
-    def refine_step(self, obs: Observation) -> tuple[ContactEstimate, RefinedEstimate]:
-        """One Algorithm 2 step and its refinement: (the engine's estimate, refined)."""
+    def refine_step(self, obs: Observation, deadline_s: float | None = None
+                    ) -> tuple[ContactEstimate, RefinedEstimate]:
+        """One Algorithm 2 step and its refinement: (the engine's estimate, refined).
+        deadline_s: when the refinement must stop iterating (`Refinement.__call__`)."""
         history = (self.engine.history, self.engine.history_informed)
         est = self.engine.step(obs)
         refined = self.refinement(est, obs.q.astype(float), obs.wrench[-1].astype(float),
-                                  self.anchor, self.pair)
+                                  self.anchor, self.pair, deadline_s)
         kin = self.refinement.checker.kin
         best = [Anchor.from_base(kin, int(link), point)
                 for link, point in zip(refined.best_links, refined.centers_base)]
@@ -346,8 +354,9 @@ class RefiningEngine:
                 self.engine.history, self.engine.history_informed = history
         return est, refined
 
-    def step(self, obs: Observation) -> ContactEstimate:
-        est, refined = self.refine_step(obs)
+    def step(self, obs: Observation, deadline_s: float | None = None) -> ContactEstimate:
+        est, refined = self.refine_step(obs, deadline_s)
         return replace(est, samples_base=refined.cloud_base, n_contacts=refined.n_contacts,
                        centers_base=refined.centers_base,
-                       latency_ms=est.latency_ms + refined.latency_ms)
+                       latency_ms=est.latency_ms + refined.latency_ms,
+                       degraded=refined.degraded)

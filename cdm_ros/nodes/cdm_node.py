@@ -81,6 +81,8 @@ from cdm_ros.sensor_noise import DEFAULT_NOISE, SensorNoise
 
 NODE_NAME = T.CDM_NODE
 MARKER_NS = "cdm_contacts"
+CYCLE_MARGIN_S = 0.002
+"""Kept from the period for publishing when cycle_budget_s is 0 (the default)."""
 MARKER_DIAMETER_M = 0.03
 MARKER_LIFETIME_S = 0.5
 MARKER_COLORS = ((0.9, 0.1, 0.1), (0.1, 0.3, 0.9))
@@ -168,6 +170,10 @@ PARAMS = check_unique((
           "ablation without the pointwise SDF FiLM).", choices=("sdf", "nosdf")),
     Param("seed", 0, "Seed of the sampler.", low=0, high=INT32_MAX),
     Param("period_s", LOOP_PERIOD_S, "Inference period (wall clock).", "s", 0.001, 1.0),
+    Param("cycle_budget_s", 0.0, "Time a cycle may spend up to the refined estimate; the "
+          "refinement stops iterating at it and the cycle counts as degraded "
+          "(degraded_cycles); 0 = period_s - CYCLE_MARGIN_S (2 ms, kept for publishing).",
+          "s", 0.0, 1.0),
     Param("refine", True, "Physics refinement of the samples (when the engine offers it)."),
     Param("estimate_onsets", True, "Estimate the windows in which a contact began too "
           "(false: report them on /contact_state only, for models not trained on them)."),
@@ -251,9 +257,11 @@ class CdmInferenceNode(CdmNode):
         detector = self._detector_parameters(noise, period)
         estimate_onsets = self.param("estimate_onsets")
         engine = self._engine(noise)
+        budget = self.param("cycle_budget_s") or max(self.period_s - CYCLE_MARGIN_S,
+                                                     0.5 * self.period_s)
         self.runtime = InferenceRuntime(engine, Kinematics(), detector,
                                         round(tolerance * 1e9), gap, estimate_onsets,
-                                        period, period_tolerance)
+                                        period, period_tolerance, budget)
         self.rejected = ReasonCounter()
         self.joints = JointStateReader()
         self.clocks = StreamClocks((Q, TAU, WRENCH))
@@ -349,7 +357,7 @@ class CdmInferenceNode(CdmNode):
 
     def on_cycle(self) -> None:
         t0 = time.perf_counter()
-        result = self.runtime.cycle()
+        result = self.runtime.cycle(t0)
         if result.kind == "skip":
             if result.reason in ("invalid_observation", "engine_error"):
                 self.warn_throttled(result.reason,

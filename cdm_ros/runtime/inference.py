@@ -61,7 +61,7 @@ SKIP_REASONS = ("no_data", "window_filling", "no_new_sample", "invalid_observati
 class Engine(Protocol):
     """What cdm_node needs of `cdm_ros.inference.engine.CDMEngine`."""
 
-    def step(self, obs: Any) -> Any: ...
+    def step(self, obs: Any, deadline_s: float | None = None) -> Any: ...
     def reset_history(self) -> None: ...
 
 
@@ -95,6 +95,8 @@ class InferenceStats:
     cycle_time: LatencyStats = field(default_factory=LatencyStats)
     """Whole cycle (ms): window, observation, engine and publishing."""
     deadline_misses: int = 0
+    degraded: int = 0
+    """Contact cycles whose refinement the time budget cut short (`budget_s`)."""
     dual: int = 0
 
 
@@ -104,14 +106,19 @@ class InferenceRuntime:
     kin: a Kinematics (link poses for the observation); tolerance_ns: stamp pairing
     tolerance; gap_s: a larger step between samples is a gap; estimate_onsets: run the
     engine on onset windows too (module docstring); period_s, period_tolerance: the
-    sample period (s) and the accepted deviation of a step from it (fraction).
+    sample period (s) and the accepted deviation of a step from it (fraction);
+    budget_s: the time a cycle may take from its start to the engine's answer (None: no
+    limit); the engine's anytime part (the refinement) stops iterating at it and the
+    cycle counts as degraded.
     """
 
     def __init__(self, engine: Engine, kin, detector: ContactDetector = DEFAULT_DETECTOR,
                  tolerance_ns: int = 0, gap_s: float = DEFAULT_GAP_S,
                  estimate_onsets: bool = True, period_s: float = DEFAULT_SAMPLE_PERIOD_S,
-                 period_tolerance: float = DEFAULT_PERIOD_TOLERANCE) -> None:
+                 period_tolerance: float = DEFAULT_PERIOD_TOLERANCE,
+                 budget_s: float | None = None) -> None:
         self.engine, self.kin, self.detector = engine, kin, detector
+        self.budget_s = budget_s
         self.estimate_onsets = estimate_onsets
         self.joiner = StampJoiner(3, tolerance_ns)
         self.window = SampleWindow(gap_s=gap_s)
@@ -186,8 +193,10 @@ class InferenceRuntime:
         self.engine.reset_history()
         self.stats.history_resets += 1
 
-    def cycle(self) -> CycleResult:
-        """One period's work; the result says what the node publishes."""
+    def cycle(self, started: float | None = None) -> CycleResult:
+        """One period's work; the result says what the node publishes. started: the
+        cycle's `time.perf_counter()` start, from which `budget_s` counts (default: now)."""
+        started = time.perf_counter() if started is None else started
         self.stats.cycles += 1
         snap, reason, dirty = self._snapshot()
         if dirty:
@@ -215,13 +224,16 @@ class InferenceRuntime:
             self.stats.skipped["invalid_observation"] += 1
             return CycleResult("skip", reason="invalid_observation", detail=str(err))
         t0 = time.perf_counter()
+        deadline = None if self.budget_s is None else started + self.budget_s
         try:
-            estimate = self.engine.step(obs)
+            estimate = (self.engine.step(obs) if deadline is None
+                        else self.engine.step(obs, deadline_s=deadline))
         except Exception as err:  # onnxruntime raises its own types; keep running
             self.stats.skipped["engine_error"] += 1
             return CycleResult("skip", reason="engine_error", detail=repr(err))
         self.stats.latency.add((time.perf_counter() - t0) * 1e3)
         self.stats.contact_cycles += 1
+        self.stats.degraded += int(bool(getattr(estimate, "degraded", False)))
         self.stats.dual += int(estimate.n_contacts == 2)
         return CycleResult("contact", stamp_ns=snap.stamp_ns, estimate=estimate)
 
@@ -240,6 +252,7 @@ class InferenceRuntime:
             "no_contact_cycles": s.no_contact_cycles, "onset_cycles": s.onset_cycles,
             "dual_cycles": s.dual,
             "skipped_cycles": s.skipped.total_count(), "deadline_misses": s.deadline_misses,
+            "degraded_cycles": s.degraded,
             "history_resets": s.history_resets, "stream_gaps": s.gaps,
             "unpaired_inputs": self.joiner.unpaired, "source_restarts": s.source_restarts}
         for reason in SKIP_REASONS:
