@@ -59,3 +59,45 @@ def draw_links(path: str | Path, q: np.ndarray = FIGURE_Q) -> Path:
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path
+
+
+def draw_sections(path: str | Path, description_dir: Path | None = None,
+                  resolution: int = 160) -> Path:
+    """Cross-sections (plane x = 0 of each link frame) of every derived shell (grey:
+    inside) with Kinova's CAD surface drawn over it (red: within 0.4 mm of its
+    triangles, inner walls and cavities included), into a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cdm_ros.robot.generate import DESCRIPTION_DIR, KINOVA_STL, KINOVA_SUBDIR, MESH_SUBDIR
+    from cdm_ros.robot.mesh_geometry import MeshDistance, load_obj
+    from cdm_ros.robot.shells import load_stl
+
+    folder = Path(description_dir) if description_dir is not None else DESCRIPTION_DIR
+    fig, axes = plt.subplots(2, 4, figsize=(16, 8.5))
+    for ax, (body, stl) in zip(axes.ravel(), KINOVA_STL.items()):
+        shell = load_obj(folder / MESH_SUBDIR / f"{body}.obj")
+        cad = load_stl(folder / KINOVA_SUBDIR / stl)
+        lo, hi = shell.vertices.min(axis=0) - 0.004, shell.vertices.max(axis=0) + 0.004
+        y, z = np.meshgrid(np.linspace(lo[1], hi[1], resolution),
+                           np.linspace(lo[2], hi[2], resolution))
+        plane = np.stack([np.zeros(y.size), y.ravel(), z.ravel()], axis=1)
+        inside = MeshDistance(shell).signed_distance(plane).reshape(y.shape) < 0
+        near_cad = np.abs(MeshDistance(cad, require_watertight=False).query(plane)[0])
+        ax.contourf(y * 100, z * 100, inside, levels=[0.5, 1.5], colors=["0.75"])
+        ax.contour(y * 100, z * 100, near_cad.reshape(y.shape), levels=[4e-4],
+                   colors="r", linewidths=0.6)
+        ax.set_aspect("equal")
+        ax.set_title(body, fontsize=10)
+        ax.set_xlabel("y (cm)")
+        ax.set_ylabel("z (cm)")
+    fig.suptitle("Derived shells (grey, the plane x = 0 of each link frame) and Kinova's "
+                 "CAD surface (red), inner walls included")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path

@@ -269,14 +269,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="folder of Kinova's Gen3 STL files and LICENSE to copy in first "
                              "(default: the package's copy)")
     parser.add_argument("--figure", type=Path, default=None,
-                        help="also draw the link shells into this PNG (e.g. docs/gen3_links.png)")
+                        help="also draw the link shells into this PNG (e.g. docs/gen3_links.png) "
+                             "and their cross-sections against Kinova's surface beside it "
+                             "(<name>_sections.png)")
 
 
 def run(args: argparse.Namespace) -> int:
     for path in generate(args.out, kinova_dir=args.kinova, verbose=True):
         print(f"wrote {path}")
     if args.figure is not None:
-        from cdm_ros.robot.figure import draw_links
+        from cdm_ros.robot.figure import draw_links, draw_sections
 
         print(f"wrote {draw_links(args.figure)}")
+        sections = args.figure.with_name(args.figure.stem + "_sections.png")
+        print(f"wrote {draw_sections(sections, args.out)}")
     return 0
