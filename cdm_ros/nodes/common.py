@@ -213,6 +213,7 @@ class CountingPublisher:
 
     def __init__(self, node: CdmNode, msg_type, topic: T.Topic) -> None:
         self.topic = topic.name
+        self.node = node
         self.publisher = node.create_publisher(
             msg_type, topic.name, qos(topic.depth),
             event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
@@ -220,7 +221,16 @@ class CountingPublisher:
         self.counts.setdefault(topic.name, 0)
 
     def publish(self, msg) -> None:
-        self.publisher.publish(msg)
+        """Publish and count; a failed publish (rclpy's RCLError, a RuntimeError: e.g. a
+        reliable subscriber that stopped reading while the history is full) is counted
+        in `publish_failures/<topic>`, warned (throttled) and survived, not raised."""
+        try:
+            self.publisher.publish(msg)
+        except RuntimeError as err:
+            self.node.publish_failures[self.topic] += 1
+            self.node.warn_throttled(f"publish {self.topic}",
+                                     f"{self.topic}: publish failed ({err}); message lost")
+            return
         self.counts[self.topic] += 1
 
     def subscribed(self) -> bool:
@@ -242,6 +252,7 @@ class CdmNode(Node):
     def __init__(self, name: str, **kwargs) -> None:
         super().__init__(name, **kwargs)
         self.published: Counter = Counter()
+        self.publish_failures: Counter = Counter()
         self._watched: dict[str, str] = {}  # topic -> requested reliability
         self._throttle = WarningThrottle(WARN_PERIOD_S)
         self._qos_warned: set[tuple[str, str]] = set()
@@ -377,7 +388,9 @@ class CdmNode(Node):
         if self._diagnostics is None or not self._diagnostics.subscribed():
             return
         level, message, values = self.diagnostic_values()
-        values = {**values, **{f"published{k}": v for k, v in sorted(self.published.items())}}
+        values = {**values, **{f"published{k}": v for k, v in sorted(self.published.items())},
+                  **{f"publish_failures{k}": v
+                     for k, v in sorted(self.publish_failures.items())}}
         status = diagnostic_status(self.get_name(), values, level, message, "kinova_gen3")
         self._diagnostics.publish(diagnostic_array(self.now_ns(), [status]))
         self.diagnostics_level = level
@@ -413,6 +426,7 @@ class CdmNode(Node):
         if self.count_file:
             write_json_atomic(self.count_file, {
                 "node": self.get_name(), "published": dict(self.published),
+                "publish_failures": dict(self.publish_failures),
                 "unacknowledged_topics": unacked, "final": self.final_report(),
                 "uptime_s": time.monotonic() - self.started, "cpu_s": time.process_time()})
 
