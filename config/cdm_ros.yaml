@@ -59,6 +59,10 @@ dob:
     gain_base: 100.0
     # Sensor period (the observers' time step). Expects a double in [1e-05, 1] s.
     sample_period_s: 0.001
+    # Accepted deviation of a step between joined samples from sample_period_s, as a
+    # fraction of it: a shorter step is dropped (spacing_short), a longer one counted
+    # (spacing_long). Expects a double in [0, 0.49].
+    sample_period_tolerance: 0.25
     # Largest stamp difference between /joint_states and /base_ft joined into one sample
     # (below sample_period_s / 2). Expects a double in [0, 0.5] s.
     pair_tolerance_s: 0.0

@@ -63,3 +63,21 @@ def test_non_finite_estimate_is_never_published() -> None:
     obs.out = np.zeros(13)
     (out,) = sample(rt, 2)
     assert out.restarted
+
+
+def sample_at(rt: ObserverRuntime, stamp_ns: int):
+    z7 = np.zeros(7)
+    rt.add_joint_state(stamp_ns, z7, z7, z7)
+    return rt.add_ft(stamp_ns, np.zeros(6))
+
+
+def test_a_sample_off_the_1_ms_grid_is_dropped_and_a_late_one_counted() -> None:
+    obs = FakeObserver()
+    rt = ObserverRuntime(obs, gap_s=0.005)
+    assert len(sample_at(rt, 1 * MS)) == 1
+    assert sample_at(rt, 1 * MS + 100_000) == []  # 0.1 ms later: not integrated as 1 ms
+    assert rt.off_period["spacing_short"] == 1 and obs.updates == 1
+    (out,) = sample_at(rt, 2 * MS)  # one period after the last kept sample
+    assert not out.restarted
+    (out,) = sample_at(rt, 4 * MS)  # 2 ms: a lost sample, integrated, counted
+    assert not out.restarted and rt.off_period["spacing_long"] == 1 and obs.updates == 3

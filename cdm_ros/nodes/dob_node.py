@@ -37,6 +37,7 @@ from cdm_ros.runtime.validation import (
     header_stamp_ns,
     read_wrench,
 )
+from cdm_ros.runtime.window import DEFAULT_PERIOD_TOLERANCE
 
 NODE_NAME = T.DOB_NODE
 
@@ -52,6 +53,10 @@ PARAMS = check_unique((
           0.001, 10000.0),
     Param("sample_period_s", 0.001, "Sensor period (the observers' time step).", "s",
           1e-5, 1.0),
+    Param("sample_period_tolerance", DEFAULT_PERIOD_TOLERANCE, "Accepted deviation of a "
+          "step between joined samples from sample_period_s, as a fraction of it: a "
+          "shorter step is dropped (spacing_short), a longer one counted (spacing_long).",
+          "", 0.0, 0.49),
     Param("pair_tolerance_s", 0.0, "Largest stamp difference between /joint_states and "
           "/base_ft joined into one sample (below sample_period_s / 2).", "s", 0.0, 0.5),
     Param("gap_threshold_s", 0.005, "A larger step between samples restarts the "
@@ -87,7 +92,8 @@ class DobNode(CdmNode):
         if not 0 <= tolerance < dt / 2:
             raise StartupError("pair_tolerance_s must be in [0, sample_period_s / 2)")
         self.runtime = ObserverRuntime(DisturbanceObserver(gain_joint, gain_base, dt),
-                                       round(tolerance * 1e9), gap)
+                                       round(tolerance * 1e9), gap, dt,
+                                       self.param("sample_period_tolerance"))
         self.rejected = ReasonCounter()
         self.joints = JointStateReader()
         self.clocks = StreamClocks(("joint_states", "base_ft"))
@@ -140,7 +146,9 @@ class DobNode(CdmNode):
 
     def diagnostic_values(self):
         values = {"observer_restarts": self.runtime.resets, "stream_gaps": self.runtime.gaps,
-                  "unpaired_inputs": self.runtime.joiner.unpaired}
+                  "unpaired_inputs": self.runtime.joiner.unpaired,
+                  "spacing_short": self.runtime.off_period["spacing_short"],
+                  "spacing_long": self.runtime.off_period["spacing_long"]}
         return self.with_rejections(values, self.rejected)
 
 

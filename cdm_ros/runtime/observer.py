@@ -8,17 +8,30 @@ W_ext_hat (13,) is returned with the joint states' stamp. The observer is restar
   observer's integral would be wrong), or
 - a source restarted (its stamps jumped back in time, see `StreamClock`).
 The observer integrates with the nominal period `dt`, so the stream must arrive at
-1/dt (1 kHz); steps up to `gap_s` are tolerated as jitter or a lost sample.
+1/dt (1 kHz). Each step is checked (`window.StampSpacing`, period and tolerance as
+cdm_node's): a step shorter than the period less the tolerance (a sample off the grid,
+a faster stream: it would be integrated as a whole period) is dropped and counted
+(`spacing_short`); a longer one up to `gap_s` (a lost sample, jitter) is integrated as
+before and counted (`spacing_long`): restarting the observer for one lost sample would
+cost a 50 ms transient, integrating 2 ms as 1 ms a small lag.
 """
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
 
 from cdm_ros.runtime.pairing import StampJoiner
-from cdm_ros.runtime.window import DEFAULT_GAP_S
+from cdm_ros.runtime.window import (
+    DEFAULT_GAP_S,
+    DEFAULT_PERIOD_TOLERANCE,
+    DEFAULT_SAMPLE_PERIOD_S,
+    GAP,
+    SPACING_SHORT,
+    StampSpacing,
+)
 
 JOINTS, FT = 0, 1
 """Stream indices: /joint_states (reference stamp) and /base_ft."""
@@ -39,10 +52,15 @@ class ObserverRuntime:
     """Joiner + observer + gap rule (module docstring). `observer` is a
     `cdm_ros.estimation.dob.DisturbanceObserver` (or anything with update/reset)."""
 
-    def __init__(self, observer, tolerance_ns: int = 0, gap_s: float = DEFAULT_GAP_S) -> None:
+    def __init__(self, observer, tolerance_ns: int = 0, gap_s: float = DEFAULT_GAP_S,
+                 period_s: float = DEFAULT_SAMPLE_PERIOD_S,
+                 period_tolerance: float = DEFAULT_PERIOD_TOLERANCE) -> None:
         self.observer = observer
         self.joiner = StampJoiner(2, tolerance_ns)
         self.gap_ns = round(gap_s * 1e9)
+        self.spacing = StampSpacing(period_s, period_tolerance, gap_s)
+        self.off_period: Counter = Counter()
+        """Joined samples by spacing verdict: spacing_short (dropped), spacing_long."""
         self.last_stamp_ns: int | None = None
         self.resets = 0
         self.gaps = 0
@@ -68,10 +86,17 @@ class ObserverRuntime:
         for sample in joined:
             (q, qd, tau), wrench_mount = sample.values
             restarted = self.last_stamp_ns is None
-            if not restarted and sample.stamp_ns - self.last_stamp_ns > self.gap_ns:
+            verdict = None if restarted else self.spacing.classify(
+                sample.stamp_ns - self.last_stamp_ns)
+            if verdict == SPACING_SHORT:
+                self.off_period[verdict] += 1
+                continue  # integrated as a whole period it would be wrong: drop it
+            if verdict == GAP:
                 self.gaps += 1
                 self.last_gap_ns = sample.stamp_ns - self.last_stamp_ns
                 restarted = True
+            elif verdict is not None:
+                self.off_period[verdict] += 1
             if restarted:
                 self.observer.reset()
                 self.resets += 1
