@@ -114,49 +114,14 @@ def instant_ns(rec: Recording, at_s: float | None) -> int:
     return stamp
 
 
-def _draw_shells(ax, q: np.ndarray) -> np.ndarray:
-    """The link shells at q, shaded as figure.draw_links does; returns the link origins."""
-    import matplotlib
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
-
-    from cdm_ros.robot.figure import COVERED_COLOUR, LINK_COLOURS
-    from cdm_ros.robot.kinematics import Kinematics
-    from cdm_ros.robot.surface import robot_surface
-
-    surface, kin = robot_surface(), Kinematics()
-    kin.update(np.asarray(q, dtype=float))
-    pos, rot = kin.link_poses()
-    light = np.array([0.4, -0.5, 0.75]) / np.linalg.norm([0.4, -0.5, 0.75])
-    for link, (mesh, touchable) in enumerate(zip(surface.meshes, surface.touchable,
-                                                 strict=True)):
-        tri = mesh.vertices[mesh.faces] @ rot[link].T + pos[link]
-        normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-18)
-        shade = 0.45 + 0.55 * np.clip(normal @ light, 0.0, 1.0)
-        base = np.where(touchable[:, None],
-                        np.array(matplotlib.colors.to_rgb(LINK_COLOURS[link]))[None],
-                        np.array(matplotlib.colors.to_rgb(COVERED_COLOUR))[None])
-        ax.add_collection3d(Poly3DCollection(tri, facecolors=base * shade[:, None],
-                                             edgecolor="none", alpha=0.35))
-    return np.asarray(pos)
-
-
-def _limits(ax, points: np.ndarray) -> None:
-    lo, hi = points.min(axis=0) - 0.15, points.max(axis=0) + 0.15
-    span, centre = (hi - lo).max(), (hi + lo) / 2
-    ax.set_xlim(centre[0] - span / 2, centre[0] + span / 2)
-    ax.set_ylim(centre[1] - span / 2, centre[1] + span / 2)
-    z0 = max(0.0, centre[2] - span / 2)
-    ax.set_zlim(z0, z0 + span)
-    ax.set_box_aspect((1, 1, 1))
-
-
 def render(rec: Recording, stamp_ns: int, out: str | Path, title: str = "") -> dict:
     """Draw the instant stamp_ns into the PNG `out`; returns what was drawn (counts)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from cdm_ros.robot.figure import add_link_shells, set_cube_limits
 
     within = round(WITHIN_S * 1e9)
     q = latest(rec.joints, stamp_ns)[1]
@@ -165,7 +130,7 @@ def render(rec: Recording, stamp_ns: int, out: str | Path, title: str = "") -> d
     truth = latest(rec.truth, stamp_ns, within)
     fig = plt.figure(figsize=(8, 8))
     ax = fig.add_subplot(projection="3d")
-    pos = _draw_shells(ax, q)
+    pos = add_link_shells(ax, q, alpha=0.35)
     drawn = {"samples": 0, "markers": 0, "truth": 0}
     if samples is not None and len(samples[1]):
         s = samples[1]
@@ -186,7 +151,7 @@ def render(rec: Recording, stamp_ns: int, out: str | Path, title: str = "") -> d
         ax.quiver(p[:, 0] - a[:, 0], p[:, 1] - a[:, 1], p[:, 2] - a[:, 2],
                   a[:, 0], a[:, 1], a[:, 2], color=TRUTH_COLOUR, linewidth=1.5)
         drawn["truth"] = len(p)
-    _limits(ax, pos)
+    set_cube_limits(ax, pos)
     ax.view_init(elev=20, azim=-60)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")

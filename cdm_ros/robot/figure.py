@@ -13,12 +13,11 @@ FIGURE_Q = np.array([0.0, 0.6, 0.0, 1.9, 0.0, 0.9, 0.0])
 """Joint angles (rad) of the figure: elbow and wrist bent, so every link is seen."""
 
 
-def draw_links(path: str | Path, q: np.ndarray = FIGURE_Q) -> Path:
-    """Render the seven link shells at `q` (base_link frame) into a PNG."""
+def add_link_shells(ax, q: np.ndarray, alpha: float = 1.0) -> np.ndarray:
+    """Draw the seven link shells at q (rad) into a 3D axes, base_link frame: touchable
+    faces in their link's colour, covered ones grey, shaded by a fixed light; returns the
+    link origins (7, 3) m."""
     import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
     from cdm_ros.robot.kinematics import Kinematics
@@ -28,27 +27,42 @@ def draw_links(path: str | Path, q: np.ndarray = FIGURE_Q) -> Path:
     kin = Kinematics()
     kin.update(np.asarray(q, dtype=float))
     pos, rot = kin.link_poses()
-    fig = plt.figure(figsize=(8, 8))
-    ax = fig.add_subplot(projection="3d")
     light = np.array([0.4, -0.5, 0.75]) / np.linalg.norm([0.4, -0.5, 0.75])
-    for link, (mesh, touchable) in enumerate(zip(surface.meshes, surface.touchable)):
+    covered = np.array(matplotlib.colors.to_rgb(COVERED_COLOUR))[None]
+    for link, (mesh, touchable) in enumerate(zip(surface.meshes, surface.touchable,
+                                                 strict=True)):
         tri = mesh.vertices[mesh.faces] @ rot[link].T + pos[link]  # (F, 3, 3) base_link
         normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-18)
         shade = 0.45 + 0.55 * np.clip(normal @ light, 0.0, 1.0)
         base = np.where(touchable[:, None],
-                        np.array(matplotlib.colors.to_rgb(LINK_COLOURS[link]))[None],
-                        np.array(matplotlib.colors.to_rgb(COVERED_COLOUR))[None])
+                        np.array(matplotlib.colors.to_rgb(LINK_COLOURS[link]))[None], covered)
         ax.add_collection3d(Poly3DCollection(tri, facecolors=base * shade[:, None],
-                                             edgecolor="none"))
-    lo = np.min([p for p in pos], axis=0) - 0.15
-    hi = np.max([p for p in pos], axis=0) + 0.15
-    span = (hi - lo).max()
-    centre = (hi + lo) / 2
+                                             edgecolor="none", alpha=alpha))
+    return np.asarray(pos)
+
+
+def set_cube_limits(ax, points: np.ndarray, margin_m: float = 0.15) -> None:
+    """Equal-aspect limits around points (N, 3) m, never below the mounting plane."""
+    lo, hi = points.min(axis=0) - margin_m, points.max(axis=0) + margin_m
+    span, centre = (hi - lo).max(), (hi + lo) / 2
     ax.set_xlim(centre[0] - span / 2, centre[0] + span / 2)
     ax.set_ylim(centre[1] - span / 2, centre[1] + span / 2)
-    ax.set_zlim(max(0.0, centre[2] - span / 2), max(0.0, centre[2] - span / 2) + span)
+    z0 = max(0.0, centre[2] - span / 2)
+    ax.set_zlim(z0, z0 + span)
     ax.set_box_aspect((1, 1, 1))
+
+
+def draw_links(path: str | Path, q: np.ndarray = FIGURE_Q) -> Path:
+    """Render the seven link shells at `q` (base_link frame) into a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(8, 8))
+    ax = fig.add_subplot(projection="3d")
+    set_cube_limits(ax, add_link_shells(ax, q))
     ax.view_init(elev=20, azim=-60)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
