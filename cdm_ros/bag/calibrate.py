@@ -49,7 +49,6 @@ import itertools
 import json
 import math
 import sys
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -267,7 +266,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from cdm_ros.bag.reader import BagError
+    from cdm_ros.bag.reader import BagError, truncation_reported
 
     for name in ("gain_joint", "gain_base", "sample_period"):
         value = getattr(args, name)
@@ -276,12 +275,9 @@ def run(args: argparse.Namespace) -> int:
                   file=sys.stderr)
             return 1
     try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
+        with truncation_reported("cdm calibrate"):
             print(f"cdm calibrate: reading {args.bag}", file=sys.stderr)
             inputs = read_inputs(args.bag)
-        for w in caught:
-            print(f"cdm calibrate: warning: {w.message}", file=sys.stderr)
         print(f"cdm calibrate: {len(inputs.stamps)} joined samples; running the DOB",
               file=sys.stderr)
     except (BagError, CalibrationError) as err:

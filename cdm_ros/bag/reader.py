@@ -17,8 +17,10 @@ naming the file.
 from __future__ import annotations
 
 import json
+import sys
 import warnings
 from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -43,6 +45,25 @@ class BagError(Exception):
 
 class TruncatedBagWarning(UserWarning):
     """The bag was read from a file cut short: the message says how much was recovered."""
+
+
+@contextmanager
+def truncation_reported(prog: str) -> Iterator[None]:
+    """For the commands that read bags: each distinct TruncatedBagWarning raised inside is
+    printed once, as one `PROG: warning: ...` line on stderr, when the block ends (also
+    when it raises); other warnings are shown as Python would."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            yield
+        finally:
+            for w in caught:
+                if not issubclass(w.category, TruncatedBagWarning):
+                    warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+            lines = dict.fromkeys(str(w.message) for w in caught
+                                  if issubclass(w.category, TruncatedBagWarning))
+            for text in lines:
+                print(f"{prog}: warning: {text}", file=sys.stderr, flush=True)
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -212,7 +211,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from cdm_ros.bag.calibrate import CalibrationError
-    from cdm_ros.bag.reader import BagError, TruncatedBagWarning
+    from cdm_ros.bag.reader import BagError, truncation_reported
 
     if args.period_samples < 1:
         print("cdm replay: --period-samples must be >= 1", file=sys.stderr)
@@ -223,12 +222,8 @@ def run(args: argparse.Namespace) -> int:
         return 1
     try:
         engine = make_engine(args.model_dir, args.variant, args.seed, not args.no_refine)
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
+        with truncation_reported("cdm replay"):
             counts = replay(args.bag, args.out, engine, args.period_samples, args.seed)
-        for text in dict.fromkeys(str(w.message) for w in caught
-                                  if isinstance(w.message, TruncatedBagWarning)):
-            print(f"cdm replay: warning: {text}", file=sys.stderr)  # once per bag
     except (BagError, CalibrationError, ReplayError) as err:
         print(f"cdm replay: {err}", file=sys.stderr)
         return 1

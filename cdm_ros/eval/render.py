@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import warnings
 from bisect import bisect_right
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -177,15 +176,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from cdm_ros.bag.reader import BagError
+    from cdm_ros.bag.reader import BagError, truncation_reported
 
     try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
+        with truncation_reported("cdm render"):
             print(f"cdm render: reading {args.bag}", file=sys.stderr)
             rec = load(args.bag)
-        for w in caught:
-            print(f"cdm render: warning: {w.message}", file=sys.stderr)
         stamp = instant_ns(rec, args.at)
     except (BagError, RenderError) as err:
         print(f"cdm render: {err}", file=sys.stderr)

@@ -20,7 +20,6 @@ import argparse
 import json
 import math
 import sys
-import warnings
 from pathlib import Path
 
 
@@ -45,21 +44,12 @@ def _err(message: str) -> None:
 
 
 def _score(bag: Path, seed: int) -> dict:
-    """score_bag(bag), each TruncatedBagWarning printed as one line on stderr (other
-    warnings shown as Python would)."""
-    from cdm_ros.bag.reader import TruncatedBagWarning
+    """score_bag(bag), each TruncatedBagWarning printed as one line on stderr."""
+    from cdm_ros.bag.reader import truncation_reported
     from cdm_ros.eval.score import score_bag
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", TruncatedBagWarning)
-        try:
-            return score_bag(bag, seed=seed)
-        finally:
-            for w in caught:
-                if issubclass(w.category, TruncatedBagWarning):
-                    _err(f"warning: {w.message}")
-                else:
-                    warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    with truncation_reported("cdm score"):
+        return score_bag(bag, seed=seed)
 
 
 def run(args: argparse.Namespace) -> int:
