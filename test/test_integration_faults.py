@@ -1,0 +1,129 @@
+"""dob_node killed mid-run and restarted, the other nodes and the recorder running.
+
+Real processes over DDS on localhost (the simulator at real-time factor 0.25, refinement
+off): dob_node is killed (SIGKILL) once cdm_node has published, and started again 2 s
+later. What must hold, read from the recorded bag:
+- cdm_node reports the stall: a /diagnostics status of cdm, WARN or STALE, naming the
+  DOB's outputs, received within 1 s of the kill (the watchdog's WARN comes after
+  `input_timeout_s`, 0.1 s, and is published at once, not at the next 1 Hz report);
+- it publishes again within one window of the data's return: the first /contact_state
+  after the new dob_node's first output is stamped at most 60 samples (60 ms of sensor
+  time) plus one cycle's worth of samples after it, so the window refilled and nothing
+  waited for anything else;
+- every node exits cleanly at the end, the restarted dob_node too.
+No rate is asserted.
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+
+import pytest
+
+from cdm_ros.bag.reader import BagReader
+from cdm_ros.constants import WINDOW_STEPS
+from cdm_ros.demo import Pipeline, PipelineConfig
+from cdm_ros.nodes.testing import find_models
+from cdm_ros.runtime import topics as T
+from cdm_ros.runtime.stamps import stamp_to_ns
+
+RTF = 0.25
+KILLED_FOR_S = 2.0
+REPORT_WITHIN_S = 1.0
+SAMPLE_NS = 1_000_000
+CYCLE_SAMPLES = round(0.016 * RTF * 1000) + 1
+"""Sensor samples that arrive during one 16 ms wall-clock cycle at RTF 0.25, plus one."""
+
+
+def wait_for_estimates(pipeline: Pipeline, count: int = 10, timeout_s: float = 90.0) -> None:
+    """Block until cdm_node has published `count` /contact_state messages (its inputs
+    flow end to end), listening with a node of this process's own."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import Int8
+
+    context = Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("fault_test_probe", context=context)
+    got = []
+    node.create_subscription(Int8, T.CONTACT_STATE.name, got.append, 10)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        deadline = time.monotonic() + timeout_s
+        while len(got) < count:
+            assert time.monotonic() < deadline, "no estimates\n" + pipeline.logs(30)
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    folder, why_not = find_models()
+    if folder is None:
+        pytest.skip(why_not)
+    bag = tmp_path_factory.mktemp("faults") / "bag"
+    cfg = PipelineConfig(bag=bag, seed=4, real_time_factor=RTF, scenarios=0, pause_s=0.2,
+                         model_dir=folder, startup_timeout_s=90.0, refine=False)
+    pipeline = Pipeline(cfg)
+    try:
+        pipeline.start()
+        wait_for_estimates(pipeline)
+        killed_ns = time.time_ns()
+        pipeline.dob.proc.send_signal(signal.SIGKILL)
+        pipeline.dob.proc.wait(timeout=10)
+        time.sleep(KILLED_FOR_S)
+        restarted_ns = time.time_ns()
+        pipeline.dob.start(pipeline.env)
+        pipeline.run_for(4.0)
+        status = pipeline.stop()
+    except BaseException:
+        pipeline.kill_all()
+        raise
+    return bag, pipeline, status, killed_ns, restarted_ns
+
+
+def cdm_statuses(bag):
+    with BagReader(bag) as reader:
+        for m in reader.messages([T.DIAGNOSTICS.name]):
+            for s in m.msg.status:
+                if s.name == T.CDM_NODE:
+                    yield m.timestamp_ns, s
+
+
+def test_cdm_reports_the_stall_within_a_second(run) -> None:
+    bag, pipeline, _, killed_ns, restarted_ns = run
+    statuses = list(cdm_statuses(bag))
+    before = [s for t, s in statuses if t < killed_ns]
+    assert before and "no input yet" not in before[-1].message  # its inputs had flowed
+    reports = [(t, s) for t, s in statuses
+               if killed_ns <= t <= restarted_ns and s.level in (1, 3)
+               and T.EXTERNAL_JOINT_TORQUE.name in s.message]
+    assert reports, pipeline.logs(30)
+    assert (reports[0][0] - killed_ns) / 1e9 <= REPORT_WITHIN_S
+
+
+def test_cdm_publishes_again_within_one_window_of_the_datas_return(run) -> None:
+    bag, pipeline, _, _, restarted_ns = run
+    with BagReader(bag) as reader:
+        back = min(stamp_to_ns(m.msg.header.stamp)
+                   for m in reader.messages([T.EXTERNAL_JOINT_TORQUE.name])
+                   if m.timestamp_ns >= restarted_ns)
+        states = sorted(m.timestamp_ns for m in reader.messages([T.CONTACT_STATE.name])
+                        if m.timestamp_ns >= restarted_ns)
+        markers = sorted(stamp_to_ns(m.msg.markers[0].header.stamp)
+                         for m in reader.messages([T.CONTACT_MARKERS.name])
+                         if m.timestamp_ns >= restarted_ns and m.msg.markers)
+    assert states, pipeline.logs(30)
+    first = min(stamp for stamp in markers if stamp >= back)
+    assert first - back <= (WINDOW_STEPS + CYCLE_SAMPLES) * SAMPLE_NS, (first - back) / 1e6
+
+
+def test_every_node_exits_cleanly_the_restarted_dob_too(run) -> None:
+    _, pipeline, status, _, _ = run
+    assert all(code == 0 for code in status.values()), (status, pipeline.logs(30))
