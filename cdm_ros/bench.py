@@ -31,6 +31,7 @@ SECTIONS: dict[str, str] = {
     "qp": "cdm_ros.qp.bench:run_bench",
     "dataset": "cdm_ros.dataset.bench:run_bench",
     "inference": "cdm_ros.inference.bench:run_bench",
+    "pipeline": "cdm_ros.nodes.bench:run_bench",
 }
 """Section name -> "module:function". Add a section by adding one line here."""
 

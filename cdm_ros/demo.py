@@ -288,6 +288,35 @@ class Pipeline:
             raise RuntimeError(problem + "\n" + self.logs())
         self.sim.start(self.env)
 
+    def wait_for_estimates(self, count: int = 10, timeout_s: float = 90.0) -> None:
+        """Block until cdm_node has published `count` /contact_state messages (the inputs
+        flow end to end), listening with a node of this process's own; RuntimeError with
+        the logs after timeout_s."""
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from std_msgs.msg import Int8
+
+        from cdm_ros.runtime import topics as T
+
+        context = Context()
+        rclpy.init(context=context)
+        node = rclpy.create_node("cdm_demo_estimates_probe", context=context)
+        got: list = []
+        node.create_subscription(Int8, T.CONTACT_STATE.name, got.append, 10)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        try:
+            deadline = time.monotonic() + timeout_s
+            while len(got) < count:
+                if time.monotonic() > deadline:
+                    raise RuntimeError("no estimates in time\n" + self.logs(30))
+                executor.spin_once(timeout_sec=0.1)
+        finally:
+            executor.shutdown()
+            node.destroy_node()
+            rclpy.shutdown(context=context)
+
     def run_for(self, seconds: float, progress: Callable[[str], None] | None = None) -> None:
         """Wait `seconds` (or until the simulator ends); stop early if a node dies."""
         end = time.monotonic() + seconds

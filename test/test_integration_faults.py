@@ -36,32 +36,6 @@ CYCLE_SAMPLES = round(0.016 * RTF * 1000) + 1
 """Sensor samples that arrive during one 16 ms wall-clock cycle at RTF 0.25, plus one."""
 
 
-def wait_for_estimates(pipeline: Pipeline, count: int = 10, timeout_s: float = 90.0) -> None:
-    """Block until cdm_node has published `count` /contact_state messages (its inputs
-    flow end to end), listening with a node of this process's own."""
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-    from std_msgs.msg import Int8
-
-    context = Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node("fault_test_probe", context=context)
-    got = []
-    node.create_subscription(Int8, T.CONTACT_STATE.name, got.append, 10)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    try:
-        deadline = time.monotonic() + timeout_s
-        while len(got) < count:
-            assert time.monotonic() < deadline, "no estimates\n" + pipeline.logs(30)
-            executor.spin_once(timeout_sec=0.1)
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.shutdown(context=context)
-
-
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     folder, why_not = find_models()
@@ -73,7 +47,7 @@ def run(tmp_path_factory):
     pipeline = Pipeline(cfg)
     try:
         pipeline.start()
-        wait_for_estimates(pipeline)
+        pipeline.wait_for_estimates()
         killed_ns = time.time_ns()
         pipeline.dob.proc.send_signal(signal.SIGKILL)
         pipeline.dob.proc.wait(timeout=10)

@@ -1,0 +1,85 @@
+"""`cdm bench` section `pipeline`: what each process of the live loop costs per message.
+
+The four nodes and the recorder run as `cdm demo` runs them (separate processes, DDS on
+localhost, the simulator replaying MuJoCo physics at a real-time factor, refinement on);
+once cdm_node estimates, every process's CPU time (user + system, /proc/<pid>/stat) is
+read over a steady window. Reported per process:
+- `core_share`: CPU seconds per wall second (the share of one core it took);
+- `core_share_at_1khz`: CPU seconds per second of sensor input (wall seconds x real-time
+  factor): the share of a core it would need at real time, 1 kHz, if its cost is per
+  message (the targets of issue 16 are in these units);
+beside `reference_ms`, a fixed CPU workload timed in the same run (`reference_workload`),
+so that figures from different machines compare (divide by it).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+DEFAULT_RTF = 0.5
+"""Real-time factor of the measured run (what `cdm demo` uses on 2 cores)."""
+WINDOW_S = 10.0
+"""Wall seconds over which the CPU time is read."""
+
+
+def reference_workload() -> float:
+    """Milliseconds of a fixed single-threaded workload like the nodes' (Python loops over
+    small numpy arrays): the machine's speed, for ratios across machines."""
+    rng = np.random.default_rng(0)
+    a, b = rng.standard_normal((13, 13)), rng.standard_normal(13)
+    t0 = time.perf_counter()
+    acc = 0.0
+    for _ in range(20000):
+        acc += float((a @ b).sum())
+        b = np.tanh(b + 1e-3)
+    return (time.perf_counter() - t0) * 1e3
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a live process (/proc/<pid>/stat)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def measure(real_time_factor: float = DEFAULT_RTF, window_s: float = WINDOW_S,
+            model_dir: str = "") -> dict:
+    """Run the pipeline, read every process's CPU over `window_s`; see the module doc."""
+    from cdm_ros.demo import Pipeline, PipelineConfig
+
+    with tempfile.TemporaryDirectory(prefix="cdm_bench_pipeline_") as tmp:
+        cfg = PipelineConfig(bag=Path(tmp) / "bag", seed=0, real_time_factor=real_time_factor,
+                             scenarios=0, model_dir=model_dir)
+        pipeline = Pipeline(cfg)
+        try:
+            pipeline.start()
+            pipeline.wait_for_estimates()
+            procs = {p.name: p.proc.pid for p in pipeline.nodes}
+            before = {n: _cpu_s(pid) for n, pid in procs.items()}
+            t0 = time.monotonic()
+            time.sleep(window_s)
+            after = {n: _cpu_s(pid) for n, pid in procs.items()}
+            wall = time.monotonic() - t0
+        finally:
+            pipeline.kill_all()
+    share = {n: (after[n] - before[n]) / wall for n in procs}
+    return {"real_time_factor": real_time_factor, "window_s": round(wall, 2),
+            "core_share": {n: round(v, 3) for n, v in share.items()},
+            "core_share_at_1khz": {n: round(v / real_time_factor, 3)
+                                   for n, v in share.items()},
+            "total_core_share_at_1khz": round(sum(share.values()) / real_time_factor, 3)}
+
+
+def run_bench(repeats: int | None = None) -> dict:
+    """The `pipeline` section: one measured run (repeats: runs, default 1, the last kept
+    with the spread of the totals) and the reference workload."""
+    runs = [measure() for _ in range(max(1, repeats or 1))]
+    out = runs[-1]
+    if len(runs) > 1:
+        totals = [r["total_core_share_at_1khz"] for r in runs]
+        out["total_core_share_at_1khz_range"] = [min(totals), max(totals)]
+    return {"pipeline": out, "pipeline_reference_ms": round(reference_workload(), 2)}

@@ -1,0 +1,29 @@
+"""`cdm bench` section `pipeline`: every process of the live loop gets a CPU share."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from cdm_ros.bench import SECTIONS
+from cdm_ros.nodes.bench import _cpu_s, measure, reference_workload
+from cdm_ros.nodes.testing import find_models
+
+
+def test_the_section_is_registered_and_the_reference_is_a_positive_time() -> None:
+    assert SECTIONS["pipeline"] == "cdm_ros.nodes.bench:run_bench"
+    assert reference_workload() > 0
+    assert _cpu_s(os.getpid()) > 0
+
+
+def test_every_process_of_the_pipeline_is_measured() -> None:
+    folder, why_not = find_models()
+    if folder is None:
+        pytest.skip(why_not)
+    out = measure(real_time_factor=0.25, window_s=1.0, model_dir=folder)
+    names = {"recorder", "dob", "cdm", "qp_checker", "sim_driver"}
+    assert set(out["core_share"]) == names == set(out["core_share_at_1khz"])
+    assert all(v > 0 for v in out["core_share"].values())  # each one worked
+    assert out["core_share_at_1khz"]["dob"] == pytest.approx(
+        out["core_share"]["dob"] / 0.25, abs=2e-3)
