@@ -94,6 +94,23 @@ def steal_pct(before: tuple[int, int] | None, after: tuple[int, int] | None) -> 
     return round(100.0 * (after[0] - before[0]) / (after[1] - before[1]), 2)
 
 
+def reference_workload() -> float:
+    """Milliseconds of a fixed single-threaded workload like the package's hot loops
+    (Python over small numpy arrays): the machine's speed at that moment. Every `cdm
+    bench` records it per section (`meta.reference_ms`), so that figures from different
+    machines, or from one machine under different load, compare as ratios."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    a, b = rng.standard_normal((13, 13)), rng.standard_normal(13)
+    t0 = time.perf_counter()
+    acc = 0.0
+    for _ in range(20000):
+        acc += float((a @ b).sum())
+        b = np.tanh(b + 1e-3)
+    return (time.perf_counter() - t0) * 1e3
+
+
 def machine_info() -> dict[str, Any]:
     info: dict[str, Any] = {
         "cdm_ros": __version__,
@@ -136,10 +153,11 @@ def run(args: argparse.Namespace) -> int:
             skipped.append(name)
             continue
         print(f"cdm bench: running {name} ...", file=sys.stderr)
+        meta = results["meta"]
+        meta.setdefault("reference_ms", {})[name] = round(reference_workload(), 2)
         t0, ticks0 = time.perf_counter(), cpu_steal_ticks()
         part = func() if args.repeats is None else func(repeats=args.repeats)
         merge(results, part, name)
-        meta = results["meta"]
         meta.setdefault("section_seconds", {})[name] = round(time.perf_counter() - t0, 2)
         stolen = steal_pct(ticks0, cpu_steal_ticks())
         if stolen is not None:

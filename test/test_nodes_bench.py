@@ -6,8 +6,8 @@ import os
 
 import pytest
 
-from cdm_ros.bench import SECTIONS
-from cdm_ros.nodes.bench import _cpu_s, measure, reference_workload
+from cdm_ros.bench import SECTIONS, reference_workload
+from cdm_ros.nodes.bench import _cpu_s, measure
 from cdm_ros.nodes.testing import find_models
 
 

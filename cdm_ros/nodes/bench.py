@@ -8,8 +8,8 @@ read over a steady window. Reported per process:
 - `core_share_at_1khz`: CPU seconds per second of sensor input (wall seconds x real-time
   factor): the share of a core it would need at real time, 1 kHz, if its cost is per
   message (the targets of issue 16 are in these units);
-beside `reference_ms`, a fixed CPU workload timed in the same run (`reference_workload`),
-so that figures from different machines compare (divide by it).
+beside `meta.reference_ms.pipeline`, the fixed workload `cdm bench` times before each
+section (`cdm_ros.bench.reference_workload`), so that figures compare across machines.
 """
 
 from __future__ import annotations
@@ -19,25 +19,10 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 DEFAULT_RTF = 0.5
 """Real-time factor of the measured run (what `cdm demo` uses on 2 cores)."""
 WINDOW_S = 10.0
 """Wall seconds over which the CPU time is read."""
-
-
-def reference_workload() -> float:
-    """Milliseconds of a fixed single-threaded workload like the nodes' (Python loops over
-    small numpy arrays): the machine's speed, for ratios across machines."""
-    rng = np.random.default_rng(0)
-    a, b = rng.standard_normal((13, 13)), rng.standard_normal(13)
-    t0 = time.perf_counter()
-    acc = 0.0
-    for _ in range(20000):
-        acc += float((a @ b).sum())
-        b = np.tanh(b + 1e-3)
-    return (time.perf_counter() - t0) * 1e3
 
 
 def _cpu_s(pid: int) -> float:
@@ -76,10 +61,10 @@ def measure(real_time_factor: float = DEFAULT_RTF, window_s: float = WINDOW_S,
 
 def run_bench(repeats: int | None = None) -> dict:
     """The `pipeline` section: one measured run (repeats: runs, default 1, the last kept
-    with the spread of the totals) and the reference workload."""
+    with the spread of the totals)."""
     runs = [measure() for _ in range(max(1, repeats or 1))]
     out = runs[-1]
     if len(runs) > 1:
         totals = [r["total_core_share_at_1khz"] for r in runs]
         out["total_core_share_at_1khz_range"] = [min(totals), max(totals)]
-    return {"pipeline": out, "pipeline_reference_ms": round(reference_workload(), 2)}
+    return {"pipeline": out}
