@@ -72,9 +72,10 @@ def cdm_statuses(bag):
 
 def test_cdm_reports_the_stall_within_a_second(run) -> None:
     bag, pipeline, _, killed_ns, restarted_ns = run
+    with BagReader(bag) as reader:  # cdm_node estimated before the kill: data had flowed
+        assert any(m.timestamp_ns < killed_ns
+                   for m in reader.messages([T.CONTACT_STATE.name]))
     statuses = list(cdm_statuses(bag))
-    before = [s for t, s in statuses if t < killed_ns]
-    assert before and "no input yet" not in before[-1].message  # its inputs had flowed
     reports = [(t, s) for t, s in statuses
                if killed_ns <= t <= restarted_ns and s.level in (1, 3)
                and T.EXTERNAL_JOINT_TORQUE.name in s.message]

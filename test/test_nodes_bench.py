@@ -25,5 +25,5 @@ def test_every_process_of_the_pipeline_is_measured() -> None:
     names = {"recorder", "dob", "cdm", "qp_checker", "sim_driver"}
     assert set(out["core_share"]) == names == set(out["core_share_at_1khz"])
     assert all(v > 0 for v in out["core_share"].values())  # each one worked
-    assert out["core_share_at_1khz"]["dob"] == pytest.approx(
-        out["core_share"]["dob"] / 0.25, abs=2e-3)
+    assert out["core_share_at_1khz"]["dob"] == pytest.approx(  # both rounded to 1e-3
+        out["core_share"]["dob"] / 0.25, abs=3e-3)
