@@ -202,9 +202,9 @@ def train_part(part: Part, out_dir: Path, seed: int, steps: int | None = None,
     """Train `part` into OUT/<part.name>/ (resuming from its checkpoint); returns metrics.
 
     steps: schedule length in steps (default `part.hyper.steps`, unless a time budget
-    alone is given); minutes: time budget of the part, counting earlier sessions (rank
-    0's is taken); stop_at: stop this session after that step without finishing (tests
-    of resume). init_from: a `cdm train --out` folder whose checkpoint of this part
+    alone is given); minutes: time budget of the part, counting the runs it resumes (rank
+    0's is taken); stop_at: stop this run after that step without finishing (tests of
+    resume). init_from: a `cdm train --out` folder whose checkpoint of this part
     starts the weights (its EMA, for model and EMA alike) of a fresh run: a longer run
     that builds on a finished one, with its own optimiser, schedule and budget.
     world: this process's place in a distributed run (module docstring); every rank

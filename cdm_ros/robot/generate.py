@@ -181,6 +181,7 @@ def touchable_mask(shells: dict[str, TriangleMesh], link: str) -> np.ndarray:
     probes = [np.clip(np.rint((centres + (FINGERTIP_RADIUS + k * h) * normals - lo) / h)
                       .astype(int), 0, counts - 1) for k in (0.5, 1.5)]
     reached = np.zeros(len(centres), dtype=bool)
+    distances = {name: MeshDistance(shells[name]) for name, _ in neighbours}  # built once
     for theta in 2 * math.pi * np.arange(COVER_ANGLES) / COVER_ANGLES:
         solid = solid_own.copy()
         for name, to_neighbour in neighbours:
@@ -189,7 +190,7 @@ def touchable_mask(shells: dict[str, TriangleMesh], link: str) -> np.ndarray:
             near = np.all((local > mesh.vertices.min(axis=0) - 2 * COVER_TOLERANCE)
                           & (local < mesh.vertices.max(axis=0) + 2 * COVER_TOLERANCE), axis=1)
             rows = np.flatnonzero(near)
-            solid[rows] |= MeshDistance(mesh).signed_distance(local[rows]) < COVER_TOLERANCE
+            solid[rows] |= distances[name].signed_distance(local[rows]) < COVER_TOLERANCE
         solid = solid.reshape(counts)
         clearance = ndimage.distance_transform_edt(~solid, sampling=h)
         free = ball_centres(clearance, FINGERTIP_RADIUS)
