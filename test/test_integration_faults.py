@@ -7,15 +7,17 @@ later. What must hold, read from the recorded bag:
   DOB's outputs, received while dob_node is down (the watchdog's WARN comes after
   `input_timeout_s`, 0.1 s, and is published at once, not at the next 1 Hz report;
   0.5 s after the kill on a loaded machine);
-- it publishes again once the data is back, from a full window of the new data (its
-  first marker after the return is stamped at least 59 samples after it: no window
-  mixes the data from before the kill with the data after it);
+- it publishes again once the data is back, from a full window of the new data: the gap
+  emptied its window (it logs the stamp it starts again from, after the last sample
+  before the kill) and its first marker after the return is stamped at least 59 samples
+  after that stamp: no window mixes the data from before the kill with the data after it;
 - every node exits cleanly at the end, the restarted dob_node too.
 No rate or delay is asserted.
 """
 
 from __future__ import annotations
 
+import re
 import signal
 import time
 
@@ -81,24 +83,35 @@ def test_cdm_reports_the_stall_naming_the_silent_input(run) -> None:
     assert reports, pipeline.logs(30)
 
 
+def window_restart_stamps(pipeline) -> list[int]:
+    """The stamps (ns) cdm_node says its window started again from after a gap (its log)."""
+    return [int(m) for m in re.findall(r"before stamp (\d+) ns: the window starts again",
+                                       pipeline.cdm.log.read_text())]
+
+
 def test_cdm_publishes_again_from_a_full_window_of_the_returned_data(run) -> None:
     bag, pipeline, _, _, restarted_ns = run
     with BagReader(bag) as reader:
-        back = min(stamp_to_ns(m.msg.header.stamp)
-                   for m in reader.messages([T.EXTERNAL_JOINT_TORQUE.name])
-                   if m.timestamp_ns >= restarted_ns)
+        before = max(stamp_to_ns(m.msg.header.stamp)
+                     for m in reader.messages([T.EXTERNAL_JOINT_TORQUE.name])
+                     if m.timestamp_ns < restarted_ns)
         states = sorted(m.timestamp_ns for m in reader.messages([T.CONTACT_STATE.name])
                         if m.timestamp_ns >= restarted_ns)
         markers = sorted(stamp_to_ns(m.msg.markers[0].header.stamp)
                          for m in reader.messages([T.CONTACT_MARKERS.name])
                          if m.timestamp_ns >= restarted_ns and m.msg.markers)
     assert states, pipeline.logs(30)
-    first = min(stamp for stamp in markers if stamp >= back)
+    first = min(stamp for stamp in markers if stamp > before)
+    # The window started again after the kill, from a sample of the new data: the first
+    # such sample cdm_node took (the recorder may have matched the new publisher later,
+    # so its first recorded sample is not that one).
+    restarts = [s for s in window_restart_stamps(pipeline) if before < s <= first]
+    assert restarts, pipeline.logs(30)
     # From a full window of the new data, none of the old: its last sample is at least
-    # 59 samples after the return. How soon after that the cycle runs depends on the CPU
-    # (one window + one cycle, 65 ms of sensor time, on an idle machine; 222 ms with the
-    # test suite beside it): a benchmark figure, not asserted.
-    assert first - back >= (WINDOW_STEPS - 1) * SAMPLE_NS, (first - back) / 1e6
+    # 59 samples after the window started again. How soon after that the cycle runs
+    # depends on the CPU (one window + one cycle, 65 ms of sensor time, on an idle
+    # machine; 222 ms with the test suite beside it): a benchmark figure, not asserted.
+    assert first - max(restarts) >= (WINDOW_STEPS - 1) * SAMPLE_NS, (first - max(restarts)) / 1e6
 
 
 def test_every_node_exits_cleanly_the_restarted_dob_too(run) -> None:

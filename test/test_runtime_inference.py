@@ -105,6 +105,8 @@ def test_gap_empties_the_window_and_resets_the_history() -> None:
     resets = engine.resets
     assert rt.cycle().reason == "window_filling" and engine.resets == resets + 1
     assert rt.diagnostics()["stream_gaps"] == 1
+    assert rt.pop_gaps() == [(100_000_000, 30_000_000)]  # restarts from stamp 100 ms
+    assert rt.pop_gaps() == []
     feed(rt, 110, 60, 15.0)
     res = rt.cycle()
     assert res.kind == "contact" and not res.estimate.history_used

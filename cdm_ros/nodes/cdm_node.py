@@ -22,7 +22,9 @@ Inputs are rejected (dropped, counted in `rejected.<reason>`, throttled warning)
 malformed, out of order, beyond physical bounds (`out_of_bounds`), or when their joined
 sample is not one sample period after the previous one (`spacing_short`: dropped;
 `spacing_long`: the window starts again from it). A source restart (stamps jumping back
-by more than 1 s) empties the window and is counted (`source_restarts`).
+by more than 1 s) empties the window and is counted (`source_restarts`). So does a gap
+(a step longer than gap_threshold_s: `stream_gaps`), with a throttled warning naming the
+stamp the window starts again from.
 Inputs are taken by the executor (one thread); the ROS timer only wakes an inference
 thread, which runs the cycle and publishes (onnxruntime releases the GIL), so a long
 inference does not hold the input queue. Every timer tick (a due cycle) is accounted
@@ -318,6 +320,10 @@ class CdmInferenceNode(CdmNode):
         self.watchdog.feed(topic, time.monotonic())  # only valid input keeps it quiet
         for err in refused:  # the joined sample this message completed, not the message
             self._reject("joined inputs", err)
+        for stamp_ns, step_ns in self.runtime.pop_gaps():
+            self.warn_throttled("stream gap", f"joined inputs: no sample for {step_ns / 1e6:.1f}"
+                                f" ms before stamp {stamp_ns} ns: the window starts again"
+                                " from it")
 
     def on_joint_state(self, msg: JointState) -> None:
         self._add(T.JOINT_STATES.name, self.Q, msg,

@@ -128,6 +128,7 @@ class InferenceRuntime:
         self._last_cycle_stamp: int | None = None
         self._history_dirty = False  # the engine holds history that a gap invalidated
         self._in_contact = False
+        self._gaps: list[tuple[int, int]] = []  # (stamp_ns, step_ns) not yet popped
 
     # --- inputs (any thread) --------------------------------------------------------
     def add(self, stream: int, stamp_ns: int, value: np.ndarray) -> list[InputRejected]:
@@ -164,7 +165,15 @@ class InferenceRuntime:
         if self.window.append(stamp_ns, np.concatenate([tau, wrench]), q):
             self.stats.gaps += 1
             self._history_dirty = True
+            self._gaps.append((stamp_ns, stamp_ns - last))
         return err
+
+    def pop_gaps(self) -> list[tuple[int, int]]:
+        """The gaps that emptied the window since the last call, oldest first: (stamp_ns
+        of the sample the window starts again from, step_ns from the previous sample)."""
+        with self._lock:
+            gaps, self._gaps = self._gaps, []
+        return gaps
 
     def restart(self) -> None:
         """A source restarted (its stamps jumped back): forget all samples."""
