@@ -18,6 +18,7 @@ from cdm_ros.dataset.shards import (
     write_shard,
 )
 from cdm_ros.dataset.validate import DatasetError, validate_dataset
+from cdm_ros.sim.world import parse_world_mix, world_of_trajectory
 
 N_TRAJ = 200
 
@@ -166,3 +167,19 @@ def test_a_world_is_recorded_and_another_world_in_the_same_folder_is_refused(tmp
     with pytest.raises(ValueError, match="world varying_force"):
         generate_dataset(tmp_path / "w", trajectories=2, seed=3, workers=1, per_shard=2,
                          progress=False)
+
+
+def test_a_world_mix_dataset_holds_each_trajectory_as_its_world_alone_gives_it(tmp_path):
+    mix = "clean:1,varying_force:1"
+    manifest = generate_dataset(tmp_path / "mix", trajectories=6, seed=5, workers=1,
+                                per_shard=3, progress=False, world=mix)
+    assert manifest["world"] == mix and sum(manifest["trajectories_per_world"].values()) == 6
+    arrays, _ = read_shard(shard_path(tmp_path / "mix", 0))
+    j = next(j for j in range(3) if world_of_trajectory(parse_world_mix(mix), 5, j)
+             == "varying_force")
+    (tmp_path / "alone").mkdir()
+    alone = make_shard(str(tmp_path / "alone"), 0, 5, j, 1, world="varying_force")
+    single, _ = read_shard(shard_path(tmp_path / "alone", 0))
+    rows = arrays["trajectory"] == j
+    assert sum(alone.values()) == rows.sum()
+    np.testing.assert_array_equal(arrays["wrench"][rows], single["wrench"])

@@ -14,8 +14,10 @@ from cdm_ros.sim.world import (
     WORLDS,
     draw_model_perturbation,
     force_profile,
+    parse_world_mix,
     sensor_offsets,
     world_by_name,
+    world_of_trajectory,
     world_rng,
 )
 
@@ -108,3 +110,20 @@ def test_unknown_world_names_are_refused_with_the_list() -> None:
     with pytest.raises(ValueError, match="varying_force"):
         world_by_name("windy")
     assert all(WORLDS[name].is_clean == (name == "clean") for name in WORLDS)
+
+
+def test_a_world_mix_gives_each_trajectory_one_world_in_its_share() -> None:
+    mix = parse_world_mix("clean:3,all_gaps:1")
+    assert mix == {"clean": 0.75, "all_gaps": 0.25}
+    drawn = [world_of_trajectory(mix, 0, j) for j in range(2000)]
+    assert abs(drawn.count("all_gaps") / 2000 - 0.25) < 0.04
+    assert drawn == [world_of_trajectory(mix, 0, j) for j in range(2000)]  # deterministic
+    assert {world_of_trajectory({"model_error": 1.0}, 0, j) for j in range(50)} == {
+        "model_error"}
+
+
+@pytest.mark.parametrize("spec, says", [("clean:2,windy:1", "windy"), ("clean:x", "bad weight"),
+                                        ("clean:0", "positive"), ("clean,clean", "twice")])
+def test_a_bad_world_mix_is_refused_saying_why(spec: str, says: str) -> None:
+    with pytest.raises(ValueError, match=says):
+        parse_world_mix(spec)

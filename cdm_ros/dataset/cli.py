@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from cdm_ros.dataset.generate import DEFAULT_SHARD_TRAJECTORIES, generate_dataset
-from cdm_ros.sim.world import WORLDS
+from cdm_ros.sim.world import WORLDS, parse_world_mix
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -26,9 +26,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="share of trajectories whose first contact begins after step "
                              "0, so that windows in which a contact begins are in the data "
                              "(default 0: every trajectory starts in contact, as the paper)")
-    parser.add_argument("--world", default="clean", choices=sorted(WORLDS),
+    parser.add_argument("--world", default="clean",
                         help="simulated world: clean (the paper's) or one with a real "
-                             "robot's gaps (cdm_ros/sim/world.py)")
+                             f"robot's gaps ({', '.join(WORLDS)}; cdm_ros/sim/world.py), "
+                             "or a mix, each trajectory drawing its world: "
+                             "clean:0.5,all_gaps:0.5")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -36,6 +38,10 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit("cdm dataset: --trajectories must be positive")
     if not 0.0 <= args.onset_fraction <= 1.0:
         raise SystemExit("cdm dataset: --onset-fraction must be in [0, 1]")
+    try:
+        parse_world_mix(args.world)
+    except ValueError as err:
+        raise SystemExit(f"cdm dataset: --world: {err}") from None
     manifest = generate_dataset(args.out, args.trajectories, args.seed, args.workers,
                                 args.shard_trajectories, args.engine,
                                 onset_fraction=args.onset_fraction, world=args.world)

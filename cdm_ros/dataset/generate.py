@@ -46,13 +46,19 @@ def make_shard(folder: str, index: int, seed: int, first: int, count: int,
 
     This is the unit of work for both the process pool and Ray. Returns the shard's
     per-state sample counts. onset_fraction: share of trajectories whose contact 1
-    begins after step 0 (`ScenarioSampler`); world: a name of `cdm_ros.sim.world.WORLDS`.
+    begins after step 0 (`ScenarioSampler`); world: a name of `cdm_ros.sim.world.WORLDS`
+    or a mix of them (`parse_world_mix`), each trajectory in one world.
     """
-    gen = _generator(onset_fraction, world)
-    parts = [gen.samples(trajectory_rng(seed, j), j) for j in range(first, first + count)]
+    from cdm_ros.sim.world import parse_world_mix, world_of_trajectory
+
+    mix = parse_world_mix(world)
+    worlds = [world_of_trajectory(mix, seed, j) for j in range(first, first + count)]
+    parts = [_generator(onset_fraction, w).samples(trajectory_rng(seed, j), j)
+             for j, w in zip(range(first, first + count), worlds)]
     arrays = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     meta = {"seed": seed, "index": index, "first_trajectory": first, "trajectories": count,
-            "onset_fraction": onset_fraction, "world": world}
+            "onset_fraction": onset_fraction, "world": world,
+            "trajectories_per_world": dict(Counter(worlds))}
     write_shard(shard_path(Path(folder), index), arrays, meta)
     return _state_counts(arrays["state"])
 
@@ -99,12 +105,12 @@ def generate_dataset(out: Path, trajectories: int, seed: int, workers: int | Non
     """Generate (or finish) a dataset; writes and returns its manifest. onset_fraction:
     share of trajectories whose contact 1 begins after step 0 (windows in which a
     contact begins, as cdm_node sees at every contact onset); world: the simulated
-    world (`cdm_ros.sim.world.WORLDS`)."""
-    from cdm_ros.sim.world import world_by_name
+    world (`cdm_ros.sim.world.WORLDS`) or a mix (`parse_world_mix`)."""
+    from cdm_ros.sim.world import parse_world_mix
 
     if not 0.0 <= onset_fraction <= 1.0:
         raise ValueError(f"onset_fraction must be in [0, 1], got {onset_fraction}")
-    world_by_name(world)  # an unknown name fails here, not in every worker
+    parse_world_mix(world)  # a bad name fails here, not in every worker
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     manifest_path = out / "manifest.json"
@@ -139,17 +145,19 @@ def generate_dataset(out: Path, trajectories: int, seed: int, workers: int | Non
                 bar.update(1)
     bar.close()
     elapsed = time.time() - t0
-    counts = Counter()
+    counts, per_world = Counter(), Counter()
     n_samples = 0
     size = 0
-    for index, _, _ in plan:
+    for index, _, count in plan:
         arrays, meta = read_shard(shard_path(out, index))
         counts.update(_state_counts(arrays["state"]))
+        per_world.update(meta.get("trajectories_per_world", {meta.get("world", world): count}))
         n_samples += meta["samples"]
         size += shard_path(out, index).stat().st_size
     manifest = {
         "seed": seed, "trajectories": trajectories, "shard_trajectories": per_shard,
         "onset_fraction": onset_fraction, "world": world,
+        "trajectories_per_world": dict(sorted(per_world.items())),
         "shards": len(plan), "samples": n_samples, "samples_per_state": dict(counts),
         "bytes": size, "generated_trajectories": sum(c for _, _, c in todo),
         "generation_seconds": round(elapsed, 2), "workers": workers, "engine": engine,

@@ -1,5 +1,8 @@
 """Simulated worlds with the gaps a real robot has (`cdm dataset --world`, `cdm eval --worlds`).
 
+A dataset may mix worlds (`cdm dataset --world clean:0.5,all_gaps:0.5`): each trajectory
+draws its world (`world_of_trajectory`).
+
 The clean world is the paper's: every contact force a step held fixed for the whole
 trajectory, the simulated robot exactly the estimators' URDF, sensors with white noise
 only. The others each add one real-world gap (all may be combined in a `World`):
@@ -101,6 +104,42 @@ def world_by_name(name: str) -> World:
         return WORLDS[name]
     except KeyError:
         raise ValueError(f"unknown world {name!r}; one of {', '.join(WORLDS)}") from None
+
+
+MIX_STREAM = 8
+"""Key of the stream that picks each trajectory's world in a mix."""
+
+
+def parse_world_mix(spec: str) -> dict[str, float]:
+    """`name` or `name:weight,name:weight,...` -> {name: share}, shares summing to 1.
+
+    ValueError (one line) for an unknown name, a bad or non-positive weight, or a name
+    given twice. A mix gives each trajectory its own world (`world_of_trajectory`).
+    """
+    mix: dict[str, float] = {}
+    for part in spec.split(","):
+        name, _, weight = part.strip().partition(":")
+        world_by_name(name)
+        if name in mix:
+            raise ValueError(f"world {name!r} given twice in {spec!r}")
+        try:
+            mix[name] = float(weight) if weight else 1.0
+        except ValueError:
+            raise ValueError(f"bad weight {weight!r} for world {name!r} in {spec!r}") from None
+        if not mix[name] > 0:
+            raise ValueError(f"weight of world {name!r} must be positive in {spec!r}")
+    total = sum(mix.values())
+    return {name: w / total for name, w in mix.items()}
+
+
+def world_of_trajectory(mix: dict[str, float], seed: int, trajectory: int) -> str:
+    """The world of trajectory j of a dataset with this seed: drawn from a stream of its
+    own, so a one-world mix is that world exactly and the trajectory's draws are unchanged."""
+    if len(mix) == 1:
+        return next(iter(mix))
+    u = np.random.default_rng([seed, trajectory, MIX_STREAM]).uniform()
+    names, shares = list(mix), np.cumsum(list(mix.values()))
+    return names[min(int(np.searchsorted(shares, u, side="right")), len(names) - 1)]
 
 
 def world_rng(rng: np.random.Generator) -> np.random.Generator:
