@@ -124,12 +124,12 @@ def test_refining_engine_tracks_the_single_contact_and_the_pair_and_forgets_on_r
             assert np.allclose(rot[link] @ anchor.point_link + pos[link], centre)
         if refined.n_contacts == 1:
             assert engine.pair is None
-            if had_anchor:  # the anchor was refined again as the last candidate
-                assert refined.source_indices[-1, 0] == -1
+            if had_anchor:  # the anchor was refined again as one more candidate
+                assert (refined.source_indices[:, 0] == -1).sum() == 1
         elif had_anchor:  # a dual estimate pairs the anchor with a sample
             assert np.all(refined.source_indices[:, 0] == -1)
-        if refined.n_contacts == 2 and had_pair:  # the tracked pair: the last candidate
-            assert np.all(refined.source_indices[-1] == -1)
+        if refined.n_contacts == 2 and had_pair:  # the tracked pair: one more candidate
+            assert np.all(refined.source_indices == -1, axis=1).any()
             duals_after_dual += 1
     assert engine.anchor is not None  # the trajectory starts with a single contact
     assert duals_after_dual > 0
@@ -160,7 +160,7 @@ def test_single_estimate_keeps_the_tracked_contact_when_every_sample_misses_it(s
     start = point + 0.005 * tangent / np.linalg.norm(tangent)
     tracked = Refinement()(est, sc.q0, w, Anchor.from_base(kin, int(link), start))
     assert tracked.samples_base.shape == (65, 3)  # 64 samples and the tracked contact
-    assert tracked.source_indices[-1, 0] == -1
+    assert tracked.source_indices[0, 0] == -1  # the best candidate is the tracked one
     assert tracked.best_links[0] == link
     assert np.linalg.norm(tracked.centers_base[0] - point) < 1e-3
     assert tracked.cloud_base.shape == est.samples_base.shape  # still n_p published
@@ -178,7 +178,7 @@ def test_dual_estimate_keeps_the_tracked_pair_when_no_sample_pair_explains_the_w
     # the pair the previous window found, the true one
     pair = tuple(Anchor.from_base(kin, int(k), p) for k, p in zip(links, points))
     tracked = Refinement()(est, sc.q0, w, pair=pair)
-    assert np.all(tracked.source_indices[-1] == -1)
+    assert np.all(tracked.source_indices[0] == -1)  # the best candidate: the tracked pair
     assert np.all(tracked.best_links == links)
     assert np.linalg.norm(tracked.centers_base - points, axis=1).max() < 1e-3
 

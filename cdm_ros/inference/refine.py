@@ -45,9 +45,28 @@ class Refined:
     """(m,) sqrt(E): noise-weighted residual norm (dimensionless; ~sqrt(13) = pure noise)."""
     travel_m: np.ndarray
     """(m, n_c) distance each point moved."""
+    force_prior_cost: np.ndarray | None = None
+    """(m,) the force prior's term of the cost (`ForcePrior`), None without one."""
     iterations: int = 0
     """Levenberg-Marquardt iterations run (fewer than planned when a deadline stopped
     them: the points are then where the last accepted step left them)."""
+
+
+@dataclass(frozen=True)
+class ForcePrior:
+    """A Gaussian prior on the contact forces, per candidate and contact (base_link).
+
+    mean_n: (m, n_c, 3) N, the forces expected (e.g. a contact's force remembered from
+    the single-contact phase); inv_var: (m, n_c) 1/N^2 per force component, 0 where a
+    contact has no prior.
+    """
+
+    mean_n: np.ndarray
+    inv_var: np.ndarray
+
+    def cost(self, forces: np.ndarray) -> np.ndarray:
+        """(m,) sum of inv_var * |F - mean|^2 over the contacts; forces (m, n_c, 3) N."""
+        return (((forces - self.mean_n) ** 2).sum(2) * self.inv_var).sum(1)
 
 
 class SurfaceRefiner:
@@ -76,8 +95,10 @@ class SurfaceRefiner:
 
     # --- the least-squares problem ------------------------------------------------------
     def solve_forces(self, kin: Kinematics, w_hat: np.ndarray, links: np.ndarray,
-                      points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Whitened A (m, 13, 3 n_c), LS forces (m, n_c, 3), residual vectors (m, 13)."""
+                     points: np.ndarray, force_prior: ForcePrior | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Whitened A (m, 13, 3 n_c), LS forces (m, n_c, 3) N, residual vectors (m, 13)
+        of the data alone; with `force_prior`, the forces minimise data + prior."""
         m, n_c = links.shape
         a = wrench_matrices(kin, links.ravel(), points.reshape(-1, 3))  # (m n_c, 13, 3)
         a = a.reshape(m, n_c, 13, 3).transpose(0, 2, 1, 3).reshape(m, 13, 3 * n_c)
@@ -85,6 +106,10 @@ class SurfaceRefiner:
         b_w = w_hat / self.sigma
         normal = np.einsum("mki,mkj->mij", a_w, a_w) + 1e-9 * np.eye(3 * n_c)
         rhs = np.einsum("mki,k->mi", a_w, b_w)
+        if force_prior is not None:
+            lam = np.repeat(force_prior.inv_var, 3, axis=1)  # (m, 3 n_c)
+            normal = normal + lam[:, :, None] * np.eye(3 * n_c)
+            rhs = rhs + lam * force_prior.mean_n.reshape(m, 3 * n_c)
         forces = np.linalg.solve(normal, rhs[..., None])[..., 0]
         resid = b_w - np.einsum("mki,mi->mk", a_w, forces)
         return a_w, forces.reshape(m, n_c, 3), resid
@@ -92,7 +117,8 @@ class SurfaceRefiner:
     def refine(self, kin: Kinematics, w_hat: np.ndarray, link_ids: np.ndarray,
                points_base: np.ndarray, prior_m: float | np.ndarray | None = None,
                normals_base: np.ndarray | None = None,
-               deadline_s: float | None = None) -> Refined:
+               deadline_s: float | None = None,
+               force_prior: ForcePrior | None = None) -> Refined:
         """Refine m candidates of n_c contacts: link_ids (m, n_c), points (m, n_c, 3)
         base_link (off-surface points are first projected onto their link, unless their
         outward normals (m, n_c, 3) are given: then they are taken as on the surface);
@@ -108,7 +134,11 @@ class SurfaceRefiner:
 
         deadline_s: a `time.perf_counter()` instant; no iteration starts after it (the
         refinement is anytime: every iteration only lowers each candidate's cost, so it
-        returns the best found so far; `Refined.iterations` says how many ran)."""
+        returns the best found so far; `Refined.iterations` says how many ran).
+
+        force_prior: optional prior on the forces (`ForcePrior`): a contact whose force
+        is known from history pins the pair's forces, so the rest of the wrench is the
+        other contact's, a nearly single-contact problem."""
         links = np.asarray(link_ids, dtype=int)
         m, n_c = links.shape
         pos, rot = kin.link_poses()
@@ -119,7 +149,8 @@ class SurfaceRefiner:
         else:
             nrm = np.array(normals_base, dtype=float).reshape(-1, 3)
         start = p.copy()
-        a_w, forces, resid = self.solve_forces(kin, w_hat, links, p.reshape(m, n_c, 3))
+        a_w, forces, resid = self.solve_forces(kin, w_hat, links, p.reshape(m, n_c, 3),
+                                               force_prior)
         inv_var = np.zeros(n_c) if prior_m is None else np.broadcast_to(
             1.0 / np.asarray(prior_m, dtype=float) ** 2, (n_c,))
         inv_var_uv = np.repeat(inv_var, 2)  # per tangent coordinate, contact-major
@@ -127,7 +158,10 @@ class SurfaceRefiner:
         def prior_cost(points: np.ndarray) -> np.ndarray:
             return ((points - start) ** 2).sum(1).reshape(m, n_c) @ inv_var
 
-        cost = (resid**2).sum(1) + prior_cost(p)
+        def force_cost(f: np.ndarray) -> np.ndarray:
+            return 0.0 if force_prior is None else force_prior.cost(f)
+
+        cost = (resid**2).sum(1) + prior_cost(p) + force_cost(forces)
         damping = np.full(m, 1e-3)
         done = 0
         for _ in range(self.iterations):
@@ -146,6 +180,11 @@ class SurfaceRefiner:
                 jtj[:, uv, uv] += np.diag(inv_var_uv)
                 pull = np.einsum("nij,nj->ni", tangents, start - p).reshape(m, 2 * n_c)
                 jtr[:, uv] += inv_var_uv * pull
+            if force_prior is not None:  # and the force prior's, on the forces
+                lam = np.repeat(force_prior.inv_var, 3, axis=1)  # (m, 3 n_c)
+                fs = slice(2 * n_c, 5 * n_c)
+                jtj[:, fs, fs] += lam[:, :, None] * np.eye(3 * n_c)
+                jtr[:, fs] += lam * (force_prior.mean_n - forces).reshape(m, 3 * n_c)
             diag = np.einsum("mii->mi", jtj)
             step = np.linalg.solve(jtj + (damping[:, None] * (diag + 1e-9))[:, :, None]
                                    * np.eye(5 * n_c), jtr[..., None])[..., 0]
@@ -158,14 +197,16 @@ class SurfaceRefiner:
             dist = np.linalg.norm(travel, axis=1, keepdims=True)
             trial = start + travel * np.minimum(1.0, self.max_travel_m / np.maximum(dist, 1e-12))
             trial, trial_n = self.project(flat_links, trial, pos, rot)
-            a_t, f_t, r_t = self.solve_forces(kin, w_hat, links, trial.reshape(m, n_c, 3))
-            c_t = (r_t**2).sum(1) + prior_cost(trial)
+            a_t, f_t, r_t = self.solve_forces(kin, w_hat, links, trial.reshape(m, n_c, 3),
+                                              force_prior)
+            c_t = (r_t**2).sum(1) + prior_cost(trial) + force_cost(f_t)
             better = c_t < cost
             acc = np.repeat(better, n_c)
             p[acc], nrm[acc] = trial[acc], trial_n[acc]
             a_w[better], forces[better], resid[better] = a_t[better], f_t[better], r_t[better]
             cost = np.where(better, c_t, cost)
             damping = np.where(better, damping * 0.3, damping * 10.0)
-        residual = np.sqrt(np.maximum(cost - prior_cost(p), 0.0))
+        residual = np.sqrt((resid**2).sum(1))
         return Refined(p.reshape(m, n_c, 3), links, nrm.reshape(m, n_c, 3), forces, residual,
-                       np.linalg.norm(p - start, axis=1).reshape(m, n_c), done)
+                       np.linalg.norm(p - start, axis=1).reshape(m, n_c),
+                       None if force_prior is None else force_prior.cost(forces), done)

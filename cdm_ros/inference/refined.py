@@ -19,13 +19,14 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from cdm_ros.clustering import kmeans
-from cdm_ros.constants import N_SAMPLES
+from cdm_ros.constants import LOOP_PERIOD_S, N_SAMPLES
 from cdm_ros.inference.engine import CDMEngine, ContactEstimate
-from cdm_ros.inference.refine import Refined, SurfaceRefiner
+from cdm_ros.inference.refine import ForcePrior, Refined, SurfaceRefiner
 from cdm_ros.observation import Observation
 from cdm_ros.qp.checker import QPChecker, QPResult, noise_weights
 from cdm_ros.qp.projection import SurfaceContacts
 from cdm_ros.robot.kinematics import Kinematics
+from cdm_ros.robot.surface import to_base
 from cdm_ros.sensor_noise import DEFAULT_NOISE, SensorNoise
 
 DEFAULT_REFINED = 32
@@ -49,6 +50,11 @@ ANCHORED_SECOND_PRIOR_M = 0.03
 """Prior (m) of the second contact when contact 1 is anchored: looser than
 DUAL_PRIOR_M, the anchor already pins much of the pair (measured on 40 held-out
 trajectories, Table III refined M-RMSE 1.47 cm vs 1.53 with 1 cm, 1.50 with none)."""
+SEARCH_SEED = 0
+"""Seed of the fixed set of surface search points (`Refinement(search_points=...)`)."""
+FORCE_SIGMA_FLOOR_N = 0.1
+"""Smallest standard deviation (N) of a remembered force: below the sensors' resolution
+a force is not known better however long it was seen."""
 ANCHOR_EXCLUSION_M = 0.05
 """Samples nearer than this to the anchor are not candidates for the second contact."""
 
@@ -58,12 +64,13 @@ class RefinedEstimate:
     """A ContactEstimate after refinement (base_link, m and N)."""
 
     samples_base: np.ndarray
-    """(m * n_c, 3) refined points, candidate-major (pairs stay adjacent for n_c = 2)."""
+    """(m * n_c, 3) refined points, candidate-major, best candidate first (pairs stay
+    adjacent for n_c = 2)."""
     n_contacts: int
     centers_base: np.ndarray
     """(n_c, 3) the best candidate's points (lowest residual)."""
     residuals: np.ndarray
-    """(m,) noise-weighted residual norm of each candidate."""
+    """(m,) noise-weighted residual norm of each candidate (best first)."""
     forces_base: np.ndarray
     """(m, n_c, 3) N least-squares forces of each candidate."""
     best: QPResult
@@ -75,6 +82,10 @@ class RefinedEstimate:
     a point from history, not a sample)."""
     best_links: np.ndarray
     """(n_c,) link of each point of the best candidate."""
+    best_forces_base: np.ndarray
+    """(n_c, 3) N least-squares forces of the best candidate."""
+    best_force_std_n: np.ndarray
+    """(n_c,) N standard deviation of those forces (sensor noise alone, per component)."""
     cloud_base: np.ndarray
     """(n_p, 3) the published cloud: every CDM sample projected onto the surface of its
     (SDF-nearest) link, the refined points in place of the samples they started from
@@ -84,7 +95,9 @@ class RefinedEstimate:
 
     def merged_cloud(self, samples_base: np.ndarray) -> np.ndarray:
         """The n_p samples with the refined points in place of their starting samples;
-        refined anchor points replace the samples farthest from every refined point."""
+        refined points that started elsewhere (the anchor, search points) replace the
+        samples farthest from every refined point, the best candidates' first, as many
+        as there are samples left."""
         return _merged_cloud(samples_base, self.source_indices, self.samples_base)
 
 
@@ -96,12 +109,24 @@ def _merged_cloud(samples_base: np.ndarray, source_indices: np.ndarray,
     src = source_indices.ravel()
     from_sample = src >= 0
     cloud[src[from_sample]] = refined_base[from_sample]
-    extra = refined_base[~from_sample]
+    free = len(cloud) - len(np.unique(src[from_sample]))
+    extra = refined_base[~from_sample][:free]  # candidate-major: the best come first
     if len(extra):
         gap = np.linalg.norm(cloud[:, None] - refined_base[None], axis=2).min(1)
         gap[src[from_sample]] = -np.inf  # keep the refined points
         cloud[np.argsort(gap)[::-1][: len(extra)]] = extra
     return cloud
+
+
+@dataclass
+class _Pool:
+    """Starting points of one contact: pick (N,) the CDM sample (-2: a search point),
+    links (N,), points (N, 3) and outward normals (N, 3), base_link."""
+
+    pick: np.ndarray
+    links: np.ndarray
+    points: np.ndarray
+    normals: np.ndarray
 
 
 @dataclass
@@ -118,6 +143,8 @@ class _Candidates:
     """(m, n_c, 3) outward unit normals."""
     prior_m: np.ndarray | None
     """(n_c,) prior std per contact (m), or None."""
+    force_prior: ForcePrior | None = None
+    """Prior on the forces of contacts remembered from history, or None."""
 
 
 class Refinement:
@@ -129,12 +156,28 @@ class Refinement:
     noise: the sensor noise the residuals are weighted with: the QP weights of the
     best candidate (1/sigma^2) and, unless `refiner` is given (it keeps its own), the
     refiner's. Default: the simulated Gen3's sensors (`cdm_ros.sensor_noise`).
+    force_prior_n_per_s: None (off), or the growth (N per second of age) of the standard
+    deviation of a remembered contact force: an anchored or tracked contact keeps its
+    force, N(F_remembered, sigma^2 + (rate * age)^2) per component, so the pair solve
+    sees the rest of the wrench as the other contact's. A force that changes faster
+    than the rate is pulled back towards the remembered one: measure the rate on the
+    worlds in which forces vary (`cdm eval --force-prior`).
+    search_points: 0, or the size of a fixed area-uniform set of touchable surface
+    points that join the samples as starting points of an anchored dual estimate's
+    second contact (the samples may all miss its basin; with the anchor's force known
+    the rest of the wrench points to it).
     """
 
     def __init__(self, checker: QPChecker | None = None, refiner: SurfaceRefiner | None = None,
                  m: int = DEFAULT_REFINED, single_residual_max: float | None = None,
                  m_single: int = DEFAULT_REFINED_SINGLE,
-                 noise: SensorNoise = DEFAULT_NOISE) -> None:
+                 noise: SensorNoise = DEFAULT_NOISE,
+                 force_prior_n_per_s: float | None = None, search_points: int = 0) -> None:
+        if force_prior_n_per_s is not None and not force_prior_n_per_s > 0:
+            raise ValueError(f"force_prior_n_per_s must be positive, got {force_prior_n_per_s}")
+        self.force_prior_n_per_s = force_prior_n_per_s
+        self.search_points = search_points
+        self._search: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.checker = checker or QPChecker()
         self.refiner = refiner or SurfaceRefiner(noise=noise)
         self.noise = noise
@@ -183,35 +226,69 @@ class Refinement:
         if n_c == 1:
             cand = self._single_candidates(q, w_hat, contacts)
             if anchor is not None:
-                cand = _with_tracked(cand, [anchor], kin, self.refiner)
-            out, best = self._refine(kin, w_hat, cand, deadline_s)
+                cand = self._with_tracked(cand, [anchor], kin)
+            out, cand = self._refine(kin, w_hat, cand, deadline_s)
             if self.single_residual_max is not None \
-                    and out.residual[best] > self.single_residual_max:
+                    and out.residual[0] > self.single_residual_max:
                 n_c = 2
         if n_c == 2:
             cand = self._dual_candidates(kin, w_hat, est, contacts, anchor)
             if pair is not None:
-                cand = _with_tracked(cand, list(pair), kin, self.refiner)
-            out, best = self._refine(kin, w_hat, cand, deadline_s)
+                cand = self._with_tracked(cand, list(pair), kin)
+            out, cand = self._refine(kin, w_hat, cand, deadline_s)
+        best = 0  # candidates come best first
         qp = self.checker.solve(q, w_hat, out.points_base[best], out.link_ids[best],
                                 out.normals_base[best], self.weights)
         points = out.points_base.reshape(-1, 3)
         cloud = _merged_cloud(contacts.points, cand.pick, points)
         return RefinedEstimate(points, n_c, out.points_base[best], out.residual,
                                out.forces_base, qp, (time.perf_counter() - t0) * 1e3,
-                               cand.pick, out.link_ids[best], cloud,
+                               cand.pick, out.link_ids[best], out.forces_base[best],
+                               self._force_std(kin, w_hat, out, best), cloud,
                                out.iterations < self.refiner.iterations)
 
+    def _force_std(self, kin: Kinematics, w_hat: np.ndarray, out: Refined, best: int
+                   ) -> np.ndarray:
+        """(n_c,) N: per-component std of the best candidate's LS forces from the noise
+        alone, sqrt(mean diag) of each contact's block of (A^T Sigma^-1 A)^-1."""
+        a_w, _, _ = self.refiner.solve_forces(kin, w_hat, out.link_ids[best][None],
+                                              out.points_base[best][None])
+        cov = np.linalg.pinv(a_w[0].T @ a_w[0])
+        n_c = out.link_ids.shape[1]
+        return np.sqrt([np.trace(cov[3 * c:3 * c + 3, 3 * c:3 * c + 3]) / 3
+                        for c in range(n_c)])
+
+    def _anchor_prior(self, tracked: list[Anchor]) -> tuple[np.ndarray, np.ndarray]:
+        """Prior mean (n_c, 3) N and inverse variance (n_c,) of remembered contacts
+        (0 where a contact has no force or the prior is off)."""
+        mean, inv_var = np.zeros((len(tracked), 3)), np.zeros(len(tracked))
+        if self.force_prior_n_per_s is None:
+            return mean, inv_var
+        for c, a in enumerate(tracked):
+            if a.force_base is not None:
+                mean[c] = a.force_base
+                inv_var[c] = 1.0 / a.force_std_n(self.force_prior_n_per_s) ** 2
+        return mean, inv_var
+
     def _refine(self, kin: Kinematics, w_hat: np.ndarray, cand: _Candidates,
-                deadline_s: float | None = None) -> tuple[Refined, int]:
-        """The refined candidates and the index of the best (data and prior together,
-        as refined)."""
+                deadline_s: float | None = None) -> tuple[Refined, _Candidates]:
+        """The refined candidates, best first (data and priors together, as refined),
+        and the candidates' picks in that order."""
         out = self.refiner.refine(kin, w_hat, cand.links, cand.points, cand.prior_m,
-                                  normals_base=cand.normals, deadline_s=deadline_s)
+                                  normals_base=cand.normals, deadline_s=deadline_s,
+                                  force_prior=cand.force_prior)
         objective = out.residual**2
         if cand.prior_m is not None:
             objective = objective + (out.travel_m**2 / cand.prior_m**2).sum(1)
-        return out, int(np.argmin(objective))
+        if out.force_prior_cost is not None:
+            objective = objective + out.force_prior_cost
+        order = np.argsort(objective, kind="stable")
+        out = Refined(out.points_base[order], out.link_ids[order], out.normals_base[order],
+                      out.forces_base[order], out.residual[order], out.travel_m[order],
+                      None if out.force_prior_cost is None else out.force_prior_cost[order],
+                      out.iterations)
+        cand = replace(cand, pick=cand.pick[order])
+        return out, cand
 
     def _single_candidates(self, q: np.ndarray, w_hat: np.ndarray,
                            contacts: SurfaceContacts) -> _Candidates:
@@ -237,28 +314,76 @@ class Refinement:
             return _Candidates(pick, contacts.links[pick], contacts.points[pick],
                                contacts.normals[pick], np.full(2, DUAL_PRIOR_M))
         point_a, normal_a = anchor.on_surface(kin, self.refiner)
-        second = self._second_contacts(kin, w_hat, anchor.link, point_a, contacts)
+        mean, inv_var = self._anchor_prior([anchor, _NO_FORCE])
+        pool = self._second_pool(kin, contacts)
+        second = self._second_contacts(kin, w_hat, anchor.link, point_a, pool, mean, inv_var)
         n = len(second)
+        prior = None if not inv_var.any() else ForcePrior(
+            np.broadcast_to(mean, (n, 2, 3)).copy(), np.broadcast_to(inv_var, (n, 2)).copy())
         return _Candidates(
-            np.stack([np.full(n, -1), second], axis=1),  # -1: the anchor
-            np.stack([np.full(n, anchor.link), contacts.links[second]], axis=1),
-            np.stack([np.broadcast_to(point_a, (n, 3)), contacts.points[second]], axis=1),
-            np.stack([np.broadcast_to(normal_a, (n, 3)), contacts.normals[second]], axis=1),
-            np.array([ANCHOR_PRIOR_M, ANCHORED_SECOND_PRIOR_M]))
+            np.stack([np.full(n, -1), pool.pick[second]], axis=1),  # -1: the anchor
+            np.stack([np.full(n, anchor.link), pool.links[second]], axis=1),
+            np.stack([np.broadcast_to(point_a, (n, 3)), pool.points[second]], axis=1),
+            np.stack([np.broadcast_to(normal_a, (n, 3)), pool.normals[second]], axis=1),
+            np.array([ANCHOR_PRIOR_M, ANCHORED_SECOND_PRIOR_M]), prior)
+
+    def _second_pool(self, kin: Kinematics, contacts: SurfaceContacts) -> _Pool:
+        """Where contact 2 may start: the projected samples and, with `search_points`,
+        a fixed area-uniform set of touchable surface points (pick -2), base_link."""
+        picks = np.arange(len(contacts.points))
+        if not self.search_points:
+            return _Pool(picks, contacts.links, contacts.points, contacts.normals)
+        if self._search is None:
+            rng = np.random.default_rng(SEARCH_SEED)
+            self._search = self.refiner.surface.sample(self.search_points, rng)
+        links, points_link, normals_link = self._search
+        pos, rot = kin.link_poses()
+        return _Pool(np.concatenate([picks, np.full(len(links), -2)]),
+                     np.concatenate([contacts.links, links]),
+                     np.concatenate([contacts.points, to_base(links, points_link, pos, rot)]),
+                     np.concatenate([contacts.normals,
+                                     to_base(links, normals_link, pos, rot, points=False)]))
 
     def _second_contacts(self, kin: Kinematics, w_hat: np.ndarray, link_a: int,
-                         point_a: np.ndarray, contacts: SurfaceContacts) -> np.ndarray:
-        """Indices (<= m,) of the samples that best explain w_hat together with the
-        anchor (least-squares residual of the pair), among those ANCHOR_EXCLUSION_M or
-        more from it (nearer ones are the anchor's own contact again)."""
-        far = np.flatnonzero(np.linalg.norm(contacts.points - point_a, axis=1)
+                         point_a: np.ndarray, pool: _Pool,
+                         prior_mean: np.ndarray, prior_inv_var: np.ndarray) -> np.ndarray:
+        """Indices (<= m,) into the pool of the points that best explain w_hat together
+        with the anchor (least-squares residual of the pair, plus the anchor's force
+        prior when it has one: prior_mean (2, 3) N, prior_inv_var (2,)), among those
+        ANCHOR_EXCLUSION_M or more from it (nearer ones are the anchor's own contact
+        again)."""
+        far = np.flatnonzero(np.linalg.norm(pool.points - point_a, axis=1)
                              >= ANCHOR_EXCLUSION_M)
         if len(far) == 0:
-            far = np.arange(len(contacts))
-        links = np.stack([np.full(len(far), link_a), contacts.links[far]], axis=1)
-        points = np.stack([np.broadcast_to(point_a, (len(far), 3)), contacts.points[far]], 1)
-        _, _, resid = self.refiner.solve_forces(kin, w_hat, links, points)
-        return far[np.argsort((resid**2).sum(1))[: self.m]]
+            far = np.arange(len(pool.points))
+        links = np.stack([np.full(len(far), link_a), pool.links[far]], axis=1)
+        points = np.stack([np.broadcast_to(point_a, (len(far), 3)), pool.points[far]], 1)
+        prior = None
+        if prior_inv_var.any():
+            prior = ForcePrior(np.broadcast_to(prior_mean, (len(far), 2, 3)),
+                               np.broadcast_to(prior_inv_var, (len(far), 2)))
+        _, forces, resid = self.refiner.solve_forces(kin, w_hat, links, points, prior)
+        cost = (resid**2).sum(1) + (0.0 if prior is None else prior.cost(forces))
+        return far[np.argsort(cost)[: self.m]]
+
+    def _with_tracked(self, cand: _Candidates, tracked: list[Anchor], kin: Kinematics
+                      ) -> _Candidates:
+        """Candidates (m, n_c) and one more from history: the n_c remembered contacts,
+        put on their links' surfaces at kin's q (pick -1), with their forces' prior."""
+        on_surface = [a.on_surface(kin, self.refiner) for a in tracked]
+        points = np.stack([p for p, _ in on_surface])[None]  # (1, n_c, 3) base_link
+        normals = np.stack([n for _, n in on_surface])[None]
+        mean, inv_var = self._anchor_prior(tracked)
+        prior = cand.force_prior
+        if prior is not None or inv_var.any():
+            m, n_c = cand.links.shape
+            old = prior or ForcePrior(np.zeros((m, n_c, 3)), np.zeros((m, n_c)))
+            prior = ForcePrior(np.concatenate([old.mean_n, mean[None]]),
+                               np.concatenate([old.inv_var, inv_var[None]]))
+        return _Candidates(np.vstack([cand.pick, np.full((1, len(tracked)), -1)]),
+                           np.vstack([cand.links, [[a.link for a in tracked]]]),
+                           np.concatenate([cand.points, points]),
+                           np.concatenate([cand.normals, normals]), cand.prior_m, prior)
 
     @staticmethod
     def _clusters(est: ContactEstimate) -> list[np.ndarray]:
@@ -276,32 +401,42 @@ class Refinement:
         return groups
 
 
-def _with_tracked(cand: _Candidates, tracked: list[Anchor], kin: Kinematics,
-                  refiner: SurfaceRefiner) -> _Candidates:
-    """Candidates (m, n_c) and one more from history: the n_c remembered contacts, put
-    on their links' surfaces at kin's q; its pick is -1."""
-    on_surface = [a.on_surface(kin, refiner) for a in tracked]
-    points = np.stack([p for p, _ in on_surface])[None]  # (1, n_c, 3) base_link
-    normals = np.stack([n for _, n in on_surface])[None]
-    return _Candidates(np.vstack([cand.pick, np.full((1, len(tracked)), -1)]),
-                       np.vstack([cand.links, [[a.link for a in tracked]]]),
-                       np.concatenate([cand.points, points]),
-                       np.concatenate([cand.normals, normals]), cand.prior_m)
 
 
 @dataclass(frozen=True)
 class Anchor:
-    """A contact point remembered in its link's frame (it moves with the link)."""
+    """A contact remembered from history: its point in its link's frame (it moves with
+    the link) and, when known, its force (base_link, N) and how old that is."""
 
     link: int
     point_link: np.ndarray
     """(3,) m, link frame."""
+    force_base: np.ndarray | None = None
+    """(3,) N, base_link: the force estimated with the point, or None."""
+    force_sigma_n: float = 0.0
+    """N, per-component std of that estimate when it was made (sensor noise)."""
+    age_s: float = 0.0
+    """Seconds since the point and force were estimated."""
 
     @classmethod
-    def from_base(cls, kin: Kinematics, link: int, point_base: np.ndarray) -> Anchor:
-        """From a point (3,) in base_link at the kinematics' current q."""
+    def from_base(cls, kin: Kinematics, link: int, point_base: np.ndarray,
+                  force_base: np.ndarray | None = None, force_sigma_n: float = 0.0
+                  ) -> Anchor:
+        """From a point (3,) in base_link at the kinematics' current q (and its force
+        (3,) N, base_link, with its std)."""
         pos, rot = kin.link_poses()
-        return cls(int(link), rot[link].T @ (np.asarray(point_base, float) - pos[link]))
+        force = None if force_base is None else np.asarray(force_base, float).copy()
+        return cls(int(link), rot[link].T @ (np.asarray(point_base, float) - pos[link]),
+                   force, float(force_sigma_n))
+
+    def aged(self, dt_s: float) -> Anchor:
+        return replace(self, age_s=self.age_s + dt_s)
+
+    def force_std_n(self, rate_n_per_s: float) -> float:
+        """The remembered force's std (N, per component) now: its estimate's, grown by
+        rate_n_per_s per second of age, never below FORCE_SIGMA_FLOOR_N."""
+        return float(np.sqrt(max(self.force_sigma_n, FORCE_SIGMA_FLOOR_N) ** 2
+                             + (rate_n_per_s * self.age_s) ** 2))
 
     def on_surface(self, kin: Kinematics, refiner: SurfaceRefiner
                    ) -> tuple[np.ndarray, np.ndarray]:
@@ -310,6 +445,9 @@ class Anchor:
         point = rot[self.link] @ self.point_link + pos[self.link]
         p, n = refiner.project(np.array([self.link]), point[None], pos, rot)
         return p[0], n[0]
+
+
+_NO_FORCE = Anchor(-1, np.zeros(3))  # a placeholder contact without a prior
 
 
 class RefiningEngine:
@@ -325,9 +463,11 @@ class RefiningEngine:
     of the samples they started from, and the best refined candidate as the centres.
     """
 
-    def __init__(self, engine: CDMEngine, refinement: Refinement | None = None) -> None:
+    def __init__(self, engine: CDMEngine, refinement: Refinement | None = None,
+                 period_s: float = LOOP_PERIOD_S) -> None:
         self.engine = engine
         self.refinement = refinement or Refinement()
+        self.period_s = period_s
         self.anchor: Anchor | None = None
         self.pair: tuple[Anchor, Anchor] | None = None
 
@@ -340,12 +480,18 @@ class RefiningEngine:
         """One Algorithm 2 step and its refinement: (the engine's estimate, refined).
         deadline_s: when the refinement must stop iterating (`Refinement.__call__`)."""
         history = (self.engine.history, self.engine.history_informed)
+        if self.anchor is not None:  # one period older than at the last step
+            self.anchor = self.anchor.aged(self.period_s)
+        if self.pair is not None:
+            self.pair = (self.pair[0].aged(self.period_s), self.pair[1].aged(self.period_s))
         est = self.engine.step(obs)
         refined = self.refinement(est, obs.q.astype(float), obs.wrench[-1].astype(float),
                                   self.anchor, self.pair, deadline_s)
         kin = self.refinement.checker.kin
-        best = [Anchor.from_base(kin, int(link), point)
-                for link, point in zip(refined.best_links, refined.centers_base)]
+        best = [Anchor.from_base(kin, int(link), point, force, sigma)
+                for link, point, force, sigma in zip(
+                    refined.best_links, refined.centers_base, refined.best_forces_base,
+                    refined.best_force_std_n)]
         if refined.n_contacts == 1:  # as X_hat_Ts: the latest single contact is the history
             self.anchor, self.pair = best[0], None
         else:
