@@ -56,6 +56,8 @@ FORCE_SIGMA_FLOOR_N = 0.1
 """Smallest standard deviation (N) of a remembered force: below the sensors' resolution
 a force is not known better however long it was seen."""
 ANCHOR_EXCLUSION_M = 0.05
+FORCE_JUMP_SIGMAS = 5.0
+"""A force change beyond this many standard deviations is not the same contact's."""
 """Samples nearer than this to the anchor are not candidates for the second contact."""
 
 
@@ -166,17 +168,23 @@ class Refinement:
     points that join the samples as starting points of an anchored dual estimate's
     second contact (the samples may all miss its basin; with the anchor's force known
     the rest of the wrench points to it).
+    cone_select: the best candidate is the one with the lowest friction-cone QP
+    objective (plus its priors), not the lowest unconstrained residual: a point on the
+    far side of the force's line of action, or a pair of contacts, often explains a
+    wrench equally well with forces that pull, which no hand can.
     """
 
     def __init__(self, checker: QPChecker | None = None, refiner: SurfaceRefiner | None = None,
                  m: int = DEFAULT_REFINED, single_residual_max: float | None = None,
                  m_single: int = DEFAULT_REFINED_SINGLE,
                  noise: SensorNoise = DEFAULT_NOISE,
-                 force_prior_n_per_s: float | None = None, search_points: int = 0) -> None:
+                 force_prior_n_per_s: float | None = None, search_points: int = 0,
+                 cone_select: bool = False) -> None:
         if force_prior_n_per_s is not None and not force_prior_n_per_s > 0:
             raise ValueError(f"force_prior_n_per_s must be positive, got {force_prior_n_per_s}")
         self.force_prior_n_per_s = force_prior_n_per_s
         self.search_points = search_points
+        self.cone_select = cone_select
         self._search: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.checker = checker or QPChecker()
         self.refiner = refiner or SurfaceRefiner(noise=noise)
@@ -278,10 +286,12 @@ class Refinement:
                                   normals_base=cand.normals, deadline_s=deadline_s,
                                   force_prior=cand.force_prior)
         objective = out.residual**2
+        if self.cone_select:
+            objective = self._cone_objective(kin, w_hat, out, cand.force_prior)
+        elif out.force_prior_cost is not None:
+            objective = objective + out.force_prior_cost
         if cand.prior_m is not None:
             objective = objective + (out.travel_m**2 / cand.prior_m**2).sum(1)
-        if out.force_prior_cost is not None:
-            objective = objective + out.force_prior_cost
         order = np.argsort(objective, kind="stable")
         out = Refined(out.points_base[order], out.link_ids[order], out.normals_base[order],
                       out.forces_base[order], out.residual[order], out.travel_m[order],
@@ -289,6 +299,28 @@ class Refinement:
                       out.iterations)
         cand = replace(cand, pick=cand.pick[order])
         return out, cand
+
+    def _cone_objective(self, kin: Kinematics, w_hat: np.ndarray, out: Refined,
+                        force_prior: ForcePrior | None) -> np.ndarray:
+        """(m,) each refined candidate's friction-cone QP objective (forces that push,
+        inside the cone: a pair that explains the wrench only by pulling scores high),
+        plus the force prior at the QP's forces."""
+        q = kin.q
+        if out.link_ids.shape[1] == 1:  # exact and vectorised for single contacts
+            contacts = SurfaceContacts(out.points_base[:, 0], out.link_ids[:, 0],
+                                       out.normals_base[:, 0], np.zeros(len(out.residual)))
+            scores = self.checker.score_single(q, w_hat, contacts, self.weights)
+            objective, forces = scores.objective, scores.forces[:, None]
+            return objective + (0.0 if force_prior is None else force_prior.cost(forces))
+        objective = np.empty(len(out.residual))
+        forces = np.empty_like(out.forces_base)
+        for i in range(len(objective)):
+            qp = self.checker.solve(q, w_hat, out.points_base[i], out.link_ids[i],
+                                    out.normals_base[i], self.weights)
+            objective[i], forces[i] = qp.objective, qp.forces
+        if force_prior is not None:
+            objective += force_prior.cost(forces)
+        return objective
 
     def _single_candidates(self, q: np.ndarray, w_hat: np.ndarray,
                            contacts: SurfaceContacts) -> _Candidates:
@@ -450,6 +482,16 @@ class Anchor:
 _NO_FORCE = Anchor(-1, np.zeros(3))  # a placeholder contact without a prior
 
 
+def _force_jump(old: Anchor, new: Anchor, rate_n_per_s: float | None) -> bool:
+    """new's force differs from old's by more than FORCE_JUMP_SIGMAS standard deviations
+    (old's grown with its age at the prior's rate); False without forces or a rate."""
+    if rate_n_per_s is None or old.force_base is None or new.force_base is None:
+        return False
+    sigma = np.hypot(old.force_std_n(rate_n_per_s),
+                     max(new.force_sigma_n, FORCE_SIGMA_FLOOR_N))
+    return bool(np.linalg.norm(new.force_base - old.force_base) > FORCE_JUMP_SIGMAS * sigma)
+
+
 class RefiningEngine:
     """A CDMEngine whose published output is refined (cdm_node's `refine` parameter).
 
@@ -470,10 +512,13 @@ class RefiningEngine:
         self.period_s = period_s
         self.anchor: Anchor | None = None
         self.pair: tuple[Anchor, Anchor] | None = None
+        self._pending: Anchor | None = None  # a single estimate held back
+        self.anchor_holds = 0
+        """Single estimates that did not replace the anchor (`_update_anchor`)."""
 
     def reset_history(self) -> None:
         self.engine.reset_history()
-        self.anchor = self.pair = None
+        self.anchor = self.pair = self._pending = None
 
     def refine_step(self, obs: Observation, deadline_s: float | None = None
                     ) -> tuple[ContactEstimate, RefinedEstimate]:
@@ -493,12 +538,31 @@ class RefiningEngine:
                     refined.best_links, refined.centers_base, refined.best_forces_base,
                     refined.best_force_std_n)]
         if refined.n_contacts == 1:  # as X_hat_Ts: the latest single contact is the history
-            self.anchor, self.pair = best[0], None
+            self._update_anchor(best[0])
+            self.pair = None
         else:
-            self.pair = (best[0], best[1])
+            self.pair, self._pending = (best[0], best[1]), None
             if est.n_contacts == 1:  # physics says dual: this is no history for Algorithm 2
                 self.engine.history, self.engine.history_informed = history
         return est, refined
+
+    def _update_anchor(self, new: Anchor) -> None:
+        """The latest single contact becomes the anchor, unless its force jumped from the
+        anchor's (beyond FORCE_JUMP_SIGMAS of what the force prior lets it change; only
+        with the force prior on): such a window is most often one in which a second
+        contact has just begun, its first milliseconds read as part of the first. It is
+        held back (`anchor_holds`) and becomes the anchor only if the next single
+        estimate agrees with it (a contact whose force did change)."""
+        pending, self._pending = self._pending, None
+        if self.anchor is None or not _force_jump(self.anchor, new,
+                                                  self.refinement.force_prior_n_per_s):
+            self.anchor = new
+        elif pending is not None and not _force_jump(pending, new,
+                                                     self.refinement.force_prior_n_per_s):
+            self.anchor = new  # confirmed
+        else:
+            self._pending = new
+            self.anchor_holds += 1
 
     def step(self, obs: Observation, deadline_s: float | None = None) -> ContactEstimate:
         est, refined = self.refine_step(obs, deadline_s)
