@@ -17,14 +17,15 @@ from cdm_ros.robot.surface import robot_surface, to_base
 from cdm_ros.sim.scenario import ScenarioSampler
 
 
-def _dual_case(min_gap: int, seed: int):
-    """Two contacts min_gap or more links apart, where the shell is smooth around both
+def _dual_case(min_gap: int, seed: int, max_gap: int = 7):
+    """Two contacts min_gap to max_gap links apart, where the shell is smooth around both
     (at Kinova's sharp edges and rims the refinement can stall: `RobotSurface.is_smooth`)."""
     sampler, surface = ScenarioSampler(), robot_surface()
     rng = np.random.default_rng(seed)
     while True:
         sc = sampler.sample(rng)
-        if len(sc.contacts) == 2 and abs(sc.contacts[0].link - sc.contacts[1].link) >= min_gap \
+        if len(sc.contacts) == 2 \
+                and min_gap <= abs(sc.contacts[0].link - sc.contacts[1].link) <= max_gap \
                 and all(surface.is_smooth(c.link, c.point_link[None])[0] for c in sc.contacts):
             return sc
 
@@ -42,17 +43,13 @@ def _surface_samples(kin: Kinematics, n: int, rng: np.random.Generator,
     return points[:n]
 
 
-ANCHORED_MISS = ("on Kinova's shells the anchored pair search lands 10 mm from contact 2 "
-                 "(residual 0.056, noise-free) in this case; about a quarter of such cases "
-                 "miss (issue 15: dual contacts)")
-
-
-@pytest.mark.parametrize("seed", [pytest.param(3, marks=pytest.mark.xfail(
-    strict=True, reason=ANCHORED_MISS)), 5, 8])
+@pytest.mark.parametrize("seed", [3, 5, 8])
 def test_anchored_dual_finds_the_second_contact_among_scattered_samples(seed):
-    """Contact 1 known from history (the anchor); the samples are a blob around contact 1
-    and points scattered over the whole robot, a few of them within 2 cm of contact 2.
-    The pair search ranks those few first and the refined pair lands on the truth."""
+    """Contact 1 known from history (the anchor, its point only); the samples are a blob
+    around contact 1 and points scattered over the whole robot, a few of them within 2 cm
+    of contact 2. The pair search ranks those few (or search points near them) first, and
+    the refined pair whose forces push lands on the truth. (Seed 3 missed by 10 mm when
+    the unconstrained residual ranked the pairs: a pulling pair explained it as well.)"""
     sc = _dual_case(4, seed=seed)
     kin, surface = Kinematics(), robot_surface()
     links, points, _, forces = sc.contacts_base(kin)
@@ -66,6 +63,7 @@ def test_anchored_dual_finds_the_second_contact_among_scattered_samples(seed):
     anchor = Anchor.from_base(kin, int(links[0]), points[0])
     out = Refinement()(est, sc.q0, w, anchor)
     assert np.all(out.source_indices[:, 0] == -1)  # contact 1 of every pair is the anchor
+    assert np.all(out.source_indices[:, 1] != -1)
     assert np.all(out.best_links == links)
     assert np.linalg.norm(out.centers_base - points, axis=1).max() < 2e-3
     # the merged cloud keeps n_p points and holds the refined pair
@@ -185,7 +183,8 @@ def test_dual_estimate_keeps_the_tracked_pair_when_no_sample_pair_explains_the_w
 
 def test_residual_check_turns_an_unexplainable_single_estimate_into_a_dual_one():
     """The classifier said single, but no single contact explains the wrench of two: with
-    `single_residual_max` the estimate is refined as dual; a true single stays single."""
+    `single_residual_max` (on by default) the estimate is refined as dual; a true single
+    stays single."""
     sc = _dual_case(4, seed=5)
     kin = Kinematics()
     links, points, _, forces = sc.contacts_base(kin)
@@ -195,8 +194,11 @@ def test_residual_check_turns_an_unexplainable_single_estimate_into_a_dual_one()
     as_single = ContactEstimate(samples, 1, 0.1, samples.mean(0, keepdims=True), False, 0.0)
     checked = Refinement(single_residual_max=5.0)
     dual = checked(as_single, sc.q0, contact_wrench(kin, links, points, forces))
+    unchecked = Refinement(single_residual_max=None)  # off: the classifier decides
+    assert unchecked(as_single, sc.q0, contact_wrench(kin, links, points, forces)
+                     ).n_contacts == 1
     assert Refinement()(as_single, sc.q0, contact_wrench(kin, links, points, forces)
-                        ).n_contacts == 1  # off by default: the classifier decides
+                        ).n_contacts == 2
     assert dual.n_contacts == 2 and dual.centers_base.shape == (2, 3)
     one = checked(as_single, sc.q0, contact_wrench(kin, links[:1], points[:1], forces[:1]))
     assert one.n_contacts == 1
@@ -223,3 +225,105 @@ def test_single_refines_m_single_candidates_and_finds_the_contact_among_scattere
     assert len(np.unique(out.source_indices)) == 16
     assert out.best_links[0] == links[0]
     assert np.linalg.norm(out.centers_base[0] - points[0]) < 1e-3
+
+
+@pytest.mark.parametrize("seed", [3, 4, 6])
+def test_the_anchors_force_finds_a_second_contact_on_the_neighbouring_link(seed):
+    """Contacts on adjacent links: from one wrench the pair is not identifiable (only the
+    base wrench and the joints up to the first link see both). With contact 1's force
+    remembered (the force prior), the rest of the wrench is contact 2's, found among
+    scattered samples and search points; with its point alone, it is not."""
+    sc = _dual_case(1, seed=seed, max_gap=1)
+    kin = Kinematics()
+    links, points, _, forces = sc.contacts_base(kin)
+    w = contact_wrench(kin, links, points, forces)
+    rng = np.random.default_rng(0)
+    samples = np.concatenate([points[0] + rng.normal(0, 0.01, (24, 3)),
+                              _surface_samples(kin, 40, rng)])
+    est = ContactEstimate(samples, 2, 0.9, points.copy(), True, 0.0)
+    with_force = Anchor.from_base(kin, int(links[0]), points[0], forces[0], 0.1)
+    out = Refinement()(est, sc.q0, w, with_force)
+    assert np.linalg.norm(out.centers_base - points, axis=1).max() < 5e-3
+    point_only = Anchor.from_base(kin, int(links[0]), points[0])
+    lost = Refinement()(est, sc.q0, w, point_only)
+    assert np.linalg.norm(lost.centers_base - points, axis=1).max() > 1e-2  # the case is hard
+
+
+def _exit_point(kin: Kinematics, link: int, point: np.ndarray, force: np.ndarray
+                ) -> np.ndarray | None:
+    """A point of the same link on the contact force's line of action, 2 cm or more from
+    the contact (where the line leaves the link), within 1.5 mm of it; None if none."""
+    pos, rot = kin.link_poses()
+    n = 200_000
+    links, local, _ = robot_surface().sample(n, np.random.default_rng(0), np.full(n, link))
+    rel = to_base(links, local, pos, rot) - point
+    u = force / np.linalg.norm(force)
+    off_line = np.linalg.norm(rel - (rel @ u)[:, None] * u, axis=1)
+    off_line[np.linalg.norm(rel, axis=1) < 0.02] = np.inf
+    i = int(np.argmin(off_line))
+    return point + rel[i] if off_line[i] < 1.5e-3 else None
+
+
+@pytest.mark.parametrize("seed", [1, 4])
+def test_the_friction_cone_tells_the_contact_from_the_far_side_of_its_line_of_action(seed):
+    """A single contact's wrench is explained exactly by any point of its force's line of
+    action on the same link: one candidate starts at the contact, one where the line
+    leaves the link. Both refine to a zero residual; only the contact's force pushes, so
+    the friction-cone ranking (default) picks it, where the residual alone picked the
+    other in these cases."""
+    sc = ScenarioSampler().sample(np.random.default_rng(seed))
+    kin = Kinematics()
+    links, points, _, forces = sc.contacts_base(kin)
+    exit_point = _exit_point(kin, int(links[0]), points[0], forces[0])
+    assert exit_point is not None
+    samples = np.stack([points[0] + 0.002 * np.cross(forces[0], [0, 0, 1])
+                        / np.linalg.norm(forces[0]), exit_point])
+    est = ContactEstimate(samples, 1, 0.1, samples[:1], False, 0.0)
+    w = contact_wrench(kin, links[:1], points[:1], forces[:1])
+    by_cone = Refinement()(est, sc.q0, w)
+    assert np.all(by_cone.residuals < 1e-3)  # both explain the wrench
+    assert np.linalg.norm(by_cone.centers_base[0] - points[0]) < 1e-3
+    by_residual = Refinement(cone_select=False)(est, sc.q0, w)
+    assert np.linalg.norm(by_residual.centers_base[0] - points[0]) > 0.02
+
+
+def test_a_dual_estimate_that_one_contact_explains_is_published_as_single():
+    """The classifier said dual (a force that changed within the window looks like a
+    second onset); one contact explains the wrench down to the noise: with the count
+    check (default) the estimate is single and on the contact."""
+    sc = ScenarioSampler().sample(np.random.default_rng(3))
+    kin = Kinematics()
+    links, points, _, forces = sc.contacts_base(kin)
+    rng = np.random.default_rng(2)
+    samples = np.concatenate([points[0] + rng.normal(0, 0.01, (40, 3)),
+                              _surface_samples(kin, 24, rng)])
+    as_dual = ContactEstimate(samples, 2, 0.9, samples[:2].copy(), True, 0.0)
+    w = contact_wrench(kin, links[:1], points[:1], forces[:1])
+    out = Refinement()(as_dual, sc.q0, w)
+    assert out.n_contacts == 1
+    assert np.linalg.norm(out.centers_base[0] - points[0]) < 2e-3
+    assert Refinement(dual_residual_min=None)(as_dual, sc.q0, w).n_contacts == 2
+
+
+def test_a_single_estimate_whose_force_jumped_waits_for_a_second_before_it_is_the_anchor():
+    """In the window where a second contact begins, the classifier may still read one:
+    that estimate's force jumped from the anchor's. It is held back (the anchor stays
+    the clean one); a second single estimate agreeing with it makes it the anchor (the
+    contact's force did change). A small change updates the anchor at once."""
+    engine = RefiningEngine(None, Refinement())
+    kin = Kinematics()
+    kin.update(np.zeros(7))
+    clean = Anchor.from_base(kin, 6, np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, 10.0]), 0.1)
+    jumped = Anchor.from_base(kin, 6, np.array([0.0, 0.03, 1.0]), np.array([3.0, 0, 12.0]), 0.1)
+    engine._update_anchor(clean)
+    engine._update_anchor(Anchor.from_base(kin, 6, np.array([0.0, 0.0, 1.0]),
+                                           np.array([0.0, 0.05, 10.0]), 0.1))
+    assert engine.anchor.force_base[1] == 0.05 and engine.anchor_holds == 0  # small change
+    engine._update_anchor(jumped)
+    assert engine.anchor.force_base[1] == 0.05 and engine.anchor_holds == 1  # held back
+    engine._update_anchor(jumped)  # confirmed by the next single estimate
+    assert engine.anchor is jumped
+    off = RefiningEngine(None, Refinement(force_prior_n_per_s=None))
+    off._update_anchor(clean)
+    off._update_anchor(jumped)
+    assert off.anchor is jumped  # without the force prior the latest single is the anchor

@@ -9,7 +9,15 @@ from pathlib import Path
 
 from cdm_ros.constants import DDIM_TAIL, N_SAMPLES
 from cdm_ros.eval.experiments import Evaluator, summary
-from cdm_ros.inference.refined import DEFAULT_REFINED, DEFAULT_REFINED_SINGLE, Refinement
+from cdm_ros.inference.refined import (
+    DEFAULT_REFINED,
+    DEFAULT_REFINED_SINGLE,
+    DUAL_RESIDUAL_MIN,
+    FORCE_PRIOR_N_PER_S,
+    SEARCH_POINTS,
+    SINGLE_RESIDUAL_MAX,
+    Refinement,
+)
 from cdm_ros.runtime.stats import write_json_atomic
 from cdm_ros.sim.world import WORLDS, world_by_name
 
@@ -35,6 +43,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--refined-pairs", type=int, default=DEFAULT_REFINED,
                         help="dual-contact pairs refined per inference (default "
                              f"{DEFAULT_REFINED})")
+    # The dual-contact levers (cdm_ros/inference/refined.py), each on by default.
+    parser.add_argument("--force-prior", type=parse_rate, default=FORCE_PRIOR_N_PER_S,
+                        help="growth (N/s) of a remembered contact force's std, or 'off' "
+                             f"(default {FORCE_PRIOR_N_PER_S:g})")
+    parser.add_argument("--search-points", type=int, default=SEARCH_POINTS,
+                        help="surface points searched for an anchored second contact, 0 "
+                             f"for none (default {SEARCH_POINTS})")
+    parser.add_argument("--cone-select", choices=("on", "off"), default="on",
+                        help="rank refined candidates by the friction-cone QP (default on)")
+    parser.add_argument("--count-check", choices=("on", "off"), default="on",
+                        help="the residuals check the classifier's contact count (default "
+                             f"on: single above {SINGLE_RESIDUAL_MAX:g} -> dual, dual "
+                             f"explained by one contact below {DUAL_RESIDUAL_MIN:g} -> single)")
     parser.add_argument("--onset-trajectories", type=int, default=0,
                         help="also this many trajectories whose contact begins after step "
                              "0, scored on the windows in which it begins (key `onset`)")
@@ -56,6 +77,39 @@ def parse_tail(text: str) -> tuple[int, ...]:
         return tuple(int(k) for k in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected e.g. 50,20,5 or none, got {text!r}") from None
+
+
+def parse_rate(text: str) -> float | None:
+    """'10' -> 10.0 (N/s, positive); 'off' -> None."""
+    if text.strip().lower() == "off":
+        return None
+    try:
+        rate = float(text)
+    except ValueError:
+        rate = float("nan")
+    if not rate > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive rate (N/s) or off, got {text!r}")
+    return rate
+
+
+def levers(args: argparse.Namespace) -> dict:
+    """The dual-contact levers of a run, as the JSON's meta records them."""
+    return {"force_prior_n_per_s": args.force_prior, "search_points": args.search_points,
+            "cone_select": args.cone_select == "on", "count_check": args.count_check == "on"}
+
+
+def lever_flags(args: argparse.Namespace) -> str:
+    """The command-line flags of the levers that differ from the defaults."""
+    flags = ""
+    if args.force_prior != FORCE_PRIOR_N_PER_S:
+        flags += " --force-prior " + ("off" if args.force_prior is None
+                                      else f"{args.force_prior:g}")
+    if args.search_points != SEARCH_POINTS:
+        flags += f" --search-points {args.search_points}"
+    for name in ("cone_select", "count_check"):
+        if getattr(args, name) != "on":
+            flags += f" --{name.replace('_', '-')} off"
+    return flags
 
 
 def parse_worlds(text: str) -> tuple[str, ...]:
@@ -127,7 +181,15 @@ def run(args: argparse.Namespace) -> int:
 
         return ContactParticleFilter(seed=args.seed)
 
-    refinement = Refinement(m=args.refined_pairs, m_single=args.refined_single)
+    if args.search_points < 0:
+        raise SystemExit("cdm eval: --search-points must be >= 0")
+    count_check = args.count_check == "on"
+    refinement = Refinement(m=args.refined_pairs, m_single=args.refined_single,
+                            force_prior_n_per_s=args.force_prior,
+                            search_points=args.search_points,
+                            cone_select=args.cone_select == "on",
+                            single_residual_max=SINGLE_RESIDUAL_MAX if count_check else None,
+                            dual_residual_min=DUAL_RESIDUAL_MIN if count_check else None)
     evaluator = Evaluator(engine, nosdf, particle_filter(), refinement)
     t0 = time.time()
     for j in tqdm(range(args.trajectories), desc=f"cdm eval (seed {args.seed})",
@@ -155,6 +217,7 @@ def run(args: argparse.Namespace) -> int:
                       "ddim_timesteps": [int(k) for k in engine.sampler.timesteps()],
                       "refined_single": args.refined_single,
                       "refined_pairs": args.refined_pairs,
+                      "levers": levers(args),
                       "onset_trajectories": args.onset_trajectories,
                       "worlds": list(args.worlds),
                       "model_card": engine.files.card.get("dataset", {})}
@@ -172,6 +235,7 @@ def run(args: argparse.Namespace) -> int:
             command += f" --refined-single {args.refined_single}"
         if args.refined_pairs != DEFAULT_REFINED:
             command += f" --refined-pairs {args.refined_pairs}"
+        command += lever_flags(args)
         if args.onset_trajectories:
             command += f" --onset-trajectories {args.onset_trajectories}"
         if args.worlds:

@@ -50,6 +50,29 @@ ANCHORED_SECOND_PRIOR_M = 0.03
 """Prior (m) of the second contact when contact 1 is anchored: looser than
 DUAL_PRIOR_M, the anchor already pins much of the pair (measured on 40 held-out
 trajectories, Table III refined M-RMSE 1.47 cm vs 1.53 with 1 cm, 1.50 with none)."""
+# The dual-contact levers below were measured on validation seed 900 (60 trajectories,
+# Table III windows, what cdm_node publishes; `cdm eval` refuses seeds < 1000 so that
+# the held-out figures are on other scenarios), clean world and varying-force world
+# (`cdm_ros.sim.world`), each lever off with the others on. M / C-RMSE-1 / C-RMSE-2 (cm).
+FORCE_PRIOR_N_PER_S = 10.0
+"""Growth of a remembered force's std (N per second of age). Clean: off 0.55 / 0.44 /
+2.16, 10 N/s 0.26 / 0.38 / 0.58, 20 0.29 / 0.39 / 0.85, 50 0.37 / 0.44 / 1.26;
+varying force: off 0.60 / 1.38 / 1.94, 10 0.70 / 1.05 / 1.71, 20 0.61 / 1.05 / 1.93,
+50 0.69 / 1.21 / 2.38. That world drifts a 15 N force by up to 30 % over 200-600 ms
+periods, about 5-14 N/s at its steepest."""
+SEARCH_POINTS = 512
+"""Surface search points for the anchored second contact. Without them: clean 0.35 /
+0.39 / 0.59, varying force 0.79 / 1.01 / 2.63 (with: see FORCE_PRIOR_N_PER_S, 10 N/s)."""
+SINGLE_RESIDUAL_MAX = 10.0
+"""A single estimate with a larger best residual is refined as dual. Residuals of the
+best refined single contact on single-contact windows: 99th percentile 8.2 (clean) /
+8.9 (varying force); on dual windows the classifier read as single, at least 10.5
+(transition) / 16.3 (steady). Table III wrong contact counts 2 % -> 0 % (clean)."""
+DUAL_RESIDUAL_MIN = 2.0
+"""A dual estimate whose best single-contact refinement leaves less is single. Varying
+force, single-contact windows the classifier read as dual: residual 90th percentile
+1.05; steady dual at least 5.0 (1st percentile), transition 2.3 (10th: a second contact
+just begun). Varying force Table III wrong counts 10 % -> 2 %."""
 SEARCH_SEED = 0
 """Seed of the fixed set of surface search points (`Refinement(search_points=...)`)."""
 FORCE_SIGMA_FLOOR_N = 0.1
@@ -153,8 +176,14 @@ class Refinement:
     """Selects candidates from a ContactEstimate and refines them.
 
     m: pairs refined for a dual estimate; m_single: candidates for a single one.
-    single_residual_max: None (default), or the residual (`Refined.residual`) above
-    which a single-contact estimate is taken to be dual and refined as such.
+    single_residual_max: None (off), or the residual (`Refined.residual`) above which a
+    single-contact estimate is taken to be dual and refined as such (default
+    SINGLE_RESIDUAL_MAX).
+    dual_residual_min: None (off), or the residual (default DUAL_RESIDUAL_MIN) below
+    which a dual-contact estimate is taken to be single: it is first refined as one
+    contact, and published as such when that explains the wrench down to this (the
+    classifier reads a force that changes within the window as a second contact's
+    onset).
     noise: the sensor noise the residuals are weighted with: the QP weights of the
     best candidate (1/sigma^2) and, unless `refiner` is given (it keeps its own), the
     refiner's. Default: the simulated Gen3's sensors (`cdm_ros.sensor_noise`).
@@ -162,29 +191,33 @@ class Refinement:
     deviation of a remembered contact force: an anchored or tracked contact keeps its
     force, N(F_remembered, sigma^2 + (rate * age)^2) per component, so the pair solve
     sees the rest of the wrench as the other contact's. A force that changes faster
-    than the rate is pulled back towards the remembered one: measure the rate on the
-    worlds in which forces vary (`cdm eval --force-prior`).
-    search_points: 0, or the size of a fixed area-uniform set of touchable surface
-    points that join the samples as starting points of an anchored dual estimate's
-    second contact (the samples may all miss its basin; with the anchor's force known
-    the rest of the wrench points to it).
-    cone_select: the best candidate is the one with the lowest friction-cone QP
-    objective (plus its priors), not the lowest unconstrained residual: a point on the
-    far side of the force's line of action, or a pair of contacts, often explains a
+    than the rate is pulled back towards the remembered one (default
+    FORCE_PRIOR_N_PER_S, measured with forces that vary; `cdm eval --force-prior`).
+    search_points: 0, or (default SEARCH_POINTS) the size of a fixed area-uniform set
+    of touchable surface points that join the samples as starting points of an
+    anchored dual estimate's second contact (the samples may all miss its basin; with
+    the anchor's force known the rest of the wrench points to it).
+    cone_select: True (default): the best candidate is the one with the lowest
+    friction-cone QP objective (plus its priors), not the lowest unconstrained
+    residual: a point on the far side of the force's line of action, or a pair of
+    contacts, often explains a
     wrench equally well with forces that pull, which no hand can.
     """
 
     def __init__(self, checker: QPChecker | None = None, refiner: SurfaceRefiner | None = None,
-                 m: int = DEFAULT_REFINED, single_residual_max: float | None = None,
+                 m: int = DEFAULT_REFINED,
+                 single_residual_max: float | None = SINGLE_RESIDUAL_MAX,
                  m_single: int = DEFAULT_REFINED_SINGLE,
                  noise: SensorNoise = DEFAULT_NOISE,
-                 force_prior_n_per_s: float | None = None, search_points: int = 0,
-                 cone_select: bool = False) -> None:
+                 force_prior_n_per_s: float | None = FORCE_PRIOR_N_PER_S,
+                 search_points: int = SEARCH_POINTS, cone_select: bool = True,
+                 dual_residual_min: float | None = DUAL_RESIDUAL_MIN) -> None:
         if force_prior_n_per_s is not None and not force_prior_n_per_s > 0:
             raise ValueError(f"force_prior_n_per_s must be positive, got {force_prior_n_per_s}")
         self.force_prior_n_per_s = force_prior_n_per_s
         self.search_points = search_points
         self.cone_select = cone_select
+        self.dual_residual_min = dual_residual_min
         self._search: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.checker = checker or QPChecker()
         self.refiner = refiner or SurfaceRefiner(noise=noise)
@@ -231,12 +264,15 @@ class Refinement:
         kin.update(q)
         w_hat = np.asarray(w_hat, dtype=float)
         n_c = est.n_contacts
-        if n_c == 1:
+        check_single = n_c == 2 and self.dual_residual_min is not None
+        if n_c == 1 or check_single:
             cand = self._single_candidates(q, w_hat, contacts)
             if anchor is not None:
                 cand = self._with_tracked(cand, [anchor], kin)
             out, cand = self._refine(kin, w_hat, cand, deadline_s)
-            if self.single_residual_max is not None \
+            if check_single:  # one contact explains it down to the noise: one contact
+                n_c = 1 if out.residual[0] < self.dual_residual_min else 2
+            elif self.single_residual_max is not None \
                     and out.residual[0] > self.single_residual_max:
                 n_c = 2
         if n_c == 2:
