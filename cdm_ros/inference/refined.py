@@ -24,6 +24,7 @@ from cdm_ros.inference.engine import CDMEngine, ContactEstimate
 from cdm_ros.inference.refine import ForcePrior, Refined, SurfaceRefiner
 from cdm_ros.observation import Observation
 from cdm_ros.qp.checker import QPChecker, QPResult, noise_weights
+from cdm_ros.qp.friction_cone import pyramid
 from cdm_ros.qp.projection import SurfaceContacts
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.surface import to_base
@@ -73,6 +74,9 @@ DUAL_RESIDUAL_MIN = 2.0
 force, single-contact windows the classifier read as dual: residual 90th percentile
 1.05; steady dual at least 5.0 (1st percentile), transition 2.3 (10th: a second contact
 just begun). Varying force Table III wrong counts 10 % -> 2 %."""
+CHECK_SINGLE_CANDIDATES = 8
+"""Samples (the best by the single-contact cone QP) refined as one contact to check a
+dual estimate (`dual_residual_min`)."""
 SEARCH_SEED = 0
 """Seed of the fixed set of surface search points (`Refinement(search_points=...)`)."""
 FORCE_SIGMA_FLOOR_N = 0.1
@@ -266,7 +270,8 @@ class Refinement:
         n_c = est.n_contacts
         check_single = n_c == 2 and self.dual_residual_min is not None
         if n_c == 1 or check_single:
-            cand = self._single_candidates(q, w_hat, contacts)
+            cand = self._single_candidates(q, w_hat, contacts,
+                                           CHECK_SINGLE_CANDIDATES if check_single else None)
             if anchor is not None:
                 cand = self._with_tracked(cand, [anchor], kin)
             out, cand = self._refine(kin, w_hat, cand, deadline_s)
@@ -321,13 +326,15 @@ class Refinement:
         out = self.refiner.refine(kin, w_hat, cand.links, cand.points, cand.prior_m,
                                   normals_base=cand.normals, deadline_s=deadline_s,
                                   force_prior=cand.force_prior)
-        objective = out.residual**2
-        if self.cone_select:
-            objective = self._cone_objective(kin, w_hat, out, cand.force_prior)
-        elif out.force_prior_cost is not None:
-            objective = objective + out.force_prior_cost
+        extra = np.zeros(len(out.residual))
         if cand.prior_m is not None:
-            objective = objective + (out.travel_m**2 / cand.prior_m**2).sum(1)
+            extra = (out.travel_m**2 / cand.prior_m**2).sum(1)
+        if self.cone_select:
+            objective = self._cone_objective(kin, w_hat, out, cand.force_prior, extra)
+        else:
+            objective = out.residual**2 + extra
+            if out.force_prior_cost is not None:
+                objective = objective + out.force_prior_cost
         order = np.argsort(objective, kind="stable")
         out = Refined(out.points_base[order], out.link_ids[order], out.normals_base[order],
                       out.forces_base[order], out.residual[order], out.travel_m[order],
@@ -337,36 +344,57 @@ class Refinement:
         return out, cand
 
     def _cone_objective(self, kin: Kinematics, w_hat: np.ndarray, out: Refined,
-                        force_prior: ForcePrior | None) -> np.ndarray:
+                        force_prior: ForcePrior | None, extra: np.ndarray) -> np.ndarray:
         """(m,) each refined candidate's friction-cone QP objective (forces that push,
         inside the cone: a pair that explains the wrench only by pulling scores high),
-        plus the force prior at the QP's forces."""
+        plus the force prior at the QP's forces and `extra` (m,) (the point priors).
+
+        Exact where it matters, cheap elsewhere: a candidate whose least-squares forces
+        are inside the cones has that objective already (the QP's optimum), and one
+        whose least-squares objective (a lower bound) is above the best found so far
+        cannot win and keeps it (inf for the QP is not needed to rank it last)."""
         q = kin.q
+        ls = out.residual**2 + extra
+        if force_prior is not None:
+            ls = ls + out.force_prior_cost
         if out.link_ids.shape[1] == 1:  # exact and vectorised for single contacts
             contacts = SurfaceContacts(out.points_base[:, 0], out.link_ids[:, 0],
                                        out.normals_base[:, 0], np.zeros(len(out.residual)))
             scores = self.checker.score_single(q, w_hat, contacts, self.weights)
-            objective, forces = scores.objective, scores.forces[:, None]
-            return objective + (0.0 if force_prior is None else force_prior.cost(forces))
-        objective = np.empty(len(out.residual))
-        forces = np.empty_like(out.forces_base)
-        for i in range(len(objective)):
+            objective = scores.objective + extra
+            if force_prior is not None:
+                objective = objective + force_prior.cost(scores.forces[:, None])
+            return objective
+        m, n_c = out.link_ids.shape
+        facets = pyramid(-out.normals_base.reshape(-1, 3), self.checker.mu,
+                         self.checker.edges)[1].reshape(m, n_c, -1, 3)
+        inside = (np.einsum("mcjk,mck->mcj", facets, out.forces_base) >= 0).all(axis=(1, 2))
+        objective = np.where(inside, ls, np.inf)
+        best = objective.min()
+        for i in np.argsort(ls):
+            if inside[i]:
+                continue
+            if ls[i] >= best:
+                objective[i] = ls[i]  # a lower bound above the best: it cannot win
+                continue
             qp = self.checker.solve(q, w_hat, out.points_base[i], out.link_ids[i],
                                     out.normals_base[i], self.weights)
-            objective[i], forces[i] = qp.objective, qp.forces
-        if force_prior is not None:
-            objective += force_prior.cost(forces)
+            objective[i] = qp.objective + extra[i]
+            if force_prior is not None:
+                objective[i] += force_prior.cost(qp.forces[None])[0]
+            best = min(best, objective[i])
         return objective
 
     def _single_candidates(self, q: np.ndarray, w_hat: np.ndarray,
-                           contacts: SurfaceContacts) -> _Candidates:
-        """The m_single samples with the lowest friction-cone QP objective, each alone
-        (every sample, unscored, when m_single covers them all)."""
-        if self.m_single >= len(contacts.points):
+                           contacts: SurfaceContacts, m: int | None = None) -> _Candidates:
+        """The m (default m_single) samples with the lowest friction-cone QP objective,
+        each alone (every sample, unscored, when m covers them all)."""
+        m = self.m_single if m is None else m
+        if m >= len(contacts.points):
             pick = np.arange(len(contacts.points))[:, None]
         else:
             scores = self.checker.score_single(q, w_hat, contacts, self.weights)
-            pick = np.argsort(scores.objective)[: self.m_single, None]  # (m_single, 1)
+            pick = np.argsort(scores.objective)[:m, None]  # (m, 1)
         return _Candidates(pick, contacts.links[pick], contacts.points[pick],
                            contacts.normals[pick], None)
 
