@@ -71,3 +71,7 @@ STATE_SINGLE, STATE_TRANS_DUAL, STATE_STEADY_DUAL = 0, 1, 2
 DEVICES: tuple[str, ...] = ("cpu", "cuda")
 """Where the runtime's networks run: onnxruntime's CPU provider, or its CUDA provider
 (with the CPU one behind it for any operator CUDA lacks)."""
+
+FORCE_PRIOR_N_PER_S = 10.0
+"""Growth (N per second of age) of a remembered contact force's standard deviation in
+the refinement's force prior (`cdm_ros.inference.refined`, where it is measured)."""

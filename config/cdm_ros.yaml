@@ -101,6 +101,13 @@ cdm:
     # Physics refinement of the samples (when the engine offers it). Expects a bool
     # (true or false).
     refine: true
+    # Growth of a remembered contact force's standard deviation: the force prior of
+    # dual estimates after a single contact; 0 = off. Expects a double in [0, 1000] N/s.
+    force_prior_n_per_s: 10.0
+    # The residuals check the classifier's contact count (a single contact that cannot
+    # explain the wrench is refined as two; two that one contact explains are published
+    # as one). Expects a bool (true or false).
+    count_check: true
     # Estimate the windows in which a contact began too (false: report them on
     # /contact_state only, for models not trained on them). Expects a bool (true or
     # false).

@@ -19,7 +19,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from cdm_ros.clustering import kmeans
-from cdm_ros.constants import LOOP_PERIOD_S, N_SAMPLES
+from cdm_ros.constants import FORCE_PRIOR_N_PER_S, LOOP_PERIOD_S, N_SAMPLES
 from cdm_ros.inference.engine import CDMEngine, ContactEstimate
 from cdm_ros.inference.refine import ForcePrior, Refined, SurfaceRefiner
 from cdm_ros.observation import Observation
@@ -55,12 +55,11 @@ trajectories, Table III refined M-RMSE 1.47 cm vs 1.53 with 1 cm, 1.50 with none
 # Table III windows, what cdm_node publishes; `cdm eval` refuses seeds < 1000 so that
 # the held-out figures are on other scenarios), clean world and varying-force world
 # (`cdm_ros.sim.world`), each lever off with the others on. M / C-RMSE-1 / C-RMSE-2 (cm).
-FORCE_PRIOR_N_PER_S = 10.0
-"""Growth of a remembered force's std (N per second of age). Clean: off 0.55 / 0.44 /
-2.16, 10 N/s 0.26 / 0.38 / 0.58, 20 0.29 / 0.39 / 0.85, 50 0.37 / 0.44 / 1.26;
-varying force: off 0.60 / 1.38 / 1.94, 10 0.70 / 1.05 / 1.71, 20 0.61 / 1.05 / 1.93,
-50 0.69 / 1.21 / 2.38. That world drifts a 15 N force by up to 30 % over 200-600 ms
-periods, about 5-14 N/s at its steepest."""
+# FORCE_PRIOR_N_PER_S (cdm_ros.constants, 10 N/s), the growth of a remembered force's
+# std. Clean: off 0.55 / 0.44 / 2.16, 10 N/s 0.26 / 0.38 / 0.58, 20 0.29 / 0.39 / 0.85,
+# 50 0.37 / 0.44 / 1.26; varying force: off 0.60 / 1.38 / 1.94, 10 0.70 / 1.05 / 1.71,
+# 20 0.61 / 1.05 / 1.93, 50 0.69 / 1.21 / 2.38. That world drifts a 15 N force by up to
+# 30 % over 200-600 ms periods, about 5-14 N/s at its steepest.
 SEARCH_POINTS = 512
 """Surface search points for the anchored second contact. Without them: clean 0.35 /
 0.39 / 0.59, varying force 0.79 / 1.01 / 2.63 (with: see FORCE_PRIOR_N_PER_S, 10 N/s)."""

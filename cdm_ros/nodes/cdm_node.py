@@ -52,7 +52,14 @@ from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import Int8
 from visualization_msgs.msg import Marker, MarkerArray
 
-from cdm_ros.constants import DDIM_STEPS, DDIM_TAIL, DEVICES, LOOP_PERIOD_S, N_SAMPLES
+from cdm_ros.constants import (
+    DDIM_STEPS,
+    DDIM_TAIL,
+    DEVICES,
+    FORCE_PRIOR_N_PER_S,
+    LOOP_PERIOD_S,
+    N_SAMPLES,
+)
 from cdm_ros.nodes.common import CdmNode, StartupError, cloud_msg, run_node, stamp_msg
 from cdm_ros.nodes.params import INT32_MAX, Param, check_unique
 from cdm_ros.runtime import topics as T
@@ -93,9 +100,12 @@ MARKER_COLORS = ((0.9, 0.1, 0.1), (0.1, 0.3, 0.9))
 
 def make_engine(node: CdmNode, model_dir: str, variant: str, seed: int, n_samples: int,
                 ddim_steps: int, threads: int, refine: bool, ddim_tail: tuple[int, ...],
-                noise: SensorNoise = DEFAULT_NOISE, device: str = "cpu"):
-    """CDMEngine for the parameters (refined with residuals weighted by `noise`);
-    StartupError naming the file when a model is bad."""
+                noise: SensorNoise = DEFAULT_NOISE, device: str = "cpu",
+                levers: dict | None = None):
+    """CDMEngine for the parameters (refined with residuals weighted by `noise`, and
+    `levers`: keyword arguments of Refinement); StartupError naming the file when a
+    model is bad."""
+    levers = levers or {}
     from cdm_ros.inference.model_files import ModelFileError, ModelFiles
 
     try:
@@ -110,7 +120,7 @@ def make_engine(node: CdmNode, model_dir: str, variant: str, seed: int, n_sample
         if refine:
             from cdm_ros.inference.refined import Refinement, RefiningEngine
 
-            engine = RefiningEngine(engine, Refinement(noise=noise))
+            engine = RefiningEngine(engine, Refinement(noise=noise, **levers))
     except ModelFileError as err:
         raise StartupError(f"model files: {err}") from err
     except ValueError as err:
@@ -177,6 +187,12 @@ PARAMS = check_unique((
           "(degraded_cycles); 0 = period_s - CYCLE_MARGIN_S (2 ms, kept for publishing).",
           "s", 0.0, 1.0),
     Param("refine", True, "Physics refinement of the samples (when the engine offers it)."),
+    Param("force_prior_n_per_s", FORCE_PRIOR_N_PER_S, "Growth of a remembered contact "
+          "force's standard deviation: the force prior of dual estimates after a single "
+          "contact; 0 = off.", unit="N/s", low=0.0, high=1000.0),
+    Param("count_check", True, "The residuals check the classifier's contact count (a "
+          "single contact that cannot explain the wrench is refined as two; two that one "
+          "contact explains are published as one)."),
     Param("estimate_onsets", True, "Estimate the windows in which a contact began too "
           "(false: report them on /contact_state only, for models not trained on them)."),
     Param("n_samples", N_SAMPLES, "Samples per inference (n_p).", low=2, high=1024),
@@ -290,7 +306,18 @@ class CdmInferenceNode(CdmNode):
         return make_engine(self, self.param("model_dir"), self.param("variant"),
                            self.param("seed"), self.param("n_samples"),
                            self.param("ddim_steps"), self.param("threads"),
-                           self.param("refine"), ddim_tail, noise, self.param("device"))
+                           self.param("refine"), ddim_tail, noise, self.param("device"),
+                           self._levers())
+
+    def _levers(self) -> dict:
+        """Refinement's dual-contact levers from the parameters (others: defaults)."""
+        from cdm_ros.inference.refined import DUAL_RESIDUAL_MIN, SINGLE_RESIDUAL_MAX
+
+        rate = self.param("force_prior_n_per_s")
+        check = self.param("count_check")
+        return {"force_prior_n_per_s": rate if rate > 0 else None,
+                "single_residual_max": SINGLE_RESIDUAL_MAX if check else None,
+                "dual_residual_min": DUAL_RESIDUAL_MIN if check else None}
 
     def _detector_parameters(self, noise: SensorNoise, sample_period_s: float
                              ) -> ContactDetector:
