@@ -19,7 +19,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from cdm_ros.clustering import kmeans
-from cdm_ros.constants import FORCE_PRIOR_N_PER_S, LOOP_PERIOD_S, N_SAMPLES
+from cdm_ros.constants import FORCE_PRIOR_N_PER_S, LOOP_PERIOD_S, N_SAMPLES, SIM_DT, WINDOW_STEPS
 from cdm_ros.inference.engine import CDMEngine, ContactEstimate
 from cdm_ros.inference.refine import ForcePrior, Refined, SurfaceRefiner
 from cdm_ros.observation import Observation
@@ -76,6 +76,13 @@ just begun). Varying force Table III wrong counts 10 % -> 2 %."""
 CHECK_SINGLE_CANDIDATES = 8
 """Samples (the best by the single-contact cone QP) refined as one contact to check a
 dual estimate (`dual_residual_min`)."""
+WINDOW_ANCHOR_NULL = 20.0
+"""A window's oldest sample is in contact when its noise-weighted norm is above this
+(twice SINGLE_RESIDUAL_MAX: a contact that one point explains, clearly not noise)."""
+WINDOW_ANCHOR_FLAT_STEPS = 10
+WINDOW_ANCHOR_FLAT = 3.0
+"""The window's first WINDOW_ANCHOR_FLAT_STEPS samples are settled when they change by
+less than this (noise-weighted norm)."""
 SEARCH_SEED = 0
 """Seed of the fixed set of surface search points (`Refinement(search_points=...)`)."""
 FORCE_SIGMA_FLOOR_N = 0.1
@@ -205,6 +212,9 @@ class Refinement:
     residual: a point on the far side of the force's line of action, or a pair of
     contacts, often explains a
     wrench equally well with forces that pull, which no hand can.
+    window_anchor: True (default): a dual estimate without an anchor from history takes
+    contact 1 from the window's oldest sample when one contact explains it (`w_first`
+    of __call__: a window in which the second contact begins).
     """
 
     def __init__(self, checker: QPChecker | None = None, refiner: SurfaceRefiner | None = None,
@@ -214,13 +224,15 @@ class Refinement:
                  noise: SensorNoise = DEFAULT_NOISE,
                  force_prior_n_per_s: float | None = FORCE_PRIOR_N_PER_S,
                  search_points: int = SEARCH_POINTS, cone_select: bool = True,
-                 dual_residual_min: float | None = DUAL_RESIDUAL_MIN) -> None:
+                 dual_residual_min: float | None = DUAL_RESIDUAL_MIN,
+                 window_anchor: bool = True) -> None:
         if force_prior_n_per_s is not None and not force_prior_n_per_s > 0:
             raise ValueError(f"force_prior_n_per_s must be positive, got {force_prior_n_per_s}")
         self.force_prior_n_per_s = force_prior_n_per_s
         self.search_points = search_points
         self.cone_select = cone_select
         self.dual_residual_min = dual_residual_min
+        self.window_anchor = window_anchor
         self._search: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.checker = checker or QPChecker()
         self.refiner = refiner or SurfaceRefiner(noise=noise)
@@ -245,7 +257,8 @@ class Refinement:
     def __call__(self, est: ContactEstimate, q: np.ndarray, w_hat: np.ndarray,
                  anchor: Anchor | None = None,
                  pair: tuple[Anchor, Anchor] | None = None,
-                 deadline_s: float | None = None) -> RefinedEstimate:
+                 deadline_s: float | None = None,
+                 window: np.ndarray | None = None) -> RefinedEstimate:
         """Refine `est` (at joint angles q (7,) rad, DOB wrench w_hat (13,)).
 
         anchor: a contact known from history (the latest refined single contact). With
@@ -260,6 +273,9 @@ class Refinement:
         above it is refined again as a dual one (the returned n_contacts says which).
         deadline_s: a `time.perf_counter()` instant after which no refinement iteration
         starts (`SurfaceRefiner.refine`); the result says whether it cut any (`degraded`).
+        window: the window's DOB estimates (T, 13), oldest first; without an anchor, a
+        dual estimate takes contact 1 from its oldest sample when one contact explains
+        it (`window_anchor`).
         """
         t0 = time.perf_counter()
         contacts = self._project(est, q)
@@ -279,6 +295,8 @@ class Refinement:
             elif self.single_residual_max is not None \
                     and out.residual[0] > self.single_residual_max:
                 n_c = 2
+        if n_c == 2 and anchor is None and window is not None and self.window_anchor:
+            anchor = self._anchor_from_window(kin, q, np.asarray(window, float), contacts)
         if n_c == 2:
             cand = self._dual_candidates(kin, w_hat, est, contacts, anchor)
             if pair is not None:
@@ -294,6 +312,35 @@ class Refinement:
                                cand.pick, out.link_ids[best], out.forces_base[best],
                                self._force_std(kin, w_hat, out, best), cloud,
                                out.iterations < self.refiner.iterations)
+
+    def _anchor_from_window(self, kin: Kinematics, q: np.ndarray, window: np.ndarray,
+                            contacts: SurfaceContacts) -> Anchor | None:
+        """Contact 1 from the window's oldest sample, when one contact explains it: in a
+        window in which a second contact begins, the samples before its onset see the
+        first alone. Its point and force then anchor the pair as history would (age:
+        the window's length). window: (T, 13) DOB estimates, oldest first.
+
+        None unless the oldest sample is in contact (noise-weighted norm above
+        WINDOW_ANCHOR_NULL), the window's first WINDOW_ANCHOR_FLAT_STEPS are settled
+        (they change by less than WINDOW_ANCHOR_FLAT: not a DOB still rising to a
+        contact that began just before), the wrench then changes within the window by
+        more than WINDOW_ANCHOR_NULL (an onset in it), and one contact explains the
+        oldest sample."""
+        sigma = self.refiner.sigma
+        w_first = window[0]
+        if np.linalg.norm(w_first / sigma) < WINDOW_ANCHOR_NULL \
+                or np.linalg.norm((window[WINDOW_ANCHOR_FLAT_STEPS] - w_first) / sigma) \
+                > WINDOW_ANCHOR_FLAT \
+                or np.linalg.norm((window[-1] - w_first) / sigma) < WINDOW_ANCHOR_NULL:
+            return None
+        cand = self._single_candidates(q, w_first, contacts, CHECK_SINGLE_CANDIDATES)
+        out, _ = self._refine(kin, w_first, cand)
+        if out.residual[0] > SINGLE_RESIDUAL_MAX:
+            return None
+        std = self._force_std(kin, w_first, out, 0)
+        anchor = Anchor.from_base(kin, int(out.link_ids[0, 0]), out.points_base[0, 0],
+                                  out.forces_base[0, 0], float(std[0]))
+        return anchor.aged((WINDOW_STEPS - 1) * SIM_DT)
 
     def _force_std(self, kin: Kinematics, w_hat: np.ndarray, out: Refined, best: int
                    ) -> np.ndarray:
@@ -594,7 +641,8 @@ class RefiningEngine:
             self.pair = (self.pair[0].aged(self.period_s), self.pair[1].aged(self.period_s))
         est = self.engine.step(obs)
         refined = self.refinement(est, obs.q.astype(float), obs.wrench[-1].astype(float),
-                                  self.anchor, self.pair, deadline_s)
+                                  self.anchor, self.pair, deadline_s,
+                                  window=obs.wrench.astype(float))
         kin = self.refinement.checker.kin
         best = [Anchor.from_base(kin, int(link), point, force, sigma)
                 for link, point, force, sigma in zip(
