@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 
 import pytest
 
 from cdm_ros.cli import main
-from cdm_ros.constants import DDIM_TAIL
-from cdm_ros.eval.cli import parse_tail
-from cdm_ros.inference.refined import DEFAULT_REFINED, DEFAULT_REFINED_SINGLE
+from cdm_ros.constants import DDIM_TAIL, FORCE_PRIOR_N_PER_S
+from cdm_ros.eval.cli import parse_rate, parse_tail
+from cdm_ros.inference.refined import DEFAULT_REFINED, DEFAULT_REFINED_SINGLE, SEARCH_POINTS
 
 STATES = ("single", "trans_dual", "steady_dual")
 TABLE1_KEYS = ("n", "m_rmse_cm", "failure_rate_pct", "qp_error", "jts_error",
@@ -72,6 +73,29 @@ def test_meta_records_the_sampler_and_refinement_settings(report):
     assert result["meta"]["ddim_timesteps"] == [*range(1000, 0, -100), *DDIM_TAIL]
     assert result["meta"]["refined_single"] == DEFAULT_REFINED_SINGLE
     assert result["meta"]["refined_pairs"] == DEFAULT_REFINED
+    assert result["meta"]["levers"] == {
+        "force_prior_n_per_s": FORCE_PRIOR_N_PER_S, "search_points": SEARCH_POINTS,
+        "cone_select": True, "count_check": True, "window_anchor": True}
+
+
+def test_lever_flags_turn_each_lever_off_and_name_it_in_the_command():
+    from cdm_ros.eval.cli import add_arguments, lever_flags, levers
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args(["--force-prior", "off", "--search-points", "0",
+                              "--cone-select", "off", "--count-check", "off",
+                              "--window-anchor", "off"])
+    assert levers(args) == {"force_prior_n_per_s": None, "search_points": 0,
+                            "cone_select": False, "count_check": False,
+                            "window_anchor": False}
+    assert lever_flags(args) == (" --force-prior off --search-points 0 --cone-select off"
+                                 " --count-check off --window-anchor off")
+    assert lever_flags(parser.parse_args([])) == ""
+    assert parse_rate("20") == 20.0 and parse_rate("off") is None
+    for bad in ("0", "-1", "fast"):
+        with pytest.raises(argparse.ArgumentTypeError, match="positive rate"):
+            parse_rate(bad)
 
 
 @pytest.mark.parametrize("flag", ["--refined-single", "--refined-pairs"])

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from cdm_ros.constants import WINDOW_STEPS
 from cdm_ros.dataset.generate import trajectory_rng
 from cdm_ros.dataset.segments import TrajectoryGenerator
 from cdm_ros.eval.experiments import TABLE3_ENDS, make_window
@@ -327,3 +328,27 @@ def test_a_single_estimate_whose_force_jumped_waits_for_a_second_before_it_is_th
     off._update_anchor(clean)
     off._update_anchor(jumped)
     assert off.anchor is jumped  # without the force prior the latest single is the anchor
+
+
+@pytest.mark.parametrize("seed", [3, 4, 6])
+def test_a_second_onset_inside_the_window_anchors_contact_1_on_the_samples_before_it(seed):
+    """No history, contacts on adjacent links, the second beginning mid-window: the
+    window's oldest samples see contact 1 alone, which one contact explains; anchored on
+    that point and force, the pair lands on the truth. The last sample alone does not
+    tell the pair (`window_anchor=False`)."""
+    sc = _dual_case(1, seed=seed, max_gap=1)
+    kin = Kinematics()
+    links, points, _, forces = sc.contacts_base(kin)
+    first = contact_wrench(kin, links[:1], points[:1], forces[:1])
+    both = contact_wrench(kin, links, points, forces)
+    window = np.vstack([np.tile(first, (30, 1)), np.tile(both, (WINDOW_STEPS - 30, 1))])
+    rng = np.random.default_rng(0)
+    samples = np.concatenate([points[0] + rng.normal(0, 0.01, (24, 3)),
+                              _surface_samples(kin, 40, rng)])
+    est = ContactEstimate(samples, 2, 0.9, points.copy(), True, 0.0)
+    out = Refinement()(est, sc.q0, both, window=window)
+    assert np.linalg.norm(out.centers_base - points, axis=1).max() < 5e-3
+    blind = Refinement(window_anchor=False)(est, sc.q0, both, window=window)
+    assert np.linalg.norm(blind.centers_base - points, axis=1).max() > 1e-2
+    steady = Refinement()(est, sc.q0, both, window=np.tile(both, (WINDOW_STEPS, 1)))
+    assert np.allclose(steady.centers_base, blind.centers_base)  # no onset: no anchor

@@ -52,6 +52,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"for none (default {SEARCH_POINTS})")
     parser.add_argument("--cone-select", choices=("on", "off"), default="on",
                         help="rank refined candidates by the friction-cone QP (default on)")
+    parser.add_argument("--window-anchor", choices=("on", "off"), default="on",
+                        help="without history, contact 1 from the window's oldest sample "
+                             "when the second begins inside the window (default on)")
     parser.add_argument("--count-check", choices=("on", "off"), default="on",
                         help="the residuals check the classifier's contact count (default "
                              f"on: single above {SINGLE_RESIDUAL_MAX:g} -> dual, dual "
@@ -95,7 +98,8 @@ def parse_rate(text: str) -> float | None:
 def levers(args: argparse.Namespace) -> dict:
     """The dual-contact levers of a run, as the JSON's meta records them."""
     return {"force_prior_n_per_s": args.force_prior, "search_points": args.search_points,
-            "cone_select": args.cone_select == "on", "count_check": args.count_check == "on"}
+            "cone_select": args.cone_select == "on", "count_check": args.count_check == "on",
+            "window_anchor": args.window_anchor == "on"}
 
 
 def lever_flags(args: argparse.Namespace) -> str:
@@ -106,7 +110,7 @@ def lever_flags(args: argparse.Namespace) -> str:
                                       else f"{args.force_prior:g}")
     if args.search_points != SEARCH_POINTS:
         flags += f" --search-points {args.search_points}"
-    for name in ("cone_select", "count_check"):
+    for name in ("cone_select", "count_check", "window_anchor"):
         if getattr(args, name) != "on":
             flags += f" --{name.replace('_', '-')} off"
     return flags
@@ -188,6 +192,7 @@ def run(args: argparse.Namespace) -> int:
                             force_prior_n_per_s=args.force_prior,
                             search_points=args.search_points,
                             cone_select=args.cone_select == "on",
+                            window_anchor=args.window_anchor == "on",
                             single_residual_max=SINGLE_RESIDUAL_MAX if count_check else None,
                             dual_residual_min=DUAL_RESIDUAL_MIN if count_check else None)
     evaluator = Evaluator(engine, nosdf, particle_filter(), refinement)

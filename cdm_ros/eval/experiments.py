@@ -143,7 +143,7 @@ class Evaluator:
                     continue  # no contact yet, or in contact over the whole window
                 win = make_window(rec, w_hat, int(end), second, self.kin)
                 est = self.engine.infer(win.obs)
-                refined = self.refinement(est, win.q, win.w_hat)
+                refined = self.refinement(est, win.q, win.w_hat, window=win.obs.wrench)
                 r["m_rmse"].append(m_rmse(est.samples_base, win.points))
                 r["m_rmse_refined"].append(m_rmse(refined.cloud_base, win.points))
                 r["failure"].append(est.n_contacts != len(win.links))
@@ -157,7 +157,7 @@ class Evaluator:
         est = self.engine.infer(win.obs)  # null-conditioning
         r.latency.append(est.latency_ms)
         self._score(r.table1[name], est.samples_base, est.n_contacts, win)
-        refined = self.refinement(est, win.q, win.w_hat)
+        refined = self.refinement(est, win.q, win.w_hat, window=win.obs.wrench)
         r.latency_refined.append(est.latency_ms + refined.latency_ms)
         # The refined output is what cdm_node publishes: the 64 samples projected onto
         # their links, the refined points in place of the samples they started from.
