@@ -76,6 +76,14 @@ just begun). Varying force Table III wrong counts 10 % -> 2 %."""
 CHECK_SINGLE_CANDIDATES = 8
 """Samples (the best by the single-contact cone QP) refined as one contact to check a
 dual estimate (`dual_residual_min`)."""
+SAME_CONTACT_M = 0.02
+"""Candidates within this of the tracked contacts are the same contacts."""
+SWITCH_COST = 2.0
+"""Default `switch_cost` (noise-weighted squared residual units), for single contacts.
+Validation seed 901 (200 trajectories, Table III refined M / C-RMSE-1 / C-RMSE-2, cm):
+0 0.47 / 0.91 / 0.81, 1 0.41 / 0.79 / 0.82, 2 0.39 / 0.73 / 0.82, 4 0.42 / 0.80 / 0.82,
+8 0.42 / 0.80 / 0.82; on pairs too (2) 0.40 / 0.73 / 1.03. Varying force (100): 0.46 /
+1.07 / 1.87 without, 0.48 / 1.05 / 1.86 with."""
 WINDOW_ANCHOR_NULL = 20.0
 """A window's oldest sample is in contact when its noise-weighted norm is above this
 (twice SINGLE_RESIDUAL_MAX: a contact that one point explains, clearly not noise)."""
@@ -180,6 +188,8 @@ class _Candidates:
     """(n_c,) prior std per contact (m), or None."""
     force_prior: ForcePrior | None = None
     """Prior on the forces of contacts remembered from history, or None."""
+    tracked: bool = False
+    """The last candidate is the contacts remembered from history (`_with_tracked`)."""
 
 
 class Refinement:
@@ -212,6 +222,11 @@ class Refinement:
     residual: a point on the far side of the force's line of action, or a pair of
     contacts, often explains a
     wrench equally well with forces that pull, which no hand can.
+    switch_cost: the objective a single-contact candidate pays for not being the
+    tracked contact (the point remembered from history, refined again): the same wrench is often
+    explained about as well elsewhere (a force's line of action crosses the robot at
+    more than one point that can push), and without it the estimate flips between the
+    two with the noise. 0 = off.
     window_anchor: True (default): a dual estimate without an anchor from history takes
     contact 1 from the window's oldest sample when one contact explains it (`w_first`
     of __call__: a window in which the second contact begins).
@@ -225,7 +240,7 @@ class Refinement:
                  force_prior_n_per_s: float | None = FORCE_PRIOR_N_PER_S,
                  search_points: int = SEARCH_POINTS, cone_select: bool = True,
                  dual_residual_min: float | None = DUAL_RESIDUAL_MIN,
-                 window_anchor: bool = True) -> None:
+                 window_anchor: bool = True, switch_cost: float = SWITCH_COST) -> None:
         if force_prior_n_per_s is not None and not force_prior_n_per_s > 0:
             raise ValueError(f"force_prior_n_per_s must be positive, got {force_prior_n_per_s}")
         self.force_prior_n_per_s = force_prior_n_per_s
@@ -233,6 +248,7 @@ class Refinement:
         self.cone_select = cone_select
         self.dual_residual_min = dual_residual_min
         self.window_anchor = window_anchor
+        self.switch_cost = switch_cost
         self._search: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.checker = checker or QPChecker()
         self.refiner = refiner or SurfaceRefiner(noise=noise)
@@ -375,6 +391,10 @@ class Refinement:
         extra = np.zeros(len(out.residual))
         if cand.prior_m is not None:
             extra = (out.travel_m**2 / cand.prior_m**2).sum(1)
+        # Single contacts only: a pair tracked from a transition window can be wrong in
+        # its small second contact, and holding it cost more than it saved (SWITCH_COST).
+        if cand.tracked and self.switch_cost and cand.links.shape[1] == 1:
+            extra = extra + self.switch_cost * _away_from_last(out.points_base)
         if self.cone_select:
             objective = self._cone_objective(kin, w_hat, out, cand.force_prior, extra)
         else:
@@ -525,7 +545,8 @@ class Refinement:
         return _Candidates(np.vstack([cand.pick, np.full((1, len(tracked)), -1)]),
                            np.vstack([cand.links, [[a.link for a in tracked]]]),
                            np.concatenate([cand.points, points]),
-                           np.concatenate([cand.normals, normals]), cand.prior_m, prior)
+                           np.concatenate([cand.normals, normals]), cand.prior_m, prior,
+                           tracked=True)
 
     @staticmethod
     def _clusters(est: ContactEstimate) -> list[np.ndarray]:
@@ -590,6 +611,18 @@ class Anchor:
 
 
 _NO_FORCE = Anchor(-1, np.zeros(3))  # a placeholder contact without a prior
+
+
+def _away_from_last(points: np.ndarray) -> np.ndarray:
+    """(m,) bool: candidate i's contacts (m, n_c, 3) are not those of the last candidate
+    (some contact farther than SAME_CONTACT_M from its counterpart, in the pairing of
+    the contacts that fits best)."""
+    last = points[-1]
+    if points.shape[1] == 1:
+        return np.linalg.norm(points[:, 0] - last[0], axis=1) > SAME_CONTACT_M
+    straight = np.linalg.norm(points - last, axis=2).max(1)
+    swapped = np.linalg.norm(points - last[::-1], axis=2).max(1)
+    return np.minimum(straight, swapped) > SAME_CONTACT_M
 
 
 def _force_jump(old: Anchor, new: Anchor, rate_n_per_s: float | None) -> bool:
