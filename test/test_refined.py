@@ -195,12 +195,17 @@ def test_residual_check_turns_an_unexplainable_single_estimate_into_a_dual_one()
     as_single = ContactEstimate(samples, 1, 0.1, samples.mean(0, keepdims=True), False, 0.0)
     checked = Refinement(single_residual_max=5.0)
     dual = checked(as_single, sc.q0, contact_wrench(kin, links, points, forces))
-    unchecked = Refinement(single_residual_max=None)  # off: the classifier decides
+    unchecked = Refinement(single_residual_max=None, dual_gain=None)  # the classifier decides
     assert unchecked(as_single, sc.q0, contact_wrench(kin, links, points, forces)
                      ).n_contacts == 1
     assert Refinement()(as_single, sc.q0, contact_wrench(kin, links, points, forces)
                         ).n_contacts == 2
     assert dual.n_contacts == 2 and dual.centers_base.shape == (2, 3)
+    by_ratio = Refinement(single_residual_max=None)  # the likelihood-ratio check alone
+    assert by_ratio(as_single, sc.q0, contact_wrench(kin, links, points, forces)
+                    ).n_contacts == 2
+    assert by_ratio(as_single, sc.q0, contact_wrench(kin, links[:1], points[:1], forces[:1])
+                    ).n_contacts == 1
     one = checked(as_single, sc.q0, contact_wrench(kin, links[:1], points[:1], forces[:1]))
     assert one.n_contacts == 1
     assert np.linalg.norm(one.centers_base[0] - points[0]) < 2e-3

@@ -12,6 +12,7 @@ from cdm_ros.eval.experiments import Evaluator, summary
 from cdm_ros.inference.refined import (
     DEFAULT_REFINED,
     DEFAULT_REFINED_SINGLE,
+    DUAL_GAIN,
     DUAL_RESIDUAL_MIN,
     FORCE_PRIOR_N_PER_S,
     SEARCH_POINTS,
@@ -57,8 +58,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "when the second begins inside the window (default on)")
     parser.add_argument("--count-check", choices=("on", "off"), default="on",
                         help="the residuals check the classifier's contact count (default "
-                             f"on: single above {SINGLE_RESIDUAL_MAX:g} -> dual, dual "
-                             f"explained by one contact below {DUAL_RESIDUAL_MIN:g} -> single)")
+                             f"on: single above {SINGLE_RESIDUAL_MAX:g}, or two contacts "
+                             f"explaining it {1 / DUAL_GAIN:g}x better -> dual; dual explained "
+                             f"by one contact below {DUAL_RESIDUAL_MIN:g} -> single)")
     parser.add_argument("--onset-trajectories", type=int, default=0,
                         help="also this many trajectories whose contact begins after step "
                              "0, scored on the windows in which it begins (key `onset`)")
@@ -194,7 +196,8 @@ def run(args: argparse.Namespace) -> int:
                             cone_select=args.cone_select == "on",
                             window_anchor=args.window_anchor == "on",
                             single_residual_max=SINGLE_RESIDUAL_MAX if count_check else None,
-                            dual_residual_min=DUAL_RESIDUAL_MIN if count_check else None)
+                            dual_residual_min=DUAL_RESIDUAL_MIN if count_check else None,
+                            dual_gain=DUAL_GAIN if count_check else None)
     evaluator = Evaluator(engine, nosdf, particle_filter(), refinement)
     t0 = time.time()
     for j in tqdm(range(args.trajectories), desc=f"cdm eval (seed {args.seed})",

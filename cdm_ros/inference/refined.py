@@ -76,6 +76,15 @@ just begun). Varying force Table III wrong counts 10 % -> 2 %."""
 CHECK_SINGLE_CANDIDATES = 8
 """Samples (the best by the single-contact cone QP) refined as one contact to check a
 dual estimate (`dual_residual_min`)."""
+DUAL_CHECK_ABOVE = 4.0
+"""With `dual_gain`, a single estimate whose best objective is above this is also
+refined as dual."""
+DUAL_GAIN = 0.03
+"""Default `dual_gain`. Validation seed 901 (200 trajectories, Table III refined M /
+C-RMSE-1 / C-RMSE-2, cm): off 0.39 / 0.73 / 0.82, 0.03 0.35 / 0.52 / 0.78, 0.1 0.33 /
+0.48 / 0.73; Table I (60 trajectories) single-contact failures 0.0 % off and at 0.03,
+0.8 % at 0.1; transition-dual failures 4.9 % -> 3.7 %. Varying force (100 trajectories,
+0.1): C-RMSE-1 1.05 -> 0.50 cm."""
 SAME_CONTACT_M = 0.02
 """Candidates within this of the tracked contacts are the same contacts."""
 SWITCH_COST = 2.0
@@ -222,6 +231,11 @@ class Refinement:
     residual: a point on the far side of the force's line of action, or a pair of
     contacts, often explains a
     wrench equally well with forces that pull, which no hand can.
+    dual_gain: None (off), or (default DUAL_GAIN) the factor by which two contacts must
+    lower the objective of a single estimate that one contact explains poorly (above
+    DUAL_CHECK_ABOVE, with forces that push) for the estimate to become dual: a
+    likelihood-ratio check, for the second contacts whose wrench one contact fits
+    only by pulling.
     switch_cost: the objective a single-contact candidate pays for not being the
     tracked contact (the point remembered from history, refined again): the same wrench is often
     explained about as well elsewhere (a force's line of action crosses the robot at
@@ -240,7 +254,8 @@ class Refinement:
                  force_prior_n_per_s: float | None = FORCE_PRIOR_N_PER_S,
                  search_points: int = SEARCH_POINTS, cone_select: bool = True,
                  dual_residual_min: float | None = DUAL_RESIDUAL_MIN,
-                 window_anchor: bool = True, switch_cost: float = SWITCH_COST) -> None:
+                 window_anchor: bool = True, switch_cost: float = SWITCH_COST,
+                 dual_gain: float | None = DUAL_GAIN) -> None:
         if force_prior_n_per_s is not None and not force_prior_n_per_s > 0:
             raise ValueError(f"force_prior_n_per_s must be positive, got {force_prior_n_per_s}")
         self.force_prior_n_per_s = force_prior_n_per_s
@@ -249,6 +264,7 @@ class Refinement:
         self.dual_residual_min = dual_residual_min
         self.window_anchor = window_anchor
         self.switch_cost = switch_cost
+        self.dual_gain = dual_gain
         self._search: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.checker = checker or QPChecker()
         self.refiner = refiner or SurfaceRefiner(noise=noise)
@@ -300,24 +316,30 @@ class Refinement:
         w_hat = np.asarray(w_hat, dtype=float)
         n_c = est.n_contacts
         check_single = n_c == 2 and self.dual_residual_min is not None
+        try_dual = False
         if n_c == 1 or check_single:
             cand = self._single_candidates(q, w_hat, contacts,
                                            CHECK_SINGLE_CANDIDATES if check_single else None)
             if anchor is not None:
                 cand = self._with_tracked(cand, [anchor], kin)
-            out, cand = self._refine(kin, w_hat, cand, deadline_s)
+            out, cand, objective = self._refine(kin, w_hat, cand, deadline_s)
+            single = out, cand
             if check_single:  # one contact explains it down to the noise: one contact
                 n_c = 1 if out.residual[0] < self.dual_residual_min else 2
             elif self.single_residual_max is not None \
                     and out.residual[0] > self.single_residual_max:
                 n_c = 2
+            elif self.dual_gain is not None and objective[0] > DUAL_CHECK_ABOVE:
+                n_c, try_dual = 2, True  # kept only if two contacts explain it far better
         if n_c == 2 and anchor is None and window is not None and self.window_anchor:
             anchor = self._anchor_from_window(kin, q, np.asarray(window, float), contacts)
         if n_c == 2:
             cand = self._dual_candidates(kin, w_hat, est, contacts, anchor)
             if pair is not None:
                 cand = self._with_tracked(cand, list(pair), kin)
-            out, cand = self._refine(kin, w_hat, cand, deadline_s)
+            out, cand, dual_objective = self._refine(kin, w_hat, cand, deadline_s)
+            if try_dual and not dual_objective[0] < self.dual_gain * objective[0]:
+                (out, cand), n_c = single, 1
         best = 0  # candidates come best first
         qp = self.checker.solve(q, w_hat, out.points_base[best], out.link_ids[best],
                                 out.normals_base[best], self.weights)
@@ -350,7 +372,7 @@ class Refinement:
                 or np.linalg.norm((window[-1] - w_first) / sigma) < WINDOW_ANCHOR_NULL:
             return None
         cand = self._single_candidates(q, w_first, contacts, CHECK_SINGLE_CANDIDATES)
-        out, _ = self._refine(kin, w_first, cand)
+        out, _, _ = self._refine(kin, w_first, cand)
         if out.residual[0] > SINGLE_RESIDUAL_MAX:
             return None
         std = self._force_std(kin, w_first, out, 0)
@@ -382,9 +404,10 @@ class Refinement:
         return mean, inv_var
 
     def _refine(self, kin: Kinematics, w_hat: np.ndarray, cand: _Candidates,
-                deadline_s: float | None = None) -> tuple[Refined, _Candidates]:
+                deadline_s: float | None = None
+                ) -> tuple[Refined, _Candidates, np.ndarray]:
         """The refined candidates, best first (data and priors together, as refined),
-        and the candidates' picks in that order."""
+        the candidates' picks in that order, and their objectives (m,) (ascending)."""
         out = self.refiner.refine(kin, w_hat, cand.links, cand.points, cand.prior_m,
                                   normals_base=cand.normals, deadline_s=deadline_s,
                                   force_prior=cand.force_prior)
@@ -407,7 +430,7 @@ class Refinement:
                       None if out.force_prior_cost is None else out.force_prior_cost[order],
                       out.iterations)
         cand = replace(cand, pick=cand.pick[order])
-        return out, cand
+        return out, cand, objective[order]
 
     def _cone_objective(self, kin: Kinematics, w_hat: np.ndarray, out: Refined,
                         force_prior: ForcePrior | None, extra: np.ndarray) -> np.ndarray:
