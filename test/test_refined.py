@@ -11,7 +11,7 @@ from cdm_ros.dataset.generate import trajectory_rng
 from cdm_ros.dataset.segments import TrajectoryGenerator
 from cdm_ros.eval.experiments import TABLE3_ENDS, make_window
 from cdm_ros.inference.engine import CDMEngine, ContactEstimate
-from cdm_ros.inference.refined import Anchor, Refinement, RefiningEngine
+from cdm_ros.inference.refined import Anchor, Refinement, RefiningEngine, _away_from_last
 from cdm_ros.robot.contact_wrench import contact_wrench
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.surface import robot_surface, to_base
@@ -357,3 +357,24 @@ def test_a_second_onset_inside_the_window_anchors_contact_1_on_the_samples_befor
     assert np.linalg.norm(blind.centers_base - points, axis=1).max() > 1e-2
     steady = Refinement()(est, sc.q0, both, window=np.tile(both, (WINDOW_STEPS, 1)))
     assert np.allclose(steady.centers_base, blind.centers_base)  # no onset: no anchor
+
+
+def test_switch_cost_keeps_the_tracked_contact_unless_another_explains_the_wrench_better():
+    """The tracked contact (refined again) is preferred by switch_cost over candidates
+    elsewhere: with the samples on the contact and the tracked point 12 cm away on the
+    same link, the samples win at the default cost (they explain the wrench, the tracked
+    point cannot), and an absurd cost keeps the tracked point; pairs match either way."""
+    sc, kin, link, point, normal, _, w = _single_case_with_samples_elsewhere(3)
+    rng = np.random.default_rng(4)
+    near = point + rng.normal(0, 0.003, (16, 3))
+    est = ContactEstimate(near, 1, 0.1, near.mean(0, keepdims=True), False, 0.0)
+    tangent = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1, 0])
+    wrong = Anchor.from_base(kin, int(link), point + 0.12 * tangent / np.linalg.norm(tangent))
+    default = Refinement()(est, sc.q0, w, wrong)
+    assert np.linalg.norm(default.centers_base[0] - point) < 1e-3
+    stubborn = Refinement(switch_cost=1e9)(est, sc.q0, w, wrong)
+    assert stubborn.source_indices[0, 0] == -1  # the tracked candidate
+    assert np.linalg.norm(stubborn.centers_base[0] - point) > 0.01
+    pairs = np.array([[[0, 0, 0], [1, 0, 0]], [[1, 0, 0.001], [0, 0.001, 0]],
+                      [[0, 0, 0], [1, 0.05, 0]], [[0, 0, 0], [1, 0, 0]]], dtype=float)
+    assert _away_from_last(pairs).tolist() == [False, False, True, False]
