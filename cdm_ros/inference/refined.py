@@ -329,7 +329,8 @@ class Refinement:
             elif self.single_residual_max is not None \
                     and out.residual[0] > self.single_residual_max:
                 n_c = 2
-            elif self.dual_gain is not None and objective[0] > DUAL_CHECK_ABOVE:
+            elif self.dual_gain is not None and objective[0] > DUAL_CHECK_ABOVE and (
+                    deadline_s is None or time.perf_counter() < deadline_s):
                 n_c, try_dual = 2, True  # kept only if two contacts explain it far better
         if n_c == 2 and anchor is None and window is not None and self.window_anchor:
             anchor = self._anchor_from_window(kin, q, np.asarray(window, float), contacts)
@@ -419,7 +420,8 @@ class Refinement:
         if cand.tracked and self.switch_cost and cand.links.shape[1] == 1:
             extra = extra + self.switch_cost * _away_from_last(out.points_base)
         if self.cone_select:
-            objective = self._cone_objective(kin, w_hat, out, cand.force_prior, extra)
+            objective = self._cone_objective(kin, w_hat, out, cand.force_prior, extra,
+                                             deadline_s)
         else:
             objective = out.residual**2 + extra
             if out.force_prior_cost is not None:
@@ -433,7 +435,8 @@ class Refinement:
         return out, cand, objective[order]
 
     def _cone_objective(self, kin: Kinematics, w_hat: np.ndarray, out: Refined,
-                        force_prior: ForcePrior | None, extra: np.ndarray) -> np.ndarray:
+                        force_prior: ForcePrior | None, extra: np.ndarray,
+                        deadline_s: float | None = None) -> np.ndarray:
         """(m,) each refined candidate's friction-cone QP objective (forces that push,
         inside the cone: a pair that explains the wrench only by pulling scores high),
         plus the force prior at the QP's forces and `extra` (m,) (the point priors).
@@ -441,7 +444,9 @@ class Refinement:
         Exact where it matters, cheap elsewhere: a candidate whose least-squares forces
         are inside the cones has that objective already (the QP's optimum), and one
         whose least-squares objective (a lower bound) is above the best found so far
-        cannot win and keeps it (inf for the QP is not needed to rank it last)."""
+        cannot win and keeps it (inf for the QP is not needed to rank it last). After
+        `deadline_s` no QP starts: the candidates left unchecked rank after the checked
+        ones (by their lower bound when none was checked)."""
         q = kin.q
         ls = out.residual**2 + extra
         if force_prior is not None:
@@ -466,12 +471,16 @@ class Refinement:
             if ls[i] >= best:
                 objective[i] = ls[i]  # a lower bound above the best: it cannot win
                 continue
+            if deadline_s is not None and time.perf_counter() >= deadline_s:
+                continue  # not checked in time: ranked after every checked one (inf)
             qp = self.checker.solve(q, w_hat, out.points_base[i], out.link_ids[i],
                                     out.normals_base[i], self.weights)
             objective[i] = qp.objective + extra[i]
             if force_prior is not None:
                 objective[i] += force_prior.cost(qp.forces[None])[0]
             best = min(best, objective[i])
+        if not np.isfinite(objective).any():  # nothing checked in time: the bounds
+            return ls
         return objective
 
     def _single_candidates(self, q: np.ndarray, w_hat: np.ndarray,
