@@ -329,8 +329,9 @@ class Refinement:
             elif self.single_residual_max is not None \
                     and out.residual[0] > self.single_residual_max:
                 n_c = 2
-            elif self.dual_gain is not None and objective[0] > DUAL_CHECK_ABOVE and (
-                    deadline_s is None or time.perf_counter() < deadline_s):
+            elif self.dual_gain is not None and anchor is not None \
+                    and objective[0] > DUAL_CHECK_ABOVE \
+                    and (deadline_s is None or time.perf_counter() < deadline_s):
                 n_c, try_dual = 2, True  # kept only if two contacts explain it far better
         if n_c == 2 and anchor is None and window is not None and self.window_anchor:
             anchor = self._anchor_from_window(kin, q, np.asarray(window, float), contacts)
