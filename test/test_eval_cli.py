@@ -10,7 +10,12 @@ import pytest
 from cdm_ros.cli import main
 from cdm_ros.constants import DDIM_TAIL, FORCE_PRIOR_N_PER_S
 from cdm_ros.eval.cli import parse_rate, parse_tail
-from cdm_ros.inference.refined import DEFAULT_REFINED, DEFAULT_REFINED_SINGLE, SEARCH_POINTS
+from cdm_ros.inference.refined import (
+    DEFAULT_REFINED,
+    DEFAULT_REFINED_SINGLE,
+    SEARCH_POINTS,
+    SWITCH_COST,
+)
 
 STATES = ("single", "trans_dual", "steady_dual")
 TABLE1_KEYS = ("n", "m_rmse_cm", "failure_rate_pct", "qp_error", "jts_error",
@@ -75,7 +80,8 @@ def test_meta_records_the_sampler_and_refinement_settings(report):
     assert result["meta"]["refined_pairs"] == DEFAULT_REFINED
     assert result["meta"]["levers"] == {
         "force_prior_n_per_s": FORCE_PRIOR_N_PER_S, "search_points": SEARCH_POINTS,
-        "cone_select": True, "count_check": True, "window_anchor": True}
+        "cone_select": True, "count_check": True, "window_anchor": True,
+        "switch_cost": SWITCH_COST}
 
 
 def test_lever_flags_turn_each_lever_off_and_name_it_in_the_command():
@@ -85,12 +91,12 @@ def test_lever_flags_turn_each_lever_off_and_name_it_in_the_command():
     add_arguments(parser)
     args = parser.parse_args(["--force-prior", "off", "--search-points", "0",
                               "--cone-select", "off", "--count-check", "off",
-                              "--window-anchor", "off"])
+                              "--window-anchor", "off", "--switch-cost", "0"])
     assert levers(args) == {"force_prior_n_per_s": None, "search_points": 0,
                             "cone_select": False, "count_check": False,
-                            "window_anchor": False}
-    assert lever_flags(args) == (" --force-prior off --search-points 0 --cone-select off"
-                                 " --count-check off --window-anchor off")
+                            "window_anchor": False, "switch_cost": 0.0}
+    assert lever_flags(args) == (" --force-prior off --search-points 0 --switch-cost 0"
+                                 " --cone-select off --count-check off --window-anchor off")
     assert lever_flags(parser.parse_args([])) == ""
     assert parse_rate("20") == 20.0 and parse_rate("off") is None
     for bad in ("0", "-1", "fast"):

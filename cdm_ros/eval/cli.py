@@ -17,6 +17,7 @@ from cdm_ros.inference.refined import (
     FORCE_PRIOR_N_PER_S,
     SEARCH_POINTS,
     SINGLE_RESIDUAL_MAX,
+    SWITCH_COST,
     Refinement,
 )
 from cdm_ros.runtime.stats import write_json_atomic
@@ -53,6 +54,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"for none (default {SEARCH_POINTS})")
     parser.add_argument("--cone-select", choices=("on", "off"), default="on",
                         help="rank refined candidates by the friction-cone QP (default on)")
+    parser.add_argument("--switch-cost", type=float, default=SWITCH_COST,
+                        help="cost of a single-contact candidate away from the tracked "
+                             f"contact, 0 = off (default {SWITCH_COST:g})")
     parser.add_argument("--window-anchor", choices=("on", "off"), default="on",
                         help="without history, contact 1 from the window's oldest sample "
                              "when the second begins inside the window (default on)")
@@ -101,7 +105,7 @@ def levers(args: argparse.Namespace) -> dict:
     """The dual-contact levers of a run, as the JSON's meta records them."""
     return {"force_prior_n_per_s": args.force_prior, "search_points": args.search_points,
             "cone_select": args.cone_select == "on", "count_check": args.count_check == "on",
-            "window_anchor": args.window_anchor == "on"}
+            "window_anchor": args.window_anchor == "on", "switch_cost": args.switch_cost}
 
 
 def lever_flags(args: argparse.Namespace) -> str:
@@ -112,6 +116,8 @@ def lever_flags(args: argparse.Namespace) -> str:
                                       else f"{args.force_prior:g}")
     if args.search_points != SEARCH_POINTS:
         flags += f" --search-points {args.search_points}"
+    if args.switch_cost != SWITCH_COST:
+        flags += f" --switch-cost {args.switch_cost:g}"
     for name in ("cone_select", "count_check", "window_anchor"):
         if getattr(args, name) != "on":
             flags += f" --{name.replace('_', '-')} off"
@@ -189,12 +195,15 @@ def run(args: argparse.Namespace) -> int:
 
     if args.search_points < 0:
         raise SystemExit("cdm eval: --search-points must be >= 0")
+    if not args.switch_cost >= 0:
+        raise SystemExit("cdm eval: --switch-cost must be >= 0")
     count_check = args.count_check == "on"
     refinement = Refinement(m=args.refined_pairs, m_single=args.refined_single,
                             force_prior_n_per_s=args.force_prior,
                             search_points=args.search_points,
                             cone_select=args.cone_select == "on",
                             window_anchor=args.window_anchor == "on",
+                            switch_cost=args.switch_cost,
                             single_residual_max=SINGLE_RESIDUAL_MAX if count_check else None,
                             dual_residual_min=DUAL_RESIDUAL_MIN if count_check else None,
                             dual_gain=DUAL_GAIN if count_check else None)
