@@ -16,7 +16,8 @@ def test_loop_reports_wall_and_cpu_latency_with_refinement_on_top() -> None:
     second = scenario.contacts[1].start_step if len(scenario.contacts) > 1 else None
     kin = Kinematics()
     windows = [make_window(rec, w_hat, int(e), second, kin) for e in TABLE3_ENDS[:3]]
-    result = time_loop(CDMEngine(seed=0), Refinement(), windows, n=6, warmup=1)
+    result = time_loop(CDMEngine(seed=0), Refinement(), windows, n=6, warmup=1,
+                       trajectory_windows=3)
     assert set(result) == {"inference_ms", "inference_refined_ms", "inference_cpu_ms",
                            "inference_refined_cpu_ms"}
     for key, stats in result.items():

@@ -44,22 +44,33 @@ def run_bench(repeats: int = 1000) -> dict:
 
 
 def time_loop(engine: CDMEngine, refinement: Refinement, windows: list, n: int,
-              warmup: int = 20) -> dict:
-    """Wall and thread-CPU latency (ms) of `n` engine steps, each then refined."""
+              warmup: int = 20, trajectory_windows: int = len(TABLE3_ENDS)) -> dict:
+    """Wall and thread-CPU latency (ms) of `n` engine steps, then of `n` refined steps.
+
+    The refined steps run as cdm_node runs them (`RefiningEngine`: Algorithm 2 and the
+    refinement's history, the whole window passed), through the windows in order, the
+    history reset at the start of each trajectory (every `trajectory_windows`), so the
+    anchored dual-contact path is timed where it occurs."""
+    from cdm_ros.inference.refined import RefiningEngine
+
+    refining = RefiningEngine(engine, refinement)
     for w in windows[:warmup]:  # onnxruntime allocations, caches
-        refinement(engine.step(w.obs), w.q, w.w_hat)
+        refining.refine_step(w.obs)
     plain, refined, plain_cpu, refined_cpu = [], [], [], []
     for i in range(n):
         w = windows[i % len(windows)]
         t0, c0 = time.perf_counter(), time.thread_time()
-        est = engine.step(w.obs)
-        t1, c1 = time.perf_counter(), time.thread_time()
-        refinement(est, w.q, w.w_hat)
-        t2, c2 = time.perf_counter(), time.thread_time()
-        plain.append((t1 - t0) * 1e3)
-        refined.append((t2 - t0) * 1e3)
-        plain_cpu.append((c1 - c0) * 1e3)
-        refined_cpu.append((c2 - c0) * 1e3)
+        engine.step(w.obs)
+        plain.append((time.perf_counter() - t0) * 1e3)
+        plain_cpu.append((time.thread_time() - c0) * 1e3)
+    for i in range(n):
+        if i % trajectory_windows == 0:
+            refining.reset_history()
+        w = windows[i % len(windows)]
+        t0, c0 = time.perf_counter(), time.thread_time()
+        refining.refine_step(w.obs)
+        refined.append((time.perf_counter() - t0) * 1e3)
+        refined_cpu.append((time.thread_time() - c0) * 1e3)
     return {"inference_ms": percentiles(plain),
             "inference_refined_ms": percentiles(refined),
             "inference_cpu_ms": percentiles(plain_cpu),
