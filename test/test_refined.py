@@ -201,11 +201,15 @@ def test_residual_check_turns_an_unexplainable_single_estimate_into_a_dual_one()
     assert Refinement()(as_single, sc.q0, contact_wrench(kin, links, points, forces)
                         ).n_contacts == 2
     assert dual.n_contacts == 2 and dual.centers_base.shape == (2, 3)
-    by_ratio = Refinement(single_residual_max=None)  # the likelihood-ratio check alone
+    # The likelihood-ratio check alone: with a contact tracked (a second one may begin)
+    by_ratio = Refinement(single_residual_max=None)
+    tracked = Anchor.from_base(kin, int(links[0]), points[0])
+    assert by_ratio(as_single, sc.q0, contact_wrench(kin, links, points, forces),
+                    tracked).n_contacts == 2
+    assert by_ratio(as_single, sc.q0, contact_wrench(kin, links[:1], points[:1], forces[:1]),
+                    tracked).n_contacts == 1
     assert by_ratio(as_single, sc.q0, contact_wrench(kin, links, points, forces)
-                    ).n_contacts == 2
-    assert by_ratio(as_single, sc.q0, contact_wrench(kin, links[:1], points[:1], forces[:1])
-                    ).n_contacts == 1
+                    ).n_contacts == 1  # without history it does not act
     one = checked(as_single, sc.q0, contact_wrench(kin, links[:1], points[:1], forces[:1]))
     assert one.n_contacts == 1
     assert np.linalg.norm(one.centers_base[0] - points[0]) < 2e-3
