@@ -19,6 +19,7 @@ from cdm_ros.inference.refined import (
     SINGLE_RESIDUAL_MAX,
     SWITCH_COST,
     Refinement,
+    count_check_settings,
 )
 from cdm_ros.runtime.stats import write_json_atomic
 from cdm_ros.sim.world import WORLDS, world_by_name
@@ -197,16 +198,13 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit("cdm eval: --search-points must be >= 0")
     if not args.switch_cost >= 0:
         raise SystemExit("cdm eval: --switch-cost must be >= 0")
-    count_check = args.count_check == "on"
     refinement = Refinement(m=args.refined_pairs, m_single=args.refined_single,
                             force_prior_n_per_s=args.force_prior,
                             search_points=args.search_points,
                             cone_select=args.cone_select == "on",
                             window_anchor=args.window_anchor == "on",
                             switch_cost=args.switch_cost,
-                            single_residual_max=SINGLE_RESIDUAL_MAX if count_check else None,
-                            dual_residual_min=DUAL_RESIDUAL_MIN if count_check else None,
-                            dual_gain=DUAL_GAIN if count_check else None)
+                            **count_check_settings(args.count_check == "on"))
     evaluator = Evaluator(engine, nosdf, particle_filter(), refinement)
     t0 = time.time()
     for j in tqdm(range(args.trajectories), desc=f"cdm eval (seed {args.seed})",

@@ -161,6 +161,11 @@ class SurfaceRefiner:
         def force_cost(f: np.ndarray) -> np.ndarray:
             return 0.0 if force_prior is None else force_prior.cost(f)
 
+        if force_prior is not None:  # its Gauss-Newton terms on the forces, per component
+            lam = np.repeat(force_prior.inv_var, 3, axis=1)  # (m, 3 n_c)
+            lam_jtj = lam[:, :, None] * np.eye(3 * n_c)
+            lam_mean = lam * force_prior.mean_n.reshape(m, 3 * n_c)
+
         cost = (resid**2).sum(1) + prior_cost(p) + force_cost(forces)
         damping = np.full(m, 1e-3)
         done = 0
@@ -181,10 +186,9 @@ class SurfaceRefiner:
                 pull = np.einsum("nij,nj->ni", tangents, start - p).reshape(m, 2 * n_c)
                 jtr[:, uv] += inv_var_uv * pull
             if force_prior is not None:  # and the force prior's, on the forces
-                lam = np.repeat(force_prior.inv_var, 3, axis=1)  # (m, 3 n_c)
                 fs = slice(2 * n_c, 5 * n_c)
-                jtj[:, fs, fs] += lam[:, :, None] * np.eye(3 * n_c)
-                jtr[:, fs] += lam * (force_prior.mean_n - forces).reshape(m, 3 * n_c)
+                jtj[:, fs, fs] += lam_jtj
+                jtr[:, fs] += lam_mean - lam * forces.reshape(m, 3 * n_c)
             diag = np.einsum("mii->mi", jtj)
             step = np.linalg.solve(jtj + (damping[:, None] * (diag + 1e-9))[:, :, None]
                                    * np.eye(5 * n_c), jtr[..., None])[..., 0]

@@ -85,6 +85,16 @@ C-RMSE-1 / C-RMSE-2, cm): off 0.39 / 0.73 / 0.82, 0.03 0.35 / 0.52 / 0.78, 0.1 0
 0.48 / 0.73; Table I (60 trajectories) single-contact failures 0.0 % off and at 0.03,
 0.8 % at 0.1; transition-dual failures 4.9 % -> 3.7 %. Varying force (100 trajectories,
 0.1): C-RMSE-1 1.05 -> 0.50 cm."""
+
+
+def count_check_settings(on: bool) -> dict[str, float | None]:
+    """Refinement's keyword arguments of the count check (`single_residual_max`,
+    `dual_residual_min`, `dual_gain`): their defaults when on, None (off) otherwise."""
+    return {"single_residual_max": SINGLE_RESIDUAL_MAX if on else None,
+            "dual_residual_min": DUAL_RESIDUAL_MIN if on else None,
+            "dual_gain": DUAL_GAIN if on else None}
+
+
 SAME_CONTACT_M = 0.02
 """Candidates within this of the tracked contacts are the same contacts."""
 SWITCH_COST = 2.0
@@ -106,9 +116,9 @@ FORCE_SIGMA_FLOOR_N = 0.1
 """Smallest standard deviation (N) of a remembered force: below the sensors' resolution
 a force is not known better however long it was seen."""
 ANCHOR_EXCLUSION_M = 0.05
+"""Samples nearer than this to the anchor are not candidates for the second contact."""
 FORCE_JUMP_SIGMAS = 5.0
 """A force change beyond this many standard deviations is not the same contact's."""
-"""Samples nearer than this to the anchor are not candidates for the second contact."""
 
 
 @dataclass
@@ -229,20 +239,20 @@ class Refinement:
     cone_select: True (default): the best candidate is the one with the lowest
     friction-cone QP objective (plus its priors), not the lowest unconstrained
     residual: a point on the far side of the force's line of action, or a pair of
-    contacts, often explains a
-    wrench equally well with forces that pull, which no hand can.
+    contacts, often explains a wrench equally well with forces that pull, which no
+    hand can.
     dual_gain: None (off), or (default DUAL_GAIN) the factor by which two contacts must
     lower the objective of a single estimate that one contact explains poorly (above
     DUAL_CHECK_ABOVE, with forces that push) for the estimate to become dual: a
     likelihood-ratio check, for the second contacts whose wrench one contact fits
     only by pulling.
     switch_cost: the objective a single-contact candidate pays for not being the
-    tracked contact (the point remembered from history, refined again): the same wrench is often
-    explained about as well elsewhere (a force's line of action crosses the robot at
+    tracked contact (the point remembered from history, refined again): the same
+    wrench is often explained about as well elsewhere (a force's line of action crosses the robot at
     more than one point that can push), and without it the estimate flips between the
     two with the noise. 0 = off.
     window_anchor: True (default): a dual estimate without an anchor from history takes
-    contact 1 from the window's oldest sample when one contact explains it (`w_first`
+    contact 1 from the window's oldest sample when one contact explains it (`window`
     of __call__: a window in which the second contact begins).
     """
 
@@ -420,13 +430,12 @@ class Refinement:
         # its small second contact, and holding it cost more than it saved (SWITCH_COST).
         if cand.tracked and self.switch_cost and cand.links.shape[1] == 1:
             extra = extra + self.switch_cost * _away_from_last(out.points_base)
+        objective = out.residual**2 + extra  # unconstrained forces: the cone's lower bound
+        if out.force_prior_cost is not None:
+            objective = objective + out.force_prior_cost
         if self.cone_select:
             objective = self._cone_objective(kin, w_hat, out, cand.force_prior, extra,
-                                             deadline_s)
-        else:
-            objective = out.residual**2 + extra
-            if out.force_prior_cost is not None:
-                objective = objective + out.force_prior_cost
+                                             objective, deadline_s)
         order = np.argsort(objective, kind="stable")
         out = Refined(out.points_base[order], out.link_ids[order], out.normals_base[order],
                       out.forces_base[order], out.residual[order], out.travel_m[order],
@@ -436,11 +445,12 @@ class Refinement:
         return out, cand, objective[order]
 
     def _cone_objective(self, kin: Kinematics, w_hat: np.ndarray, out: Refined,
-                        force_prior: ForcePrior | None, extra: np.ndarray,
+                        force_prior: ForcePrior | None, extra: np.ndarray, ls: np.ndarray,
                         deadline_s: float | None = None) -> np.ndarray:
         """(m,) each refined candidate's friction-cone QP objective (forces that push,
         inside the cone: a pair that explains the wrench only by pulling scores high),
-        plus the force prior at the QP's forces and `extra` (m,) (the point priors).
+        plus the force prior at the QP's forces and `extra` (m,) (the point priors);
+        ls (m,): the same objective with the least-squares forces (a lower bound).
 
         Exact where it matters, cheap elsewhere: a candidate whose least-squares forces
         are inside the cones has that objective already (the QP's optimum), and one
@@ -449,9 +459,6 @@ class Refinement:
         `deadline_s` no QP starts: the candidates left unchecked rank after the checked
         ones (by their lower bound when none was checked)."""
         q = kin.q
-        ls = out.residual**2 + extra
-        if force_prior is not None:
-            ls = ls + out.force_prior_cost
         if out.link_ids.shape[1] == 1:  # exact and vectorised for single contacts
             contacts = SurfaceContacts(out.points_base[:, 0], out.link_ids[:, 0],
                                        out.normals_base[:, 0], np.zeros(len(out.residual)))
@@ -595,8 +602,6 @@ class Refinement:
             order = np.argsort(np.linalg.norm(est.samples_base[idx] - centre, axis=1))
             groups.append(idx[order])
         return groups
-
-
 
 
 @dataclass(frozen=True)

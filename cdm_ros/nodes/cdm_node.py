@@ -311,14 +311,11 @@ class CdmInferenceNode(CdmNode):
 
     def _levers(self) -> dict:
         """Refinement's dual-contact levers from the parameters (others: defaults)."""
-        from cdm_ros.inference.refined import DUAL_GAIN, DUAL_RESIDUAL_MIN, SINGLE_RESIDUAL_MAX
+        from cdm_ros.inference.refined import count_check_settings
 
         rate = self.param("force_prior_n_per_s")
-        check = self.param("count_check")
         return {"force_prior_n_per_s": rate if rate > 0 else None,
-                "single_residual_max": SINGLE_RESIDUAL_MAX if check else None,
-                "dual_residual_min": DUAL_RESIDUAL_MIN if check else None,
-                "dual_gain": DUAL_GAIN if check else None}
+                **count_check_settings(self.param("count_check"))}
 
     def _detector_parameters(self, noise: SensorNoise, sample_period_s: float
                              ) -> ContactDetector:
