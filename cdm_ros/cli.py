@@ -35,16 +35,16 @@ class Subcommand(NamedTuple):
 # name -> module. Add a subcommand by adding one line here and writing its module.
 SUBCOMMANDS: dict[str, Subcommand] = {
     "generate-robot": Subcommand(
-        "cdm_ros.robot.generate", "generate the Gen3 URDF and link meshes"
+        "cdm_ros.robot.build_description", "generate the Gen3 URDF and link meshes"
     ),
     "dataset": Subcommand(
         "cdm_ros.dataset.cli", "generate or inspect the training dataset"
     ),
     "train": Subcommand(
-        "cdm_ros.model.cli_train", "train the CDM networks (needs torch)"
+        "cdm_ros.model.train_cli", "train the CDM networks (needs torch)"
     ),
-    "export": Subcommand("cdm_ros.model.cli_export", "export trained networks to ONNX"),
-    "bench": Subcommand("cdm_ros.bench", "benchmark inference latency"),
+    "export": Subcommand("cdm_ros.model.export_cli", "export trained networks to ONNX"),
+    "bench": Subcommand("cdm_ros.bench.cli", "benchmark inference latency"),
     "eval": Subcommand("cdm_ros.eval.cli", "run the paper's evaluation experiments"),
     "demo": Subcommand("cdm_ros.demo", "run the whole pipeline (what exists so far)"),
     "score": Subcommand(
@@ -57,7 +57,7 @@ SUBCOMMANDS: dict[str, Subcommand] = {
         "cdm_ros.eval.render", "draw the robot and the estimates at an instant of a rosbag"
     ),
     "replay": Subcommand(
-        "cdm_ros.bag.replay", "run the estimators offline on a rosbag's inputs"
+        "cdm_ros.nodes.replay", "run the estimators offline on a rosbag's inputs"
     ),
 }
 

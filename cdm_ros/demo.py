@@ -239,7 +239,7 @@ class Pipeline:
                 params["count_file"] = str(counts / f"{name}.json")
             return NodeProcess(name, module, params, aux / f"{name}.log")
 
-        self.recorder = node("recorder", "cdm_ros.bag.recorder", {
+        self.recorder = node("recorder", "cdm_ros.nodes.recorder_node", {
             "bag": str(cfg.bag), "published_counts_dir": str(counts),
             "count_file": str(aux / "recorder.json")})
         self.dob = node("dob", "cdm_ros.nodes.dob_node", {})

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from cdm_ros.constants import N_JOINTS, WINDOW_STEPS
+from cdm_ros.files import write_json_atomic
 from cdm_ros.robot.contact_wrench import WRENCH_DIM
 
 N_LINKS = N_JOINTS
@@ -71,7 +72,7 @@ class Normalization:
     """Contact points are scaled isotropically, so distances keep their meaning."""
 
     def save(self, path: Path) -> None:
-        Path(path).write_text(json.dumps(asdict(self), indent=2) + "\n")
+        write_json_atomic(path, asdict(self), sort_keys=False)
 
     @classmethod
     def load(cls, path: Path) -> Normalization:

@@ -209,7 +209,7 @@ def generate_launch_description() -> LaunchDescription:
           for name, _, _, text in OVERRIDES),
         OpaqueFunction(function=nodes),
         ExecuteProcess(
-            cmd=[FindExecutable(name='python3'), '-m', 'cdm_ros.bag.recorder', '--ros-args',
+            cmd=[FindExecutable(name='python3'), '-m', 'cdm_ros.nodes.recorder_node', '--ros-args',
                  '--params-file', LaunchConfiguration('params_file'),
                  '-p', ['bag:=', record],
                  '-p', ['use_sim_time:=', LaunchConfiguration('use_sim_time')],

@@ -1,5 +1,5 @@
 """A short simulator recording written straight to a rosbag2 (no ROS graph): what
-sim_driver_node would publish, from `cdm_ros.runtime.sim_stream.SimStream`."""
+sim_driver_node would publish, from `cdm_ros.sim.stream.SimStream`."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ def write_sim_bag(path: Path, seed: int = 0, scenarios: int = 2, pause_s: float 
     samples per true contact, 1 cm off it along x; no CDM ran)."""
     from cdm_ros.nodes.cdm_node import markers_msg
     from cdm_ros.runtime.pointcloud import pack_xyz
-    from cdm_ros.runtime.sim_stream import SimStream
+    from cdm_ros.sim.stream import SimStream
 
     topics = [T.JOINT_STATES, T.BASE_FT] + ([T.CONTACT_TRUTH] if truth else [])
     if made_up_estimates:

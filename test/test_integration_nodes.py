@@ -31,7 +31,7 @@ from cdm_ros.demo import Pipeline, PipelineConfig
 from cdm_ros.eval.score import ROW_KEYS, RUNTIME_KEYS, STATE_ROWS, lost_messages, score_bag
 from cdm_ros.nodes.testing import find_models
 from cdm_ros.runtime import topics as T
-from cdm_ros.runtime.inference import SKIP_REASONS
+from cdm_ros.runtime.inference_runtime import SKIP_REASONS
 from cdm_ros.runtime.pointcloud import unpack
 from cdm_ros.runtime.stamps import stamp_to_ns
 

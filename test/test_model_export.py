@@ -18,7 +18,7 @@ from test_model_fixtures import TINY_DENOISER, one_torch_thread, synthetic_windo
 
 from cdm_ros.constants import CONTACT_STATES, DDIM_STEPS, DDIM_TAIL, N_SAMPLES
 from cdm_ros.diffusion import NoiseSchedule
-from cdm_ros.model import cli_export
+from cdm_ros.model import export_cli
 from cdm_ros.model.classifier import ClassifierConfig, ContactClassifier
 from cdm_ros.model.denoiser import Denoiser, DenoiserConfig
 from cdm_ros.model.export import (
@@ -146,7 +146,7 @@ def test_cdm_export_writes_a_complete_models_folder(tmp_path: Path) -> None:
     ckpt.mkdir()
     write_tiny_checkpoints(ckpt)
     args = type("Args", (), {"ckpt": ckpt, "out": models})()
-    assert cli_export.run(args) == 0
+    assert export_cli.run(args) == 0
     card = json.loads((models / "model_card.json").read_text())
     assert set(card["networks"]) == set(ALL_STEMS)
     for stem, entry in card["networks"].items():
@@ -193,7 +193,7 @@ def test_card_of_a_fine_tuned_part_counts_the_training_it_started_from(tmp_path:
                           batch=16)
     train_part(part, tuned, seed=0, steps=2, show_progress=False, init_from=first)
     args = type("Args", (), {"ckpt": tuned, "out": models})()
-    assert cli_export.run(args) == 0
+    assert export_cli.run(args) == 0
     entry = json.loads((models / "model_card.json").read_text())["parts"]["classifier"]
     assert entry["steps"] == 2 and entry["config"]["data"]["folder"] == "onsets"
     assert entry["started_from"]["folder"] == str(first)

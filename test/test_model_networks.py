@@ -12,7 +12,7 @@ from cdm_ros.model.denoiser import Denoiser, DenoiserConfig
 from cdm_ros.model.features import SDF_FEATURE_DIM, quat_to_rotation, sdf_feature_vector
 from cdm_ros.model.sdf_data import sample_sdf_points
 from cdm_ros.observation import GLOBAL_FEATURE_DIM, N_LINKS
-from cdm_ros.robot.generate import quat_to_matrix
+from cdm_ros.robot.build_description import quat_to_matrix
 from cdm_ros.robot.surface import robot_surface
 
 pytestmark = pytest.mark.usefixtures(one_torch_thread.__name__)

@@ -173,20 +173,20 @@ def test_init_from_a_run_on_other_data_fine_tunes(data: TrainData, tmp_path: Pat
 
 def _train_args(tmp_path: Path, out: Path, init_from: Path) -> argparse.Namespace:
     from cdm_ros.dataset.shards import SAMPLE_FIELDS, write_shard
-    from cdm_ros.model import cli_train
+    from cdm_ros.model import train_cli
 
     src = synthetic_windows(40, 3).arrays
     arrays = {k: src.get(k, np.zeros((40, 1), np.float32)) for k in SAMPLE_FIELDS}
     (tmp_path / "data").mkdir(exist_ok=True)
     write_shard(tmp_path / "data" / "shard_00000.npz", arrays, {"seed": 3})
     parser = argparse.ArgumentParser()
-    cli_train.add_arguments(parser)
+    train_cli.add_arguments(parser)
     return parser.parse_args(["--data", str(tmp_path / "data"), "--out", str(out),
                               "--init-from", str(init_from)])
 
 
 def test_init_from_brings_its_normalization_and_refuses_another(tmp_path: Path) -> None:
-    from cdm_ros.model.cli_train import load_train_data
+    from cdm_ros.model.train_cli import load_train_data
 
     started = tmp_path / "started"
     started.mkdir()

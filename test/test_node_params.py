@@ -25,7 +25,7 @@ NODE_MODULES = {
     "dob": "cdm_ros.nodes.dob_node",
     "cdm": "cdm_ros.nodes.cdm_node",
     "qp_checker": "cdm_ros.nodes.qp_checker_node",
-    "cdm_recorder": "cdm_ros.bag.recorder",
+    "cdm_recorder": "cdm_ros.nodes.recorder_node",
 }
 """Node name -> module (each has a PARAMS table and one node class using it)."""
 
@@ -236,7 +236,7 @@ def test_started_as_node() -> None:
 
     assert started_as_node("/ws/install/cdm_ros/bin/cdm_node", [])
     assert started_as_node("-m", ["python3", "-m", "cdm_ros.nodes.dob_node", "--ros-args"])
-    assert started_as_node("-m", ["python3", "-m", "cdm_ros.bag.recorder"])
+    assert started_as_node("-m", ["python3", "-m", "cdm_ros.nodes.recorder_node"])
     assert not started_as_node("/usr/bin/pytest", ["python3", "-m", "pytest", "test"])
     assert not started_as_node("cdm", ["python3", "/usr/bin/cdm", "demo"])
 

@@ -21,8 +21,8 @@ from cdm_ros.nodes.common import JointStateBuilder, qos, wrench_msg
 from cdm_ros.nodes.testing import Probe, find_models, start_node, stop_node
 from cdm_ros.runtime import topics as T
 from cdm_ros.runtime.pointcloud import unpack_xyz
-from cdm_ros.runtime.sim_stream import SimStream
 from cdm_ros.runtime.stamps import stamp_to_ns
+from cdm_ros.sim.stream import SimStream
 
 MS = 1_000_000
 T0 = 9_000 * MS

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from scipy.optimize import nnls
 
+from cdm_ros.bench.qp import DOB_ATTENUATION
 from cdm_ros.estimation.dob import DisturbanceObserver
-from cdm_ros.qp.bench import DOB_ATTENUATION
 from cdm_ros.qp.checker import QPChecker, noise_weights
 from cdm_ros.qp.friction_cone import contact_frame, in_cone, pyramid
 from cdm_ros.qp.projection import SurfaceContacts, SurfaceProjector, outward_normals

@@ -8,16 +8,16 @@ import numpy as np
 import pytest
 
 from cdm_ros.robot import gen3_parameters as gp
-from cdm_ros.robot.generate import (
+from cdm_ros.robot.build_description import generate
+from cdm_ros.robot.loaders import (
+    CONVEX_SUBDIR,
     DESCRIPTION_DIR,
     KINOVA_STL,
     KINOVA_SUBDIR,
     MESH_SUBDIR,
     TOUCHABLE_NAME,
     URDF_NAME,
-    generate,
 )
-from cdm_ros.robot.loaders import CONVEX_SUBDIR
 from cdm_ros.robot.mesh_geometry import (
     MeshDistance,
     is_watertight,

@@ -12,8 +12,8 @@ from cdm_ros.runtime.contact_detection import (
     ContactDetector,
     observer_noise_gain,
 )
-from cdm_ros.runtime.sim_stream import SimStream
 from cdm_ros.sim.sensors import SensorNoise
+from cdm_ros.sim.stream import SimStream
 
 
 def test_thresholds_are_multiples_of_the_observer_noise() -> None:

@@ -16,8 +16,8 @@ from cdm_ros.sensor_noise import DEFAULT_NOISE, SensorNoise
 ROOT = Path(__file__).resolve().parents[1]
 ESTIMATOR_PACKAGES = ("inference", "runtime", "qp", "estimation")
 SIM_USERS = {
-    "cdm_ros/runtime/sim_stream.py": "the simulated driver's stream: it runs the simulator",
-    "cdm_ros/qp/bench.py": "`cdm bench`'s QP problems are drawn from simulated scenarios",
+    "cdm_ros/sim/stream.py": "the simulated driver's stream: it runs the simulator",
+    "cdm_ros/bench/qp.py": "`cdm bench`'s QP problems are drawn from simulated scenarios",
 }
 """Modules under those packages that are the simulator's own tooling, not estimators."""
 NOISY = SensorNoise(joint_torque_nm=0.2, base_force_n=0.5, base_torque_nm=0.025)

@@ -1,9 +1,7 @@
-"""rosbag2 recording and reading with the `rosbags` library (ROS 2 Jazzy message types).
+"""rosbag2 files with the `rosbags` library (ROS 2 Jazzy message types), no ROS needed.
 
-`writer` and `reader` do not need ROS; `recorder` is the rclpy node that records the
-pipeline's topics with raw (still serialised) subscriptions. Importing `cdm_ros.nodes`
-here (stdlib only) gives the recorder's process, when it is one, the nodes' quiet stop on
-a SIGINT during its imports (see that package's docstring).
+`writer` and `reader` write and read bags (`mcap_stream` the MCAP storage's chunks);
+`calibrate` estimates a robot's sensor offsets and noise from a recorded bag. The node
+that records the live pipeline is `cdm_ros.nodes.recorder_node`; the offline replay of a
+bag through the estimator is `cdm_ros.nodes.replay`.
 """
-
-import cdm_ros.nodes  # noqa: F401

@@ -54,6 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cdm_ros.files import write_json_atomic
 from cdm_ros.runtime import topics as T
 
 MARGIN_TIME_CONSTANTS = 5.0
@@ -292,7 +293,7 @@ def run(args: argparse.Namespace) -> int:
     print(json.dumps(cal.as_json(), indent=2))
     try:
         if args.json:
-            Path(args.json).write_text(json.dumps(cal.as_json(), indent=2) + "\n")
+            write_json_atomic(args.json, cal.as_json(), sort_keys=False)
         if args.yaml:
             Path(args.yaml).write_text(parameter_yaml(cal, args.bag))
     except OSError as err:

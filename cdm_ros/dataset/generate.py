@@ -17,6 +17,7 @@ import numpy as np
 
 from cdm_ros.constants import CONTACT_STATES
 from cdm_ros.dataset.shards import list_shards, read_shard, shard_path, write_shard
+from cdm_ros.files import write_json_atomic
 
 DEFAULT_SHARD_TRAJECTORIES = 250
 
@@ -133,7 +134,7 @@ def generate_dataset(out: Path, trajectories: int, seed: int, workers: int | Non
     if engine == "ray":
         from cdm_ros.dataset.ray_engine import run_with_ray
 
-        for _ in run_with_ray(args):
+        for _ in run_with_ray(make_shard, args):
             bar.update(1)
     elif workers == 1 or len(args) <= 1:
         for a in args:
@@ -165,7 +166,7 @@ def generate_dataset(out: Path, trajectories: int, seed: int, workers: int | Non
     leftovers = [p.name for p in list_shards(out) if int(p.stem.split("_")[1]) >= len(plan)]
     if leftovers:  # from an earlier, larger run: loaders read every shard, so say so
         manifest["extra_shards"] = leftovers
-    manifest_path.write_text(json.dumps(manifest, indent=2) + "\n")
+    write_json_atomic(manifest_path, manifest, sort_keys=False)
     return manifest
 
 

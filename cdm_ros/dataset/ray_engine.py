@@ -1,23 +1,24 @@
 """Run the dataset's shard function as Ray tasks (the optional `ray` extra).
 
-Same unit of work as the process pool (`generate.make_shard`), so a dataset made on a
-cluster is identical to one made on a laptop. Connects to a running cluster when
+The caller hands over the shard function (the process pool's unit of work,
+`generate.make_shard`), so a dataset made on a cluster is identical to one made on a
+laptop, and this module needs nothing else from the package. Connects to a running cluster when
 RAY_ADDRESS is set, otherwise starts a local Ray.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 
-def run_with_ray(shard_args: list[tuple], num_cpus_per_task: float = 1.0) -> Iterator[dict]:
-    """Submit one task per shard; yields each shard's state counts as it finishes."""
+def run_with_ray(make_shard: Callable[..., dict], shard_args: list[tuple],
+                 num_cpus_per_task: float = 1.0) -> Iterator[dict]:
+    """Submit `make_shard(*args)` as one task per shard; yields each one's result (the
+    shard's state counts) as it finishes."""
     try:
         import ray
     except ImportError as err:
         raise SystemExit("--engine ray needs Ray: pip install 'cdm_ros[ray]'") from err
-    from cdm_ros.dataset.generate import make_shard
-
     started_here = not ray.is_initialized()
     if started_here:
         ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False)

@@ -19,6 +19,7 @@ from cdm_ros.constants import (
 from cdm_ros.estimation.dob import DisturbanceObserver
 from cdm_ros.robot.contact_wrench import contact_wrench
 from cdm_ros.robot.kinematics import Kinematics
+from cdm_ros.robot.vec import quat_wxyz
 from cdm_ros.sim.scenario import Scenario, ScenarioSampler
 from cdm_ros.sim.simulator import Recording, Simulator, contact_truth
 
@@ -44,20 +45,6 @@ def contact_state(window_end: int, second_start: int | None) -> int:
     if second_start > window_end - WINDOW_STEPS + 1:
         return STATE_TRANS_DUAL
     return STATE_STEADY_DUAL
-
-
-def quat_wxyz(rot: np.ndarray) -> np.ndarray:
-    """(N, 4) unit quaternions (w, x, y, z), w >= 0, of rotation matrices (N, 3, 3)."""
-    m = rot
-    w = np.sqrt(np.maximum(0.0, 1.0 + m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2])) / 2
-    x = np.sqrt(np.maximum(0.0, 1.0 + m[:, 0, 0] - m[:, 1, 1] - m[:, 2, 2])) / 2
-    y = np.sqrt(np.maximum(0.0, 1.0 - m[:, 0, 0] + m[:, 1, 1] - m[:, 2, 2])) / 2
-    z = np.sqrt(np.maximum(0.0, 1.0 - m[:, 0, 0] - m[:, 1, 1] + m[:, 2, 2])) / 2
-    x = np.copysign(x, m[:, 2, 1] - m[:, 1, 2])
-    y = np.copysign(y, m[:, 0, 2] - m[:, 2, 0])
-    z = np.copysign(z, m[:, 1, 0] - m[:, 0, 1])
-    q = np.stack([w, x, y, z], axis=1)
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
 class TrajectoryGenerator:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from cdm_ros.constants import DDIM_TAIL, N_SAMPLES
 from cdm_ros.eval.experiments import Evaluator, summary
+from cdm_ros.files import write_json_atomic
 from cdm_ros.inference.refined import (
     DEFAULT_REFINED,
     DEFAULT_REFINED_SINGLE,
@@ -21,7 +22,6 @@ from cdm_ros.inference.refined import (
     Refinement,
     count_check_settings,
 )
-from cdm_ros.runtime.stats import write_json_atomic
 from cdm_ros.sim.world import WORLDS, world_by_name
 
 TRAINING_SEEDS = range(0, 1000)

@@ -39,7 +39,7 @@ from cdm_ros.constants import (
     WINDOW_STEPS,
 )
 from cdm_ros.dataset.generate import trajectory_rng
-from cdm_ros.dataset.segments import TrajectoryGenerator, contact_state, quat_wxyz, window_ends
+from cdm_ros.dataset.segments import TrajectoryGenerator, contact_state, window_ends
 from cdm_ros.eval.crlb import location_bound
 from cdm_ros.inference.engine import CDMEngine
 from cdm_ros.inference.refined import Refinement, RefiningEngine
@@ -47,6 +47,7 @@ from cdm_ros.observation import Observation
 from cdm_ros.qp.scoring import c_rmse, m_rmse
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.surface import robot_surface
+from cdm_ros.robot.vec import quat_wxyz
 from cdm_ros.sim.scenario import ScenarioSampler
 from cdm_ros.sim.simulator import Simulator, contact_truth
 from cdm_ros.sim.world import CLEAN, World

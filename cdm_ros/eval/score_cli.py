@@ -17,10 +17,11 @@ in the bag, which includes what a cut-short bag lost).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
+
+from cdm_ros.files import write_json_atomic
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -63,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
         return 1
     print(format_report(report))
     if args.json:
-        Path(args.json).write_text(json.dumps(_jsonable(report), indent=2) + "\n")
+        write_json_atomic(args.json, _jsonable(report), sort_keys=False)
     lost = lost_messages(report)
     if lost:
         _err(f"messages lost: {lost}")

@@ -21,7 +21,7 @@ import numpy as np
 from cdm_ros.clustering import kmeans
 from cdm_ros.constants import FORCE_PRIOR_N_PER_S, LOOP_PERIOD_S, N_SAMPLES, SIM_DT, WINDOW_STEPS
 from cdm_ros.inference.engine import CDMEngine, ContactEstimate
-from cdm_ros.inference.refine import ForcePrior, Refined, SurfaceRefiner
+from cdm_ros.inference.surface_refiner import ForcePrior, Refined, SurfaceRefiner
 from cdm_ros.observation import Observation
 from cdm_ros.qp.checker import QPChecker, QPResult, noise_weights
 from cdm_ros.qp.friction_cone import pyramid

@@ -14,7 +14,7 @@ Files, in the order data flows through them:
   validation.py   null-conditioned DDIM sampling and M-RMSE / surface distance
   checkpoint.py   atomic checkpoint files
   export.py       ONNX export, check against torch, model card
-  cli_train.py, cli_export.py   `cdm train`, `cdm export`
+  train_cli.py, export_cli.py   `cdm train`, `cdm export`
 
 The noise schedule and the DDIM sampler are in `cdm_ros/diffusion.py` (NumPy, shared
 with the runtime). Nothing here is imported at run time except `features.py`.

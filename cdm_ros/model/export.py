@@ -29,6 +29,7 @@ from torch import nn
 
 from cdm_ros.constants import DDIM_STEPS, DDIM_TAIL, N_SAMPLES, WINDOW_STEPS
 from cdm_ros.diffusion import DEFAULT_CLIP_SAMPLE, DDIMSampler, NoiseSchedule
+from cdm_ros.files import write_json_atomic
 from cdm_ros.model import checkpoint
 from cdm_ros.model.classifier import CLASS_NAMES
 from cdm_ros.model.denoiser import Denoiser
@@ -304,7 +305,7 @@ def robot_surface_card(sdf: nn.Module | None, seed: int = 0) -> dict:
     |d - d_true| (mm) per link on the shell (|d_true| < 2 mm) and within 2 cm of it, on
     fresh points (exact distances of `robot/mesh_geometry.py`)."""
     from cdm_ros.model.sdf_data import sample_sdf_points, sdf_metrics
-    from cdm_ros.robot.generate import KINOVA_SOURCE
+    from cdm_ros.robot.loaders import KINOVA_SOURCE
     from cdm_ros.robot.surface import robot_surface
 
     card: dict = {"source": KINOVA_SOURCE,
@@ -343,7 +344,7 @@ def write_model_card(out_dir: Path, onnx_files: dict, parts: dict, schedule: Noi
                          "why": "single-step graphs are latency-bound; a second thread "
                                 "adds synchronisation and tail latency on 2 shared cores"},
     }
-    (Path(out_dir) / "model_card.json").write_text(json.dumps(card, indent=2) + "\n")
+    write_json_atomic(Path(out_dir) / "model_card.json", card, sort_keys=False)
     return card
 
 

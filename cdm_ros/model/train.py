@@ -52,9 +52,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from cdm_ros.files import write_json_atomic
 from cdm_ros.model import checkpoint
 from cdm_ros.model.distributed import SINGLE, World, rank_rng
-from cdm_ros.runtime.stats import write_json_atomic
 
 CKPT_EVERY_S = 120.0
 """Seconds between periodic checkpoints."""

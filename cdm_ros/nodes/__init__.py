@@ -2,7 +2,7 @@
 
 A node's process imports this package before anything heavy (rclpy, numpy, onnxruntime,
 pinocchio: most of its first half second). When this process is a node (a console
-script named like one, `python -m cdm_ros.nodes.<node>` or `-m cdm_ros.bag.recorder`),
+script named like one, `python -m cdm_ros.nodes.<node>` or `-m cdm_ros.nodes.recorder_node`),
 a SIGINT or SIGTERM that arrives while it is still importing ends it at once with status
 0: nothing has started that needs stopping, and Python's default would print a
 KeyboardInterrupt traceback from whichever import it hit. `common.run_node` installs its
@@ -18,7 +18,7 @@ import sys
 
 NODE_EXECUTABLES = frozenset({"sim_driver_node", "dob_node", "cdm_node", "qp_checker_node"})
 NODE_MODULES_PREFIX = "cdm_ros.nodes."
-RECORDER_MODULE = "cdm_ros.bag.recorder"
+RECORDER_MODULE = "cdm_ros.nodes.recorder_node"
 
 
 def started_as_node(argv0: str | None = None, orig_argv: list[str] | None = None) -> bool:

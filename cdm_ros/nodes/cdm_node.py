@@ -1,6 +1,6 @@
 """CDM inference: the DOB window -> /contact_samples, /contact_markers, /contact_state.
 
-Thin adapter over `cdm_ros.runtime.inference.InferenceRuntime` and
+Thin adapter over `cdm_ros.runtime.inference_runtime.InferenceRuntime` and
 `cdm_ros.inference.engine.CDMEngine` (the paper's Algorithm 2):
 - /joint_states (q), /external_joint_torque (tau_ext) and /external_base_wrench (F_ext,
   T_ext) are validated and joined by stamp into the 60-sample window;
@@ -253,7 +253,7 @@ class CdmInferenceNode(CdmNode):
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
         from cdm_ros.robot.kinematics import Kinematics
-        from cdm_ros.runtime.inference import TAU, WRENCH, InferenceRuntime, Q
+        from cdm_ros.runtime.inference_runtime import TAU, WRENCH, InferenceRuntime, Q
 
         self.Q, self.TAU, self.WRENCH = Q, TAU, WRENCH
         self.period_s = self.param("period_s")

@@ -57,12 +57,13 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState, PointCloud2, PointField
 
+from cdm_ros.files import write_json_atomic
 from cdm_ros.nodes.params import Param, ParameterError, check_unique, help_lines
 from cdm_ros.ros_env import configure_local_dds
 from cdm_ros.runtime import topics as T
 from cdm_ros.runtime.pointcloud import PackedCloud
 from cdm_ros.runtime.stamps import ns_to_sec_nanosec
-from cdm_ros.runtime.stats import WarningThrottle, write_json_atomic
+from cdm_ros.runtime.stats import WarningThrottle
 
 DIAGNOSTICS_PERIOD_S = 1.0
 WARN_PERIOD_S = 2.0

@@ -1,7 +1,7 @@
 """Simulated Gen3 driver: replays MuJoCo contact scenarios as /joint_states, /base_ft.
 
 Each scenario (and the rest between scenarios) is rolled out in MuJoCo ahead of time
-(`cdm_ros.runtime.sim_stream`), then published sample by sample at 1 kHz times
+(`cdm_ros.sim.stream`), then published sample by sample at 1 kHz times
 `real_time_factor` (wall clock). Per sample, with one stamp for all three topics:
 - /joint_states (sensor_msgs/JointState): joint_1..7, position rad, velocity rad/s,
   effort = measured link-side joint torque N m;
@@ -72,8 +72,8 @@ class SimDriverNode(CdmNode):
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
-        from cdm_ros.runtime.sim_stream import SimStream
         from cdm_ros.sim.sensors import DEFAULT_NOISE, NOISE_FREE
+        from cdm_ros.sim.stream import SimStream
 
         self.seed, self.scenarios = self.param("seed"), self.param("scenarios")
         self.rtf, self.pause_s = self.param("real_time_factor"), self.param("pause_s")

@@ -85,7 +85,12 @@ def draw_sections(path: str | Path, description_dir: Path | None = None,
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from cdm_ros.robot.generate import DESCRIPTION_DIR, KINOVA_STL, KINOVA_SUBDIR, MESH_SUBDIR
+    from cdm_ros.robot.loaders import (
+        DESCRIPTION_DIR,
+        KINOVA_STL,
+        KINOVA_SUBDIR,
+        MESH_SUBDIR,
+    )
     from cdm_ros.robot.mesh_geometry import MeshDistance, load_obj
     from cdm_ros.robot.shells import load_stl
 

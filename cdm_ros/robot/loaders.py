@@ -21,8 +21,21 @@ from cdm_ros.constants import SIM_DT
 from cdm_ros.robot import gen3_parameters as gp
 
 DESCRIPTION_DIR = Path(__file__).resolve().parent / "description"
-URDF_PATH = DESCRIPTION_DIR / "gen3.urdf"
+"""The committed description, written by `build_description` (`cdm generate-robot`)."""
+URDF_NAME = "gen3.urdf"
+URDF_PATH = DESCRIPTION_DIR / URDF_NAME
+MESH_SUBDIR = "meshes"
 CONVEX_SUBDIR = "meshes/convex"
+
+KINOVA_SUBDIR = "meshes/kinova"
+
+TOUCHABLE_NAME = "touchable.npz"
+KINOVA_STL = {**{p.name: f"{p.name}.STL" for p in (gp.BASE, *gp.ARM)},
+              "bracelet_link": "bracelet_with_vision_link.STL"}
+"""Kinova's file for each body (the 7-DOF arm with the vision bracelet)."""
+KINOVA_SOURCE = {"repository": "Kinovarobotics/ros2_kortex",
+                 "path": "kortex_description/arms/gen3/7dof/meshes",
+                 "commit": "29dca91166ed", "licence": "BSD-3-Clause"}
 
 BASE_LINK = gp.BASE.name
 LINK_NAMES: tuple[str, ...] = tuple(p.name for p in gp.ARM)

@@ -147,7 +147,7 @@ def build_observation(window: WindowSnapshot, kin) -> Observation:
     kin: a `cdm_ros.robot.kinematics.Kinematics`. Raises ValueError (from Observation)
     on a wrong shape or a non-finite value.
     """
-    from cdm_ros.dataset.segments import quat_wxyz
+    from cdm_ros.robot.vec import quat_wxyz
 
     kin.update(window.q)
     pos, rot = kin.link_poses()

@@ -90,6 +90,7 @@ import torch
 from torch.multiprocessing import ProcessExitedException, ProcessRaisedException
 
 from cdm_ros.diffusion import DEFAULT_SCHEDULE, NoiseSchedule
+from cdm_ros.files import write_json_atomic
 from cdm_ros.model import distributed
 from cdm_ros.model.data import READ_MODES, WindowData
 from cdm_ros.model.denoiser import DenoiserConfig
@@ -105,7 +106,6 @@ from cdm_ros.model.parts import (
 from cdm_ros.model.train import train_part
 from cdm_ros.observation import Normalization
 from cdm_ros.robot.surface import robot_surface
-from cdm_ros.runtime.stats import write_json_atomic
 
 PART_SHARES: dict[str, float] = {"sdf": 8, "classifier": 5, "denoiser": 70,
                                  "denoiser_nosdf": 15}

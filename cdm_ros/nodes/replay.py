@@ -73,7 +73,7 @@ class Replay:
         from cdm_ros.bag.writer import BagWriter
         from cdm_ros.nodes.common import JointStateBuilder, WrenchBuilder
         from cdm_ros.robot.kinematics import Kinematics
-        from cdm_ros.runtime.inference import InferenceRuntime
+        from cdm_ros.runtime.inference_runtime import InferenceRuntime
         from cdm_ros.runtime.qp_runtime import QPRuntime
 
         self.writer = BagWriter(out, [*(t for t in T.ALL_TOPICS if t.name in COPIED),
@@ -91,7 +91,7 @@ class Replay:
 
     def sample(self, k: int, stamp_ns: int, q: np.ndarray, w: np.ndarray) -> None:
         """One DOB output w (13,) at q (7,): written, fed to CDM and the QP history."""
-        from cdm_ros.runtime.inference import TAU, WRENCH, Q
+        from cdm_ros.runtime.inference_runtime import TAU, WRENCH, Q
 
         self._write(T.EXTERNAL_JOINT_TORQUE.name, stamp_ns,
                     self.tau_msg.build(stamp_ns, effort=w[:7]))

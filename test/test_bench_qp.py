@@ -7,7 +7,9 @@ import textwrap
 
 import pytest
 
-from cdm_ros import bench, cli
+from cdm_ros import cli
+from cdm_ros.bench import cli as bench
+from cdm_ros.bench import timing
 
 
 @pytest.fixture
@@ -25,7 +27,7 @@ def fake_sections(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.setattr(bench, "SECTIONS", {
         "a": "cdm_test_bench_a:run_bench", "b": "cdm_test_bench_b:run_bench",
-        "clash": "cdm_test_bench_b:clash", "absent": "cdm_test_no_such_bench:run_bench"})
+        "clash": "cdm_test_bench_b:clash"})
 
 
 def test_sections_merge_into_one_json(fake_sections, tmp_path, capsys) -> None:
@@ -41,19 +43,15 @@ def test_sections_merge_into_one_json(fake_sections, tmp_path, capsys) -> None:
     assert written["b_us"]["repeats"] == 3 and "a_us" not in written
 
 
-def test_unknown_clashing_and_absent_sections(fake_sections, capsys) -> None:
+def test_unknown_and_clashing_sections_are_refused(fake_sections, capsys) -> None:
     assert cli.main(["bench", "--only", "nope"]) == 2
     assert "unknown section" in capsys.readouterr().err
     with pytest.raises(ValueError, match="a_us"):
         cli.main(["bench", "--only", "a,clash"])
-    assert cli.main(["bench", "--only", "a,absent"]) == bench.EXIT_NOT_AVAILABLE
-    captured = capsys.readouterr()
-    assert "not available yet" in captured.err
-    assert json.loads(captured.out)["meta"]["skipped"] == ["absent"]
 
 
 def test_qp_section_reports_latency_percentiles() -> None:
-    from cdm_ros.qp.bench import run_bench
+    from cdm_ros.bench.qp import run_bench
 
     result = run_bench(repeats=1, n_problems=8)
     for key in ("qp_us", "qp_cpu_us", "qp_proxsuite_us", "qp_reference_us",
@@ -61,7 +59,7 @@ def test_qp_section_reports_latency_percentiles() -> None:
         assert 0.0 < result[key]["p50"] <= result[key]["p99"], key
     assert result["qp_us"]["n"] == 8
     assert result["qp_us"]["nc1"]["n"] == result["qp_us"]["nc2"]["n"] == 4
-    assert bench.SECTIONS["qp"] == "cdm_ros.qp.bench:run_bench"
+    assert bench.SECTIONS["qp"] == "cdm_ros.bench.qp:run_bench"
 
 
 def test_steal_share_is_the_stolen_fraction_of_the_ticks_between_readings() -> None:
@@ -74,5 +72,5 @@ def test_steal_share_is_the_stolen_fraction_of_the_ticks_between_readings() -> N
 
 
 def test_percentiles_of_known_values() -> None:
-    stats = bench.percentiles(list(range(1, 102)), digits=2)
+    stats = timing.percentiles(list(range(1, 102)), digits=2)
     assert stats == {"p50": 51.0, "p99": 100.0, "mean": 51.0, "n": 101}

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from cdm_ros.constants import SECOND_CONTACT_STEP, TRAJECTORY_STEPS
-from cdm_ros.runtime.sim_stream import SimStream
+from cdm_ros.sim.stream import SimStream
 
 
 def test_segments_order_lengths_and_truth() -> None:

@@ -6,13 +6,14 @@ import os
 
 import pytest
 
-from cdm_ros.bench import SECTIONS, reference_workload
-from cdm_ros.nodes.bench import _cpu_s, measure
+from cdm_ros.bench.cli import SECTIONS
+from cdm_ros.bench.pipeline import _cpu_s, measure
+from cdm_ros.bench.timing import reference_workload
 from cdm_ros.nodes.testing import find_models
 
 
 def test_the_section_is_registered_and_the_reference_is_a_positive_time() -> None:
-    assert SECTIONS["pipeline"] == "cdm_ros.nodes.bench:run_bench"
+    assert SECTIONS["pipeline"] == "cdm_ros.bench.pipeline:run_bench"
     assert reference_workload() > 0
     assert _cpu_s(os.getpid()) > 0
 

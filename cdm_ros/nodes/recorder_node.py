@@ -1,6 +1,6 @@
 """The recorder: every topic of the pipeline into a rosbag2, nothing decoded, nothing lost.
 
-    python -m cdm_ros.bag.recorder --ros-args -p bag:=DIR [-p topics:=[...]]
+    python -m cdm_ros.nodes.recorder_node --ros-args -p bag:=DIR [-p topics:=[...]]
         [-p storage:=mcap] [-p published_counts_dir:=DIR] [-p count_file:=F]
 
 One RAW subscription per topic (rclpy `create_subscription(..., raw=True)`: the

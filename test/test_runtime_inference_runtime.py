@@ -10,7 +10,7 @@ from cdm_ros.constants import WINDOW_STEPS
 from cdm_ros.inference.engine import ContactEstimate as Estimate
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.runtime.contact_detection import ContactDetector
-from cdm_ros.runtime.inference import TAU, WRENCH, InferenceRuntime, Q
+from cdm_ros.runtime.inference_runtime import TAU, WRENCH, InferenceRuntime, Q
 
 MS = 1_000_000
 

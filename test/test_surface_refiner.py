@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cdm_ros.inference.refine import SurfaceRefiner
+from cdm_ros.inference.surface_refiner import SurfaceRefiner
 from cdm_ros.robot.contact_wrench import contact_wrench
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.surface import robot_surface, to_base

@@ -33,7 +33,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from cdm_ros.bench import percentiles
+from cdm_ros.bench.timing import percentiles
 
 N_PROBLEMS = 1000
 DOB_ATTENUATION = 0.22

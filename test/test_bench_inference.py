@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
+from cdm_ros.bench.inference import time_loop
 from cdm_ros.dataset.generate import trajectory_rng
 from cdm_ros.dataset.segments import TrajectoryGenerator
 from cdm_ros.eval.experiments import TABLE3_ENDS, make_window
-from cdm_ros.inference.bench import time_loop
 from cdm_ros.inference.engine import CDMEngine
 from cdm_ros.inference.refined import Refinement
 from cdm_ros.robot.kinematics import Kinematics

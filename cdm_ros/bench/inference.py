@@ -12,7 +12,7 @@ from __future__ import annotations
 import time
 from typing import TYPE_CHECKING
 
-from cdm_ros.bench import percentiles
+from cdm_ros.bench.timing import percentiles
 from cdm_ros.dataset.generate import trajectory_rng
 from cdm_ros.dataset.segments import TrajectoryGenerator
 from cdm_ros.eval.experiments import TABLE3_ENDS, make_window
