@@ -74,4 +74,4 @@ DEVICES: tuple[str, ...] = ("cpu", "cuda")
 
 FORCE_PRIOR_N_PER_S = 10.0
 """Growth (N per second of age) of a remembered contact force's standard deviation in
-the refinement's force prior (`cdm_ros.inference.refined`, where it is measured)."""
+the refinement's force prior (`cdm_ros.inference.refinement`, where it is measured)."""

@@ -1,7 +1,8 @@
-"""Noise schedule and DDIM sampler (paper, "Denoising diffusion probabilistic models").
+"""Noise schedule, samplers (DDIM, DDPM) and the one sampling loop, NumPy only.
 
-NumPy only: the runtime samples with these classes around onnxruntime sessions, the
-training code uses the same schedule on torch tensors (`add_noise` duck-types).
+The paper's section "Denoising diffusion probabilistic models". NumPy only: the runtime
+samples with these classes around onnxruntime sessions, the training code uses the same
+schedule on torch tensors (`add_noise` duck-types).
 
 Indexing follows the paper: diffusion steps are k = 1..K and every per-step array has
 K + 1 entries indexed by k, with entry 0 standing for the clean data (beta_0 = 0,
@@ -10,7 +11,8 @@ k_prev = 0 returns the x^[0] estimate.
 
     q(x^[k] | x^[0]) = N(sqrt(alpha_bar_k) x^[0], (1 - alpha_bar_k) I)          (eq. 4)
 
-DDIM (Song et al. 2021), deterministic (eta = 0), from step k to k_prev < k:
+DDIM (Song et al. 2021), deterministic (eta = 0, the shipped models' sampler), from
+step k to k_prev < k:
 
     x0_hat    = (x^[k] - sqrt(1 - alpha_bar_k) eps) / sqrt(alpha_bar_k)
     x^[k_prev] = sqrt(alpha_bar_k_prev) x0_hat + sqrt(1 - alpha_bar_k_prev) eps
@@ -23,8 +25,9 @@ null-conditioning history N(0, I) of Remark 1 coincide.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -152,38 +155,91 @@ def _is_torch(x: Any) -> bool:
     return not isinstance(x, np.ndarray) and hasattr(x, "new_tensor")
 
 
+class Sampler(Protocol):
+    """What the runtime and the validation need of a sampler (diffusers' scheduler shape).
+
+    Built from the model card's `sampler` entry (`sampler_from_config`), so that DDIM,
+    DDPM or a future sampler is a change of configuration: `set_timesteps` chooses the
+    chain, `step_pairs` lists it, `step` moves x^[k] to x^[k_prev] given the network's
+    eps, `config` describes it for the model card.
+    """
+
+    name: str
+    schedule: NoiseSchedule
+
+    def set_timesteps(self, n_steps: int, tail: tuple[int, ...] = ()) -> None: ...
+
+    def timesteps(self) -> np.ndarray: ...
+
+    def step_pairs(self) -> list[tuple[int, int]]: ...
+
+    def step(self, eps: np.ndarray, k: int, x_k: np.ndarray, k_prev: int,
+             rng: np.random.Generator | None = None) -> np.ndarray: ...
+
+    def config(self) -> dict: ...
+
+
 class DDIMSampler:
-    """Deterministic DDIM (eta = 0) over a `NoiseSchedule`, NumPy arrays.
+    """DDIM (Song et al. 2021) over a `NoiseSchedule`, NumPy arrays; eta = 0 (the
+    default, what the shipped models use) is deterministic.
 
     Usage (the network is anything that returns eps for (x_k, k))::
 
         sampler = DDIMSampler(schedule, n_steps=10)
         x = rng.standard_normal((64, 3))          # x^[K]
-        for k, k_prev in sampler.step_pairs():
-            x = sampler.step(eps_model(x, k), k, x, k_prev)
-        # x is now the x^[0] estimate
+        x = sample(sampler, x, eps_model)         # the x^[0] estimate
 
     clip_sample: if set, x0_hat is clipped to [-clip_sample, clip_sample] (and eps made
     consistent with the clipped x0_hat, as in `diffusers`' DDIMScheduler). With a schedule
     whose alpha_bar_K ~ 0 (cosine) the first x0_hat divides by sqrt(alpha_bar_K) ~ 3e-5;
     the clip keeps a small eps error there from throwing points far away.
     tail: extra steps after the uniform ones (plain DDIM when empty).
+    eta: the share of the posterior's noise added back per step (Song et al. eq. 16):
+        sigma = eta sqrt((1 - abar_prev) / (1 - abar_k)) sqrt(1 - abar_k / abar_prev);
+    eta = 1 is DDPM's ancestral sampler on the chosen steps; a step with sigma > 0 needs
+    an rng.
     """
+
+    name = "ddim"
 
     def __init__(self, schedule: NoiseSchedule, n_steps: int = DDIM_STEPS,
                  clip_sample: float | None = DEFAULT_CLIP_SAMPLE,
-                 tail: tuple[int, ...] = ()) -> None:
-        if not 1 <= n_steps <= schedule.steps:
-            raise ValueError(f"n_steps must be in 1..{schedule.steps}, got {n_steps}")
+                 tail: tuple[int, ...] = (), eta: float = 0.0) -> None:
+        if not 0.0 <= eta <= 1.0:
+            raise ValueError(f"eta must be in [0, 1], got {eta}")
         self.schedule = schedule
-        self.n_steps = n_steps
         self.clip_sample = clip_sample
+        self.eta = float(eta)
+        self.set_timesteps(n_steps, tail)
+
+    @classmethod
+    def from_config(cls, schedule: NoiseSchedule, config: Mapping[str, Any],
+                    n_steps: int | None = None, tail: tuple[int, ...] | None = None
+                    ) -> DDIMSampler:
+        """From a model card's `sampler` entry (`config()`); n_steps and tail, when
+        given, replace the card's (e.g. `cdm eval --ddim-tail none`)."""
+        return cls(schedule, int(config.get("steps", DDIM_STEPS)) if n_steps is None
+                   else n_steps, clip_sample=config.get("clip_sample"),
+                   tail=tuple(config.get("tail", ())) if tail is None else tail,
+                   eta=float(config.get("eta", 0.0)))
+
+    def set_timesteps(self, n_steps: int, tail: tuple[int, ...] = ()) -> None:
+        """The chain: n_steps uniform steps from K ("trailing", `timesteps`), then tail."""
+        if not 1 <= n_steps <= self.schedule.steps:
+            raise ValueError(f"n_steps must be in 1..{self.schedule.steps}, got {n_steps}")
+        self.n_steps = n_steps
         self.tail = tuple(int(k) for k in tail)
         last_uniform = int(self._uniform()[-1])
         if any(not 1 <= k < last_uniform for k in self.tail) or any(
                 b >= a for a, b in zip(self.tail, self.tail[1:])):
             raise ValueError(f"tail must descend strictly within 1..{last_uniform - 1} "
                              f"(below the last uniform step), got {self.tail}")
+
+    def config(self) -> dict:
+        """JSON-able description, read back by `from_config` (the model card's entry)."""
+        return {"name": self.name, "eta": self.eta, "steps": self.n_steps,
+                "tail": list(self.tail), "timesteps": [int(k) for k in self.timesteps()],
+                "clip_sample": self.clip_sample}
 
     def _uniform(self) -> np.ndarray:
         K, n = self.schedule.steps, self.n_steps
@@ -211,10 +267,12 @@ class DDIMSampler:
             x0 = np.clip(x0, -self.clip_sample, self.clip_sample)
         return x0
 
-    def step(self, eps: np.ndarray, k: int, x_k: np.ndarray, k_prev: int) -> np.ndarray:
-        """One deterministic DDIM update x^[k] -> x^[k_prev] (0 <= k_prev < k <= K).
+    def step(self, eps: np.ndarray, k: int, x_k: np.ndarray, k_prev: int,
+             rng: np.random.Generator | None = None) -> np.ndarray:
+        """One DDIM update x^[k] -> x^[k_prev] (0 <= k_prev < k <= K).
 
-        eps: the network's noise prediction at (x_k, k), same shape as x_k.
+        eps: the network's noise prediction at (x_k, k), same shape as x_k; rng: the
+        noise of a step with eta > 0 (unused at eta = 0).
         """
         if not 0 <= k_prev < k <= self.schedule.steps:
             raise ValueError(f"need 0 <= k_prev < k <= K, got k={k}, k_prev={k_prev}")
@@ -223,7 +281,64 @@ class DDIMSampler:
             a, s = self.schedule.signal_noise(k, like=x_k)
             eps = (x_k - a * x0) / s
         a_prev, s_prev = self.schedule.signal_noise(k_prev, like=x_k)
-        return a_prev * x0 + s_prev * eps
+        sigma = self.sigma(k, k_prev)
+        if sigma == 0.0:
+            return a_prev * x0 + s_prev * eps
+        if rng is None:
+            raise ValueError(f"a {self.name} step with eta = {self.eta} needs an rng")
+        noise = rng.standard_normal(x_k.shape).astype(x_k.dtype)
+        return a_prev * x0 + math.sqrt(s_prev ** 2 - sigma ** 2) * eps + sigma * noise
+
+    def sigma(self, k: int, k_prev: int) -> float:
+        """The standard deviation of the noise added by the step k -> k_prev."""
+        abar = self.schedule.alphas_cumprod
+        if self.eta == 0.0 or k_prev == 0:
+            return 0.0
+        ratio = (1.0 - abar[k_prev]) / (1.0 - abar[k]) * (1.0 - abar[k] / abar[k_prev])
+        return self.eta * math.sqrt(max(ratio, 0.0))
+
+
+class DDPMSampler(DDIMSampler):
+    """DDPM's ancestral sampler (Ho et al. 2020) on the chosen steps: DDIM with eta = 1,
+    whose step adds the posterior q(x^[k_prev] | x^[k], x0_hat)'s own noise."""
+
+    name = "ddpm"
+
+    def __init__(self, schedule: NoiseSchedule, n_steps: int = DDIM_STEPS,
+                 clip_sample: float | None = DEFAULT_CLIP_SAMPLE,
+                 tail: tuple[int, ...] = (), eta: float = 1.0) -> None:
+        if eta != 1.0:
+            raise ValueError("DDPM is eta = 1; use ddim for another eta")
+        super().__init__(schedule, n_steps, clip_sample, tail, eta=1.0)
+
+
+SAMPLERS: dict[str, type[DDIMSampler]] = {"ddim": DDIMSampler, "ddpm": DDPMSampler}
+"""Sampler classes by the model card's `sampler.name`."""
+
+
+def sampler_from_config(schedule: NoiseSchedule, config: Mapping[str, Any],
+                        n_steps: int | None = None, tail: tuple[int, ...] | None = None
+                        ) -> Sampler:
+    """The sampler a model card's `sampler` entry describes (name "ddim" when absent)."""
+    name = config.get("name", "ddim")
+    if name not in SAMPLERS:
+        raise ValueError(f"unknown sampler {name!r} (known: {', '.join(SAMPLERS)})")
+    return SAMPLERS[name].from_config(schedule, config, n_steps, tail)
+
+
+def sample(sampler: Sampler, x_K: np.ndarray, eps_at: Callable[[np.ndarray, int], np.ndarray],
+           rng: np.random.Generator | None = None) -> np.ndarray:
+    """Run the whole chain: x^[K] (any shape, normalised units) to the x^[0] estimate.
+
+    eps_at(x_k, k) is the network's noise prediction at x_k (same shape); it is where
+    the caller conditions (SDF features of the current points, the encoded window). The
+    one sampling loop of the package: the runtime (`inference.engine`) and the held-out
+    validation of training (`model.validation`) both run it.
+    """
+    x = x_K
+    for k, k_prev in sampler.step_pairs():
+        x = sampler.step(eps_at(x, k), k, x, k_prev, rng).astype(x_K.dtype, copy=False)
+    return x
 
 
 DEFAULT_SCHEDULE = "cosine"

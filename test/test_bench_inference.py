@@ -7,7 +7,7 @@ from cdm_ros.dataset.generate import trajectory_rng
 from cdm_ros.dataset.segments import TrajectoryGenerator
 from cdm_ros.eval.experiments import TABLE3_ENDS, make_window
 from cdm_ros.inference.engine import CDMEngine
-from cdm_ros.inference.refined import Refinement
+from cdm_ros.inference.refinement import Refinement
 from cdm_ros.robot.kinematics import Kinematics
 
 

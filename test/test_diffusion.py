@@ -1,4 +1,4 @@
-"""Noise schedules and the DDIM sampler (cdm_ros/diffusion.py): NumPy only, no torch."""
+"""Noise schedules, the samplers and the sampling loop (cdm_ros/diffusion.py): NumPy only."""
 
 from __future__ import annotations
 
@@ -13,7 +13,10 @@ from cdm_ros.diffusion import (
     DEFAULT_SCHEDULE,
     PAPER_BETA_RANGE,
     DDIMSampler,
+    DDPMSampler,
     NoiseSchedule,
+    sample,
+    sampler_from_config,
 )
 
 SCHEDULES = {"linear": NoiseSchedule.linear, "cosine": NoiseSchedule.cosine}
@@ -174,3 +177,55 @@ def test_step_rejects_bad_step_pairs() -> None:
 def test_diffusion_does_not_import_torch() -> None:
     code = "import sys, cdm_ros.diffusion; sys.exit('torch' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_sampler_config_round_trips_through_the_model_card_entry() -> None:
+    schedule = NoiseSchedule.cosine()
+    for sampler in (DDIMSampler(schedule, DDIM_STEPS, tail=DDIM_TAIL),
+                    DDPMSampler(schedule, 20, clip_sample=None)):
+        again = sampler_from_config(schedule, sampler.config())
+        assert type(again) is type(sampler) and again.config() == sampler.config()
+    overridden = sampler_from_config(schedule, DDIMSampler(schedule, tail=DDIM_TAIL).config(),
+                                     n_steps=5, tail=())
+    assert list(overridden.timesteps()) == [1000, 800, 600, 400, 200]
+    with pytest.raises(ValueError, match="unknown sampler 'euler'"):
+        sampler_from_config(schedule, {"name": "euler"})
+
+
+def _oracle(schedule: NoiseSchedule, x0: np.ndarray):
+    """eps_at for data that is the single point x0: the exact noise in x_k."""
+    def eps_at(x: np.ndarray, k: int) -> np.ndarray:
+        a, s = schedule.signal_noise(k, like=x)
+        return (x - a * x0) / s
+    return eps_at
+
+
+def test_sample_with_the_exact_noise_recovers_the_data_for_ddim_and_ddpm() -> None:
+    schedule = NoiseSchedule.cosine()
+    x0 = np.array([0.3, -1.2, 0.7])
+    rng = np.random.default_rng(0)
+    for sampler in (DDIMSampler(schedule, DDIM_STEPS, clip_sample=None, tail=DDIM_TAIL),
+                    DDPMSampler(schedule, DDIM_STEPS, clip_sample=None)):
+        x = sample(sampler, rng.standard_normal((64, 3)), _oracle(schedule, x0), rng)
+        assert np.allclose(x, x0, atol=1e-6)
+
+
+def test_ddpm_step_adds_the_posterior_noise_and_keeps_the_marginal() -> None:
+    """With the exact eps, x^[k_prev] of a DDPM step is distributed as q(x^[k_prev] | x0):
+    mean sqrt(abar_prev) x0, std sqrt(1 - abar_prev); DDIM's is the same mean, no draw."""
+    schedule = NoiseSchedule.cosine()
+    x0 = np.full((20000, 1), 0.5)
+    k, k_prev = 600, 300
+    rng = np.random.default_rng(1)
+    a, s = schedule.signal_noise(k, like=x0)
+    x_k = a * x0 + s * rng.standard_normal(x0.shape)
+    eps = _oracle(schedule, x0)(x_k, k)
+    ddpm = DDPMSampler(schedule, clip_sample=None)
+    assert ddpm.sigma(k, k_prev) > 0.0 and ddpm.sigma(k, 0) == 0.0
+    with pytest.raises(ValueError, match="needs an rng"):
+        ddpm.step(eps, k, x_k, k_prev)
+    out = ddpm.step(eps, k, x_k, k_prev, rng)
+    a_prev, s_prev = schedule.signal_noise(k_prev, like=x0)
+    assert abs(out.mean() - a_prev * 0.5) < 0.02 and abs(out.std() - s_prev) < 0.02
+    ddim = DDIMSampler(schedule, clip_sample=None)
+    assert np.allclose(ddim.step(eps, k, x_k, k_prev), a_prev * x0 + s_prev * eps)

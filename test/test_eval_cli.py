@@ -10,7 +10,7 @@ import pytest
 from cdm_ros.cli import main
 from cdm_ros.constants import DDIM_TAIL, FORCE_PRIOR_N_PER_S
 from cdm_ros.eval.cli import parse_rate, parse_tail
-from cdm_ros.inference.refined import (
+from cdm_ros.inference.refinement import (
     DEFAULT_REFINED,
     DEFAULT_REFINED_SINGLE,
     SEARCH_POINTS,

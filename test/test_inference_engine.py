@@ -55,18 +55,53 @@ def test_same_seed_same_samples(model_dir, windows):
 
 
 def test_history_follows_algorithm_2(model_dir, windows):
+    """Every step: a single-contact result becomes X_hat_Ts, a dual one leaves it as it
+    was; reset goes back to N(0, I). The fixture's windows hold both kinds."""
     engine = CDMEngine(model_dir, seed=0)
-    assert not engine.history_informed  # starts from N(0, I)
-    first = engine.step(windows[0].obs)
-    assert not first.history_used
-    if first.p_dual < 0.5:  # single: this result becomes X_hat_Ts
-        assert engine.history_informed
-        assert np.allclose(engine.norm.denormalize_points(engine.history), first.samples_base,
-                           atol=1e-5)
-        assert engine.step(windows[1].obs).history_used
+    assert not engine.history.informed  # starts from N(0, I)
+    assert not engine.step(windows[0].obs).history_used
+    kinds = set()
+    for w in windows:
+        before = engine.history
+        est = engine.step(w.obs)
+        assert est.history_used == before.informed
+        if est.n_contacts == 1:
+            assert engine.history.informed
+            assert np.allclose(engine.norm.denormalize_points(engine.history.points_norm),
+                               est.samples_base, atol=1e-5)
+        else:
+            assert engine.history is before
+        kinds.add(est.n_contacts)
+    assert kinds == {1, 2}
     engine.reset_history()
-    assert not engine.history_informed
+    assert not engine.history.informed
     assert not engine.step(windows[1].obs).history_used
+
+
+def test_set_history_puts_back_what_was_read(model_dir, windows):
+    engine = CDMEngine(model_dir, seed=0)
+    saved = engine.history
+    for w in windows:
+        engine.step(w.obs)
+    engine.set_history(saved)
+    assert engine.history is saved and not engine.history.informed
+
+
+def test_a_sampler_named_in_the_model_card_is_the_one_used(model_dir, tmp_path):
+    """DDIM or DDPM is a change of the card's `sampler` entry, not of the code."""
+    import json
+
+    from cdm_ros.diffusion import DDIMSampler, DDPMSampler
+
+    assert type(CDMEngine(model_dir).sampler) is DDIMSampler
+    other = tmp_path / "models"
+    shutil.copytree(model_dir, other)
+    card = json.loads((other / "model_card.json").read_text())
+    card["sampler"].update(name="ddpm", eta=1.0)
+    (other / "model_card.json").write_text(json.dumps(card))
+    engine = CDMEngine(other)
+    assert type(engine.sampler) is DDPMSampler and engine.sampler.eta == 1.0
+    assert engine.sampler.tail == tuple(card["sampler"]["tail"])
 
 
 def test_low_noise_tail_puts_the_shipped_models_samples_closer_to_the_surface(model_dir,

@@ -92,7 +92,7 @@ def test_noise_sets_the_contact_thresholds() -> None:
 
 
 def test_noise_sets_the_refinement_and_qp_weights() -> None:
-    from cdm_ros.inference.refined import Refinement
+    from cdm_ros.inference.refinement import Refinement
 
     refinement = Refinement(noise=NOISY)
     sigma = np.array([0.2] * 7 + [0.5] * 3 + [0.025] * 3)

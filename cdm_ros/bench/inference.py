@@ -20,7 +20,7 @@ from cdm_ros.robot.kinematics import Kinematics
 
 if TYPE_CHECKING:
     from cdm_ros.inference.engine import CDMEngine
-    from cdm_ros.inference.refined import Refinement
+    from cdm_ros.inference.refinement import Refinement
 
 BENCH_SEED = 1999
 
@@ -38,7 +38,7 @@ def _windows(n_traj: int = 8) -> list:
 def run_bench(repeats: int = 1000) -> dict:
     """Time `repeats` (at least 1000, so that p99 means something) inferences."""
     from cdm_ros.inference.engine import CDMEngine
-    from cdm_ros.inference.refined import Refinement
+    from cdm_ros.inference.refinement import Refinement
 
     return time_loop(CDMEngine(seed=0), Refinement(), _windows(), max(repeats, 1000))
 
@@ -51,7 +51,7 @@ def time_loop(engine: CDMEngine, refinement: Refinement, windows: list, n: int,
     refinement's history, the whole window passed), through the windows in order, the
     history reset at the start of each trajectory (every `trajectory_windows`), so the
     anchored dual-contact path is timed where it occurs."""
-    from cdm_ros.inference.refined import RefiningEngine
+    from cdm_ros.inference.refining_engine import RefiningEngine
 
     refining = RefiningEngine(engine, refinement)
     for w in windows[:warmup]:  # onnxruntime allocations, caches

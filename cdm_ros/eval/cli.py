@@ -7,15 +7,14 @@ import json
 import time
 from pathlib import Path
 
-from cdm_ros.constants import DDIM_TAIL, N_SAMPLES
+from cdm_ros.constants import DDIM_TAIL, FORCE_PRIOR_N_PER_S, N_SAMPLES
 from cdm_ros.eval.experiments import Evaluator, summary
 from cdm_ros.files import write_json_atomic
-from cdm_ros.inference.refined import (
+from cdm_ros.inference.refinement import (
     DEFAULT_REFINED,
     DEFAULT_REFINED_SINGLE,
     DUAL_GAIN,
     DUAL_RESIDUAL_MIN,
-    FORCE_PRIOR_N_PER_S,
     SEARCH_POINTS,
     SINGLE_RESIDUAL_MAX,
     SWITCH_COST,
@@ -46,7 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--refined-pairs", type=int, default=DEFAULT_REFINED,
                         help="dual-contact pairs refined per inference (default "
                              f"{DEFAULT_REFINED})")
-    # The dual-contact levers (cdm_ros/inference/refined.py), each on by default.
+    # The dual-contact levers (cdm_ros/inference/refinement.py), each on by default.
     parser.add_argument("--force-prior", type=parse_rate, default=FORCE_PRIOR_N_PER_S,
                         help="growth (N/s) of a remembered contact force's std, or 'off' "
                              f"(default {FORCE_PRIOR_N_PER_S:g})")

@@ -42,7 +42,8 @@ from cdm_ros.dataset.generate import trajectory_rng
 from cdm_ros.dataset.segments import TrajectoryGenerator, contact_state, window_ends
 from cdm_ros.eval.crlb import location_bound
 from cdm_ros.inference.engine import CDMEngine
-from cdm_ros.inference.refined import Refinement, RefiningEngine
+from cdm_ros.inference.refinement import Refinement
+from cdm_ros.inference.refining_engine import RefiningEngine
 from cdm_ros.observation import Observation
 from cdm_ros.qp.scoring import c_rmse, m_rmse
 from cdm_ros.robot.kinematics import Kinematics

@@ -268,13 +268,12 @@ def versions() -> dict:
 
 
 def sampler_card(schedule: NoiseSchedule) -> dict:
-    """The DDIM sampler of these models (diffusion.DDIMSampler): the runtime reads
-    clip_sample back; steps and tail are its defaults (constants.DDIM_STEPS, DDIM_TAIL),
-    recorded so the card says what its evaluation figures were measured with."""
+    """The sampler of these models, as the runtime builds it back
+    (`diffusion.sampler_from_config`): deterministic DDIM, constants.DDIM_STEPS uniform
+    steps and the DDIM_TAIL ones, clip_sample; with the number of samples and the form of
+    the null history."""
     sampler = DDIMSampler(schedule, DDIM_STEPS, clip_sample=DEFAULT_CLIP_SAMPLE, tail=DDIM_TAIL)
-    return {"name": "ddim", "eta": 0.0, "steps": DDIM_STEPS, "tail": list(DDIM_TAIL),
-            "timesteps": [int(k) for k in sampler.timesteps()],
-            "clip_sample": DEFAULT_CLIP_SAMPLE, "n_samples": N_SAMPLES,
+    return {**sampler.config(), "n_samples": N_SAMPLES,
             "null_history": "history ~ N(0, I), shape (B, n_samples, 3)"}
 
 

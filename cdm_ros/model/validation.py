@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from cdm_ros.constants import CONTACT_STATES, DDIM_STEPS, DDIM_TAIL, N_SAMPLES
-from cdm_ros.diffusion import DEFAULT_CLIP_SAMPLE, DDIMSampler, NoiseSchedule
+from cdm_ros.diffusion import DEFAULT_CLIP_SAMPLE, DDIMSampler, NoiseSchedule, Sampler, sample
 from cdm_ros.model.data import WindowData
 from cdm_ros.model.denoiser import Denoiser
 from cdm_ros.model.sdf import LinkSDF
@@ -35,14 +35,15 @@ def stratified_windows(data: WindowData, per_state: int, seed: int) -> np.ndarra
 
 
 @torch.no_grad()
-def sample_points(denoiser: Denoiser, sdf: LinkSDF | None, sampler: DDIMSampler,
+def sample_points(denoiser: Denoiser, sdf: LinkSDF | None, sampler: Sampler,
                   data: WindowData, idx: np.ndarray, norm: Normalization,
                   rng: np.random.Generator, n_samples: int = N_SAMPLES,
                   history: np.ndarray | None = None, batch: int = 256) -> np.ndarray:
-    """DDIM samples (n, n_samples, 3) m, base_link, for windows idx.
+    """Samples (n, n_samples, 3) m, base_link, for windows idx.
 
     history: (n, P_h, 3) normalised X_hat_Ts, or None for null-conditioning (N(0, I)).
-    The sampler runs in NumPy (as at run time); only eps comes from the torch networks.
+    The runtime's sampling loop (`diffusion.sample`) in NumPy; only eps comes from the
+    torch networks.
     """
     device = next(denoiser.parameters()).device
     out = []
@@ -54,18 +55,29 @@ def sample_points(denoiser: Denoiser, sdf: LinkSDF | None, sampler: DDIMSampler,
         gf = torch.from_numpy(data.global_features(rows, norm)).to(device)
         cond = denoiser.encode(gf, torch.from_numpy(hist).to(device))
         pos, rot = (torch.from_numpy(a).to(device) for a in data.link_poses(rows))
+        eps_at = _eps_of(denoiser, sdf, norm, cond, pos, rot)
         x = rng.standard_normal((n, n_samples, 3)).astype(np.float32)  # x^[K]
-        for k, k_prev in sampler.step_pairs():
-            xt = torch.from_numpy(x).to(device)
-            feat = None
-            if sdf is not None and denoiser.point_film is not None:
-                metres = torch.from_numpy(norm.denormalize_points(x).astype(np.float32))
-                feat = sdf.features(metres.to(device), pos, rot)
-            kt = torch.full((n,), k, dtype=torch.long, device=device)
-            eps = denoiser.step(xt, feat, cond, kt).cpu().numpy()
-            x = sampler.step(eps, k, x, k_prev).astype(np.float32)
+        x = sample(sampler, x, eps_at, rng)
         out.append(norm.denormalize_points(x))
     return np.concatenate(out)
+
+
+def _eps_of(denoiser: Denoiser, sdf: LinkSDF | None, norm: Normalization,
+            cond: torch.Tensor, link_pos: torch.Tensor, link_rot: torch.Tensor):
+    """eps_at(x (B, P, 3) normalised, k) of the torch denoiser for one batch of windows:
+    SDF features of the current points (when the denoiser takes them), the encoded
+    condition `cond`, link poses (B, 7, 3) / (B, 7, 3, 3) in base_link."""
+    device = cond.device
+
+    def eps_at(x: np.ndarray, k: int) -> np.ndarray:
+        feat = None
+        if sdf is not None and denoiser.point_film is not None:
+            metres = torch.from_numpy(norm.denormalize_points(x).astype(np.float32))
+            feat = sdf.features(metres.to(device), link_pos, link_rot)
+        kt = torch.full((len(x),), k, dtype=torch.long, device=device)
+        return denoiser.step(torch.from_numpy(x).to(device), feat, cond, kt).cpu().numpy()
+
+    return eps_at
 
 
 def m_rmse(samples: np.ndarray, contacts: np.ndarray, n_contacts: np.ndarray) -> np.ndarray:

@@ -118,7 +118,8 @@ def make_engine(node: CdmNode, model_dir: str, variant: str, seed: int, n_sample
         if engine.device_note:
             node.get_logger().warning(engine.device_note)
         if refine:
-            from cdm_ros.inference.refined import Refinement, RefiningEngine
+            from cdm_ros.inference.refinement import Refinement
+            from cdm_ros.inference.refining_engine import RefiningEngine
 
             engine = RefiningEngine(engine, Refinement(noise=noise, **levers))
     except ModelFileError as err:
@@ -311,7 +312,7 @@ class CdmInferenceNode(CdmNode):
 
     def _levers(self) -> dict:
         """Refinement's dual-contact levers from the parameters (others: defaults)."""
-        from cdm_ros.inference.refined import count_check_settings
+        from cdm_ros.inference.refinement import count_check_settings
 
         rate = self.param("force_prior_n_per_s")
         return {"force_prior_n_per_s": rate if rate > 0 else None,

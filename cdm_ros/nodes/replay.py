@@ -59,7 +59,8 @@ def make_engine(model_dir: str | None, variant: str, seed: int, refine: bool):
     except (ModelFileError, ValueError) as err:
         raise ReplayError(f"model files: {err}") from None
     if refine:
-        from cdm_ros.inference.refined import Refinement, RefiningEngine
+        from cdm_ros.inference.refinement import Refinement
+        from cdm_ros.inference.refining_engine import RefiningEngine
 
         engine = RefiningEngine(engine, Refinement())
     return engine

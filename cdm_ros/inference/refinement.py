@@ -19,10 +19,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from cdm_ros.clustering import kmeans
-from cdm_ros.constants import FORCE_PRIOR_N_PER_S, LOOP_PERIOD_S, N_SAMPLES, SIM_DT, WINDOW_STEPS
-from cdm_ros.inference.engine import CDMEngine, ContactEstimate
+from cdm_ros.constants import FORCE_PRIOR_N_PER_S, N_SAMPLES, SIM_DT, WINDOW_STEPS
+from cdm_ros.inference.engine import ContactEstimate
 from cdm_ros.inference.surface_refiner import ForcePrior, Refined, SurfaceRefiner
-from cdm_ros.observation import Observation
+from cdm_ros.inference.tracked import NO_FORCE, Anchor, away_from_last
 from cdm_ros.qp.checker import QPChecker, QPResult, noise_weights
 from cdm_ros.qp.friction_cone import pyramid
 from cdm_ros.qp.projection import SurfaceContacts
@@ -95,8 +95,6 @@ def count_check_settings(on: bool) -> dict[str, float | None]:
             "dual_gain": DUAL_GAIN if on else None}
 
 
-SAME_CONTACT_M = 0.02
-"""Candidates within this of the tracked contacts are the same contacts."""
 SWITCH_COST = 2.0
 """Default `switch_cost` (noise-weighted squared residual units), for single contacts.
 Validation seed 901 (200 trajectories, Table III refined M / C-RMSE-1 / C-RMSE-2, cm):
@@ -112,13 +110,8 @@ WINDOW_ANCHOR_FLAT = 3.0
 less than this (noise-weighted norm)."""
 SEARCH_SEED = 0
 """Seed of the fixed set of surface search points (`Refinement(search_points=...)`)."""
-FORCE_SIGMA_FLOOR_N = 0.1
-"""Smallest standard deviation (N) of a remembered force: below the sensors' resolution
-a force is not known better however long it was seen."""
 ANCHOR_EXCLUSION_M = 0.05
 """Samples nearer than this to the anchor are not candidates for the second contact."""
-FORCE_JUMP_SIGMAS = 5.0
-"""A force change beyond this many standard deviations is not the same contact's."""
 
 
 @dataclass
@@ -429,7 +422,7 @@ class Refinement:
         # Single contacts only: a pair tracked from a transition window can be wrong in
         # its small second contact, and holding it cost more than it saved (SWITCH_COST).
         if cand.tracked and self.switch_cost and cand.links.shape[1] == 1:
-            extra = extra + self.switch_cost * _away_from_last(out.points_base)
+            extra = extra + self.switch_cost * away_from_last(out.points_base)
         objective = out.residual**2 + extra  # unconstrained forces: the cone's lower bound
         if out.force_prior_cost is not None:
             objective = objective + out.force_prior_cost
@@ -516,7 +509,7 @@ class Refinement:
             return _Candidates(pick, contacts.links[pick], contacts.points[pick],
                                contacts.normals[pick], np.full(2, DUAL_PRIOR_M))
         point_a, normal_a = anchor.on_surface(kin, self.refiner)
-        mean, inv_var = self._anchor_prior([anchor, _NO_FORCE])
+        mean, inv_var = self._anchor_prior([anchor, NO_FORCE])
         pool = self._second_pool(kin, contacts)
         second = self._second_contacts(kin, w_hat, anchor.link, point_a, pool, mean, inv_var)
         n = len(second)
@@ -602,153 +595,3 @@ class Refinement:
             order = np.argsort(np.linalg.norm(est.samples_base[idx] - centre, axis=1))
             groups.append(idx[order])
         return groups
-
-
-@dataclass(frozen=True)
-class Anchor:
-    """A contact remembered from history: its point in its link's frame (it moves with
-    the link) and, when known, its force (base_link, N) and how old that is."""
-
-    link: int
-    point_link: np.ndarray
-    """(3,) m, link frame."""
-    force_base: np.ndarray | None = None
-    """(3,) N, base_link: the force estimated with the point, or None."""
-    force_sigma_n: float = 0.0
-    """N, per-component std of that estimate when it was made (sensor noise)."""
-    age_s: float = 0.0
-    """Seconds since the point and force were estimated."""
-
-    @classmethod
-    def from_base(cls, kin: Kinematics, link: int, point_base: np.ndarray,
-                  force_base: np.ndarray | None = None, force_sigma_n: float = 0.0
-                  ) -> Anchor:
-        """From a point (3,) in base_link at the kinematics' current q (and its force
-        (3,) N, base_link, with its std)."""
-        pos, rot = kin.link_poses()
-        force = None if force_base is None else np.asarray(force_base, float).copy()
-        return cls(int(link), rot[link].T @ (np.asarray(point_base, float) - pos[link]),
-                   force, float(force_sigma_n))
-
-    def aged(self, dt_s: float) -> Anchor:
-        return replace(self, age_s=self.age_s + dt_s)
-
-    def force_std_n(self, rate_n_per_s: float) -> float:
-        """The remembered force's std (N, per component) now: its estimate's, grown by
-        rate_n_per_s per second of age, never below FORCE_SIGMA_FLOOR_N."""
-        return float(np.sqrt(max(self.force_sigma_n, FORCE_SIGMA_FLOOR_N) ** 2
-                             + (rate_n_per_s * self.age_s) ** 2))
-
-    def on_surface(self, kin: Kinematics, refiner: SurfaceRefiner
-                   ) -> tuple[np.ndarray, np.ndarray]:
-        """The point (3,) and its outward normal (3,), base_link, at the current q."""
-        pos, rot = kin.link_poses()
-        point = rot[self.link] @ self.point_link + pos[self.link]
-        p, n = refiner.project(np.array([self.link]), point[None], pos, rot)
-        return p[0], n[0]
-
-
-_NO_FORCE = Anchor(-1, np.zeros(3))  # a placeholder contact without a prior
-
-
-def _away_from_last(points: np.ndarray) -> np.ndarray:
-    """(m,) bool: candidate i's contacts (m, n_c, 3) are not those of the last candidate
-    (some contact farther than SAME_CONTACT_M from its counterpart, in the pairing of
-    the contacts that fits best)."""
-    last = points[-1]
-    if points.shape[1] == 1:
-        return np.linalg.norm(points[:, 0] - last[0], axis=1) > SAME_CONTACT_M
-    straight = np.linalg.norm(points - last, axis=2).max(1)
-    swapped = np.linalg.norm(points - last[::-1], axis=2).max(1)
-    return np.minimum(straight, swapped) > SAME_CONTACT_M
-
-
-def _force_jump(old: Anchor, new: Anchor, rate_n_per_s: float | None) -> bool:
-    """new's force differs from old's by more than FORCE_JUMP_SIGMAS standard deviations
-    (old's grown with its age at the prior's rate); False without forces or a rate."""
-    if rate_n_per_s is None or old.force_base is None or new.force_base is None:
-        return False
-    sigma = np.hypot(old.force_std_n(rate_n_per_s),
-                     max(new.force_sigma_n, FORCE_SIGMA_FLOOR_N))
-    return bool(np.linalg.norm(new.force_base - old.force_base) > FORCE_JUMP_SIGMAS * sigma)
-
-
-class RefiningEngine:
-    """A CDMEngine whose published output is refined (cdm_node's `refine` parameter).
-
-    Algorithm 2's history stays the engine's own (unrefined) samples, as in the paper.
-    Beside it the refinement keeps its own: the best refined point of the latest
-    single-contact estimate (an `Anchor`), which anchors contact 1 of the dual estimates
-    that follow, so that the second contact is searched for with the first one known,
-    and the best refined pair of the latest dual estimate. Both are refined again as one
-    more candidate in the next estimate of their kind (the contacts are tracked).
-    The returned estimate carries the n_p-sample cloud with the refined points in place
-    of the samples they started from, and the best refined candidate as the centres.
-    """
-
-    def __init__(self, engine: CDMEngine, refinement: Refinement | None = None,
-                 period_s: float = LOOP_PERIOD_S) -> None:
-        self.engine = engine
-        self.refinement = refinement or Refinement()
-        self.period_s = period_s
-        self.anchor: Anchor | None = None
-        self.pair: tuple[Anchor, Anchor] | None = None
-        self._pending: Anchor | None = None  # a single estimate held back
-        self.anchor_holds = 0
-        """Single estimates that did not replace the anchor (`_update_anchor`)."""
-
-    def reset_history(self) -> None:
-        self.engine.reset_history()
-        self.anchor = self.pair = self._pending = None
-
-    def refine_step(self, obs: Observation, deadline_s: float | None = None
-                    ) -> tuple[ContactEstimate, RefinedEstimate]:
-        """One Algorithm 2 step and its refinement: (the engine's estimate, refined).
-        deadline_s: when the refinement must stop iterating (`Refinement.__call__`)."""
-        history = (self.engine.history, self.engine.history_informed)
-        if self.anchor is not None:  # one period older than at the last step
-            self.anchor = self.anchor.aged(self.period_s)
-        if self.pair is not None:
-            self.pair = (self.pair[0].aged(self.period_s), self.pair[1].aged(self.period_s))
-        est = self.engine.step(obs)
-        refined = self.refinement(est, obs.q.astype(float), obs.wrench[-1].astype(float),
-                                  self.anchor, self.pair, deadline_s,
-                                  window=obs.wrench.astype(float))
-        kin = self.refinement.checker.kin
-        best = [Anchor.from_base(kin, int(link), point, force, sigma)
-                for link, point, force, sigma in zip(
-                    refined.best_links, refined.centers_base, refined.best_forces_base,
-                    refined.best_force_std_n)]
-        if refined.n_contacts == 1:  # as X_hat_Ts: the latest single contact is the history
-            self._update_anchor(best[0])
-            self.pair = None
-        else:
-            self.pair, self._pending = (best[0], best[1]), None
-            if est.n_contacts == 1:  # physics says dual: this is no history for Algorithm 2
-                self.engine.history, self.engine.history_informed = history
-        return est, refined
-
-    def _update_anchor(self, new: Anchor) -> None:
-        """The latest single contact becomes the anchor, unless its force jumped from the
-        anchor's (beyond FORCE_JUMP_SIGMAS of what the force prior lets it change; only
-        with the force prior on): such a window is most often one in which a second
-        contact has just begun, its first milliseconds read as part of the first. It is
-        held back (`anchor_holds`) and becomes the anchor only if the next single
-        estimate agrees with it (a contact whose force did change)."""
-        pending, self._pending = self._pending, None
-        if self.anchor is None or not _force_jump(self.anchor, new,
-                                                  self.refinement.force_prior_n_per_s):
-            self.anchor = new
-        elif pending is not None and not _force_jump(pending, new,
-                                                     self.refinement.force_prior_n_per_s):
-            self.anchor = new  # confirmed
-        else:
-            self._pending = new
-            self.anchor_holds += 1
-
-    def step(self, obs: Observation, deadline_s: float | None = None) -> ContactEstimate:
-        est, refined = self.refine_step(obs, deadline_s)
-        return replace(est, samples_base=refined.cloud_base, n_contacts=refined.n_contacts,
-                       centers_base=refined.centers_base,
-                       latency_ms=est.latency_ms + refined.latency_ms,
-                       degraded=refined.degraded)

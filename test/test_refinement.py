@@ -11,7 +11,9 @@ from cdm_ros.dataset.generate import trajectory_rng
 from cdm_ros.dataset.segments import TrajectoryGenerator
 from cdm_ros.eval.experiments import TABLE3_ENDS, make_window
 from cdm_ros.inference.engine import CDMEngine, ContactEstimate
-from cdm_ros.inference.refined import Anchor, Refinement, RefiningEngine, _away_from_last
+from cdm_ros.inference.refinement import Refinement
+from cdm_ros.inference.refining_engine import RefiningEngine
+from cdm_ros.inference.tracked import Anchor, away_from_last
 from cdm_ros.robot.contact_wrench import contact_wrench
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.surface import robot_surface, to_base
@@ -134,7 +136,7 @@ def test_refining_engine_tracks_the_single_contact_and_the_pair_and_forgets_on_r
     assert duals_after_dual > 0
     engine.reset_history()
     assert engine.anchor is None and engine.pair is None
-    assert not engine.engine.history_informed
+    assert not engine.engine.history.informed
 
 
 def _single_case_with_samples_elsewhere(seed: int):
@@ -381,4 +383,16 @@ def test_switch_cost_keeps_the_tracked_contact_unless_another_explains_the_wrenc
     assert np.linalg.norm(stubborn.centers_base[0] - point) > 0.01
     pairs = np.array([[[0, 0, 0], [1, 0, 0]], [[1, 0, 0.001], [0, 0.001, 0]],
                       [[0, 0, 0], [1, 0.05, 0]], [[0, 0, 0], [1, 0, 0]]], dtype=float)
-    assert _away_from_last(pairs).tolist() == [False, False, True, False]
+    assert away_from_last(pairs).tolist() == [False, False, True, False]
+
+
+def test_the_published_estimate_describes_the_refined_cloud_not_the_raw_samples():
+    gen, kin = TrajectoryGenerator(), Kinematics()
+    scenario, rec, w_hat = gen.simulate(trajectory_rng(1999, 0))
+    engine = RefiningEngine(CDMEngine(seed=0))
+    window = make_window(rec, w_hat, int(TABLE3_ENDS[2]), None, kin)
+    est = engine.step(window.obs)
+    assert est.link_distance is None  # the raw samples' distances are not this cloud's
+    nearest = np.argmin(np.linalg.norm(
+        est.samples_base[:, None] - est.centers_base[None], axis=2), axis=1)
+    assert np.array_equal(est.labels, nearest) and est.labels.max() < est.n_contacts
