@@ -10,7 +10,7 @@ from rclpy.serialization import serialize_message
 
 from cdm_ros.bag.writer import BagWriter
 from cdm_ros.constants import SIM_DT
-from cdm_ros.nodes.common import CloudBuilder, JointStateBuilder, WrenchBuilder
+from cdm_ros.nodes.messages import CloudBuilder, JointStateBuilder, WrenchBuilder
 from cdm_ros.runtime import topics as T
 from cdm_ros.runtime.pointcloud import pack_truth
 

@@ -21,7 +21,7 @@ from cdm_ros.bag.mcap_stream import McapStream
 from cdm_ros.bag.reader import BagError, BagReader, TruncatedBagWarning
 from cdm_ros.bag.writer import BagWriter, jazzy_typestore
 from cdm_ros.eval import score_cli
-from cdm_ros.nodes.common import JointStateBuilder
+from cdm_ros.nodes.messages import JointStateBuilder
 from cdm_ros.runtime import topics as T
 from cdm_ros.runtime.stamps import stamp_to_ns
 

@@ -11,7 +11,7 @@ from ruamel.yaml import YAML
 
 from cdm_ros.bag.reader import BagReader
 from cdm_ros.bag.writer import CUSTOM_PUBLISHED, CUSTOM_RECORDED, BagWriter
-from cdm_ros.nodes.common import (
+from cdm_ros.nodes.messages import (
     JointStateBuilder,
     cloud_msg,
     diagnostic_array,

@@ -14,7 +14,7 @@ from cdm_ros.bag.writer import BagWriter
 from cdm_ros.eval import score_cli
 from cdm_ros.eval.score import ROW_KEYS, RUNTIME_KEYS, STATE_ROWS, score_bag, truth_state
 from cdm_ros.nodes.cdm_node import markers_msg
-from cdm_ros.nodes.common import cloud_msg, diagnostic_array, diagnostic_status
+from cdm_ros.nodes.messages import cloud_msg, diagnostic_array, diagnostic_status
 from cdm_ros.runtime import topics as T
 from cdm_ros.runtime.pointcloud import pack_truth, pack_xyz
 

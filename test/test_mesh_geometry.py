@@ -14,9 +14,8 @@ import numpy as np
 import pytest
 import trimesh
 
+from cdm_ros.robot.mesh_distance import MeshDistance, NearSurfaces
 from cdm_ros.robot.mesh_geometry import (
-    MeshDistance,
-    NearSurfaces,
     TriangleMesh,
     face_areas,
     face_normals,

@@ -305,9 +305,9 @@ def test_declaration_by_rclpy_is_one_line_too() -> None:
     import rclpy
     from rclpy.context import Context
 
-    from cdm_ros.nodes.common import CdmNode
+    from cdm_ros.nodes.common import BaseNode
 
-    class Tiny(CdmNode):
+    class Tiny(BaseNode):
         publishes_diagnostics = False
         PARAMS = (Param("gain", 1.0, "Gain.", "1/s", 0.0, 10.0),
                   Param("level", 1.0, "Level.", "", 0.0, 10.0),

@@ -17,7 +17,8 @@ from std_msgs.msg import Int8
 from visualization_msgs.msg import MarkerArray
 
 from cdm_ros.estimation.dob import DisturbanceObserver
-from cdm_ros.nodes.common import JointStateBuilder, qos, wrench_msg
+from cdm_ros.nodes.common import qos
+from cdm_ros.nodes.messages import JointStateBuilder, wrench_msg
 from cdm_ros.nodes.testing import Probe, find_models, start_node, stop_node
 from cdm_ros.runtime import topics as T
 from cdm_ros.runtime.pointcloud import unpack_xyz

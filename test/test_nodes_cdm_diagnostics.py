@@ -20,7 +20,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 
-from cdm_ros.nodes.common import JointStateBuilder, qos, wrench_msg
+from cdm_ros.nodes.common import qos
+from cdm_ros.nodes.messages import JointStateBuilder, wrench_msg
 from cdm_ros.nodes.testing import Probe, find_models, start_node, stop_node
 from cdm_ros.runtime import topics as T
 

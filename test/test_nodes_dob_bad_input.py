@@ -11,7 +11,8 @@ import pytest
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 
-from cdm_ros.nodes.common import JointStateBuilder, qos, wrench_msg
+from cdm_ros.nodes.common import qos
+from cdm_ros.nodes.messages import JointStateBuilder, wrench_msg
 from cdm_ros.nodes.testing import Probe, start_node, stop_node
 from cdm_ros.runtime import topics as T
 from cdm_ros.runtime.stamps import stamp_to_ns

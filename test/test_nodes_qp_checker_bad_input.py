@@ -17,7 +17,8 @@ from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState, PointCloud2, PointField
 from visualization_msgs.msg import Marker, MarkerArray
 
-from cdm_ros.nodes.common import JointStateBuilder, cloud_msg, qos, stamp_msg, wrench_msg
+from cdm_ros.nodes.common import qos
+from cdm_ros.nodes.messages import JointStateBuilder, cloud_msg, stamp_msg, wrench_msg
 from cdm_ros.nodes.testing import Probe, start_node, stop_node
 from cdm_ros.runtime.pointcloud import pack_xyz
 from cdm_ros.runtime.stamps import stamp_to_ns

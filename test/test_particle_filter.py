@@ -17,12 +17,11 @@ from cdm_ros.eval.particle_filter import (
     WINDOW_ENDS,
     ContactParticleFilter,
     PFEstimate,
-    localization_errors,
-    pair_qp,
-    simulate_windows,
     systematic_resample,
 )
+from cdm_ros.eval.pf_harness import localization_errors, simulate_windows
 from cdm_ros.qp.checker import QPChecker
+from cdm_ros.qp.pair import pair_qp
 from cdm_ros.qp.projection import SurfaceContacts
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.surface import robot_surface, to_base

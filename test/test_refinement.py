@@ -388,7 +388,7 @@ def test_switch_cost_keeps_the_tracked_contact_unless_another_explains_the_wrenc
 
 def test_the_published_estimate_describes_the_refined_cloud_not_the_raw_samples():
     gen, kin = TrajectoryGenerator(), Kinematics()
-    scenario, rec, w_hat = gen.simulate(trajectory_rng(1999, 0))
+    _, rec, w_hat = gen.simulate(trajectory_rng(1999, 0))
     engine = RefiningEngine(CDMEngine(seed=0))
     window = make_window(rec, w_hat, int(TABLE3_ENDS[2]), None, kin)
     est = engine.step(window.obs)

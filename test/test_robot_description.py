@@ -18,12 +18,8 @@ from cdm_ros.robot.loaders import (
     TOUCHABLE_NAME,
     URDF_NAME,
 )
-from cdm_ros.robot.mesh_geometry import (
-    MeshDistance,
-    is_watertight,
-    load_obj,
-    volume,
-)
+from cdm_ros.robot.mesh_distance import MeshDistance
+from cdm_ros.robot.mesh_geometry import is_watertight, load_obj, volume
 from cdm_ros.robot.surface import robot_surface
 
 BODIES = [gp.BASE.name, *(p.name for p in gp.ARM)]

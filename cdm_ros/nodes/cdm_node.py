@@ -60,7 +60,8 @@ from cdm_ros.constants import (
     LOOP_PERIOD_S,
     N_SAMPLES,
 )
-from cdm_ros.nodes.common import CdmNode, StartupError, cloud_msg, run_node, stamp_msg
+from cdm_ros.nodes.common import BaseNode, StartupError, run_node
+from cdm_ros.nodes.messages import cloud_msg, stamp_msg
 from cdm_ros.nodes.params import INT32_MAX, Param, check_unique
 from cdm_ros.runtime import topics as T
 from cdm_ros.runtime.contact_detection import DEFAULT_DETECTOR, ContactDetector
@@ -98,7 +99,7 @@ MARKER_COLORS = ((0.9, 0.1, 0.1), (0.1, 0.3, 0.9))
 """Contact 1 red, contact 2 blue."""
 
 
-def make_engine(node: CdmNode, model_dir: str, variant: str, seed: int, n_samples: int,
+def make_engine(node: BaseNode, model_dir: str, variant: str, seed: int, n_samples: int,
                 ddim_steps: int, threads: int, refine: bool, ddim_tail: tuple[int, ...],
                 noise: SensorNoise = DEFAULT_NOISE, device: str = "cpu",
                 levers: dict | None = None):
@@ -248,7 +249,7 @@ PARAMS = check_unique((
 """cdm_node's parameters (plus `common.COMMON`)."""
 
 
-class CdmInferenceNode(CdmNode):
+class CdmInferenceNode(BaseNode):
     PARAMS = PARAMS
 
     def __init__(self) -> None:

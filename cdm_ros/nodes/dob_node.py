@@ -26,7 +26,8 @@ import numpy as np
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 
-from cdm_ros.nodes.common import CdmNode, JointStateBuilder, StartupError, WrenchBuilder, run_node
+from cdm_ros.nodes.common import BaseNode, StartupError, run_node
+from cdm_ros.nodes.messages import JointStateBuilder, WrenchBuilder
 from cdm_ros.nodes.params import Param, check_unique
 from cdm_ros.runtime import topics as T
 from cdm_ros.runtime.stats import ReasonCounter
@@ -69,7 +70,7 @@ PARAMS = check_unique((
 """dob_node's parameters (plus `common.COMMON`)."""
 
 
-class DobNode(CdmNode):
+class DobNode(BaseNode):
     PARAMS = PARAMS
 
     def __init__(self) -> None:

@@ -34,7 +34,8 @@ from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState, PointCloud2
 from visualization_msgs.msg import Marker, MarkerArray
 
-from cdm_ros.nodes.common import CdmNode, diagnostic_array, diagnostic_status, run_node
+from cdm_ros.nodes.common import BaseNode, run_node
+from cdm_ros.nodes.messages import diagnostic_array, diagnostic_status
 from cdm_ros.nodes.params import INT32_MAX, Param, check_unique
 from cdm_ros.runtime import topics as T
 from cdm_ros.runtime.pointcloud import unpack_xyz
@@ -65,7 +66,7 @@ PARAMS = check_unique((
 """qp_checker_node's parameters (plus `common.COMMON`)."""
 
 
-class QPCheckerNode(CdmNode):
+class QPCheckerNode(BaseNode):
     PARAMS = PARAMS
 
     def __init__(self) -> None:

@@ -24,7 +24,7 @@ from pathlib import Path
 from rclpy.executors import SingleThreadedExecutor
 
 from cdm_ros.bag.writer import BagWriter
-from cdm_ros.nodes.common import CdmNode, StartupError, qos, run_node
+from cdm_ros.nodes.common import BaseNode, StartupError, qos, run_node
 from cdm_ros.nodes.params import Param, check_unique
 from cdm_ros.runtime import topics as T
 
@@ -53,7 +53,7 @@ PARAMS = check_unique((
 """The recorder's parameters (plus `common.COMMON`)."""
 
 
-class RecorderNode(CdmNode):
+class RecorderNode(BaseNode):
     publishes_diagnostics = False  # it records /diagnostics; its counts go to the bag
     PARAMS = PARAMS
 

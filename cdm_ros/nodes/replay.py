@@ -72,7 +72,7 @@ class Replay:
     def __init__(self, out: Path, engine, period_samples: int = PERIOD_SAMPLES,
                  seed: int = 0) -> None:
         from cdm_ros.bag.writer import BagWriter
-        from cdm_ros.nodes.common import JointStateBuilder, WrenchBuilder
+        from cdm_ros.nodes.messages import JointStateBuilder, WrenchBuilder
         from cdm_ros.robot.kinematics import Kinematics
         from cdm_ros.runtime.inference_runtime import InferenceRuntime
         from cdm_ros.runtime.qp_runtime import QPRuntime
@@ -109,7 +109,7 @@ class Replay:
         from std_msgs.msg import Int8
 
         from cdm_ros.nodes.cdm_node import markers_msg
-        from cdm_ros.nodes.common import cloud_msg
+        from cdm_ros.nodes.messages import cloud_msg
         from cdm_ros.runtime.pointcloud import pack_xyz
 
         t0 = time.perf_counter()
@@ -135,7 +135,7 @@ class Replay:
         self._score(at)
 
     def _score(self, at_ns: int) -> None:
-        from cdm_ros.nodes.common import diagnostic_array, diagnostic_status
+        from cdm_ros.nodes.messages import diagnostic_array, diagnostic_status
         from cdm_ros.runtime.qp_runtime import report
 
         for req in self.qp.ready_requests():

@@ -32,14 +32,8 @@ from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState, PointCloud2
 
 from cdm_ros.constants import SIM_DT
-from cdm_ros.nodes.common import (
-    CdmNode,
-    CloudBuilder,
-    JointStateBuilder,
-    StartupError,
-    WrenchBuilder,
-    run_node,
-)
+from cdm_ros.nodes.common import BaseNode, StartupError, run_node
+from cdm_ros.nodes.messages import CloudBuilder, JointStateBuilder, WrenchBuilder
 from cdm_ros.nodes.params import INT32_MAX, Param, check_unique
 from cdm_ros.runtime import topics as T
 from cdm_ros.runtime.pointcloud import pack_truth
@@ -67,7 +61,7 @@ PARAMS = check_unique((
 """sim_driver_node's parameters (plus `common.COMMON`)."""
 
 
-class SimDriverNode(CdmNode):
+class SimDriverNode(BaseNode):
     PARAMS = PARAMS
 
     def __init__(self) -> None:

@@ -35,7 +35,8 @@ from cdm_ros.robot.loaders import (
     TOUCHABLE_NAME,
     URDF_NAME,
 )
-from cdm_ros.robot.mesh_geometry import MeshDistance, TriangleMesh, load_obj, save_obj
+from cdm_ros.robot.mesh_distance import MeshDistance
+from cdm_ros.robot.mesh_geometry import TriangleMesh, load_obj, save_obj
 
 COVER_TOLERANCE = 1.5e-3
 """Neighbours are grown by this much (m) for the coverage test: a gap narrower than it

@@ -91,7 +91,8 @@ def draw_sections(path: str | Path, description_dir: Path | None = None,
         KINOVA_SUBDIR,
         MESH_SUBDIR,
     )
-    from cdm_ros.robot.mesh_geometry import MeshDistance, load_obj
+    from cdm_ros.robot.mesh_distance import MeshDistance
+    from cdm_ros.robot.mesh_geometry import load_obj
     from cdm_ros.robot.shells import load_stl
 
     folder = Path(description_dir) if description_dir is not None else DESCRIPTION_DIR

@@ -40,8 +40,8 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from cdm_ros.robot.mesh_distance import MeshDistance
 from cdm_ros.robot.mesh_geometry import (
-    MeshDistance,
     TriangleMesh,
     is_watertight,
     sample_surface,

@@ -18,14 +18,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from cdm_ros.robot.loaders import DESCRIPTION_DIR, LINK_NAMES
-from cdm_ros.robot.mesh_geometry import (
-    MeshDistance,
-    NearSurfaces,
-    face_areas,
-    face_normals,
-    load_obj,
-    point_in_triangles,
-)
+from cdm_ros.robot.mesh_distance import MeshDistance, NearSurfaces
+from cdm_ros.robot.mesh_geometry import face_areas, face_normals, load_obj, point_in_triangles
 
 TOUCHABLE_FILE = DESCRIPTION_DIR / "touchable.npz"
 
