@@ -7,8 +7,7 @@ Each subcommand lives in a module that exposes::
 
 and is registered by one line in :data:`SUBCOMMANDS` below. Modules are imported
 lazily, only for the subcommand being run, so ``cdm --help`` is fast and never imports
-torch, mujoco or rclpy. A subcommand whose module is not in this checkout yet prints
-``cdm <name>: not available yet (...)`` and exits with status 3.
+torch, mujoco or rclpy.
 """
 
 from __future__ import annotations
@@ -20,9 +19,6 @@ from types import ModuleType
 from typing import NamedTuple
 
 from cdm_ros import __version__
-
-EXIT_NOT_AVAILABLE = 3
-"""Exit status of a subcommand whose module is not implemented in this checkout."""
 
 
 class Subcommand(NamedTuple):
@@ -46,7 +42,9 @@ SUBCOMMANDS: dict[str, Subcommand] = {
     "export": Subcommand("cdm_ros.model.export_cli", "export trained networks to ONNX"),
     "bench": Subcommand("cdm_ros.bench.cli", "benchmark inference latency"),
     "eval": Subcommand("cdm_ros.eval.cli", "run the paper's evaluation experiments"),
-    "demo": Subcommand("cdm_ros.demo", "run the whole pipeline (what exists so far)"),
+    "demo": Subcommand(
+        "cdm_ros.demo", "run the whole pipeline on the simulated Gen3, record and score it"
+    ),
     "score": Subcommand(
         "cdm_ros.eval.score_cli", "score a recorded rosbag against truth"
     ),
@@ -62,24 +60,9 @@ SUBCOMMANDS: dict[str, Subcommand] = {
 }
 
 
-class SubcommandNotAvailable(Exception):
-    """The module of a registered subcommand does not exist in this checkout."""
-
-
 def load_subcommand(name: str) -> ModuleType:
-    """Import the module of subcommand ``name``.
-
-    Raises :class:`SubcommandNotAvailable` only when that module itself (or one of
-    its parent packages) is absent; any other ImportError, e.g. a missing third-party
-    dependency or a broken import inside the module, propagates unchanged.
-    """
-    path = SUBCOMMANDS[name].module
-    try:
-        return importlib.import_module(path)
-    except ModuleNotFoundError as exc:
-        if exc.name and (exc.name == path or path.startswith(exc.name + ".")):
-            raise SubcommandNotAvailable(path) from exc
-        raise
+    """Import the module of subcommand ``name`` (an ImportError propagates unchanged)."""
+    return importlib.import_module(SUBCOMMANDS[name].module)
 
 
 def _selected_command(argv: list[str]) -> str | None:
@@ -122,16 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     """Run ``cdm`` with ``argv`` (default: ``sys.argv[1:]``); returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
     name = _selected_command(argv)
-    module = None
-    if name in SUBCOMMANDS:
-        try:
-            module = load_subcommand(name)
-        except SubcommandNotAvailable as exc:
-            print(
-                f"cdm {name}: not available yet ({exc} is not implemented in this checkout)",
-                file=sys.stderr,
-            )
-            return EXIT_NOT_AVAILABLE
+    module = load_subcommand(name) if name in SUBCOMMANDS else None
     parser = build_parser(name, module)
     args = parser.parse_args(argv)
     if args.command is None:

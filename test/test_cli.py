@@ -1,4 +1,4 @@
-"""The `cdm` command: lazy subcommand table, 'not available yet' status, `cdm demo`."""
+"""The `cdm` command: lazy subcommand table, every subcommand importable, `cdm demo`."""
 
 from __future__ import annotations
 
@@ -37,6 +37,12 @@ def test_planned_subcommands_are_registered() -> None:
     }
 
 
+@pytest.mark.parametrize("name", sorted(cli.SUBCOMMANDS))
+def test_every_registered_subcommand_module_has_the_interface(name: str) -> None:
+    module = cli.load_subcommand(name)
+    assert callable(module.add_arguments) and callable(module.run)
+
+
 def test_help_is_lazy_and_imports_nothing_heavy() -> None:
     code = textwrap.dedent(
         f"""
@@ -58,23 +64,6 @@ def test_help_is_lazy_and_imports_nothing_heavy() -> None:
     )
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip().splitlines()[-1] == "[]", proc.stdout
-
-
-@pytest.mark.parametrize(
-    "module", ["cdm_ros._no_such_module", "cdm_ros._no_such_pkg.cli"]
-)
-def test_missing_module_says_not_available_and_returns_3(
-    module: str, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
-) -> None:
-    monkeypatch.setitem(
-        cli.SUBCOMMANDS, "not-here", cli.Subcommand(module, "test only")
-    )
-    assert cli.main(["not-here", "--some-option"]) == cli.EXIT_NOT_AVAILABLE == 3
-    err = capsys.readouterr().err
-    assert (
-        f"cdm not-here: not available yet ({module} is not implemented in this checkout)"
-        in err
-    )
 
 
 def test_broken_import_inside_a_subcommand_module_propagates(

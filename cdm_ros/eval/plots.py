@@ -5,8 +5,6 @@ Matplotlib with the Agg backend (no display needed); PNG output.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import matplotlib
 
 matplotlib.use("Agg")
@@ -49,15 +47,3 @@ def _equal_axes(ax, centre_points: np.ndarray, half_width: float | None = None) 
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
-
-
-def robot_figure(q: np.ndarray, path: Path, title: str = "") -> Path:
-    """A PNG of the robot at q."""
-    fig = plt.figure(figsize=(6, 6))
-    ax = fig.add_subplot(projection="3d")
-    draw_robot(ax, q, alpha=0.6)
-    ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)

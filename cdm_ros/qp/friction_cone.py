@@ -101,12 +101,6 @@ def pyramid(inward: np.ndarray, mu: float = FRICTION_MU, m: int = DEFAULT_EDGES
     return le @ frame, lc @ frame
 
 
-def cone_generators(inward: np.ndarray, mu: float = FRICTION_MU, m: int = DEFAULT_EDGES
-                    ) -> np.ndarray:
-    """Generators E (N, m, 3) of `pyramid`."""
-    return pyramid(inward, mu, m)[0]
-
-
 def cone_facets(inward: np.ndarray, mu: float = FRICTION_MU, m: int = DEFAULT_EDGES
                 ) -> np.ndarray:
     """Unit facet rows C (N, m, 3) of `pyramid`."""

@@ -62,10 +62,6 @@ class Kinematics:
             self._poses_stale = False
         return self._pos.copy(), self._rot.copy()
 
-    def spatial_jacobians(self) -> np.ndarray:
-        """(7, 6, 7) [J_v0; J_w] of each link in base_link (see the module docstring)."""
-        return self._jac.copy()
-
     def angular_jacobians(self) -> np.ndarray:
         """(7, 3, 7) angular velocity Jacobians of the links, base_link axes."""
         return self._jac[:, 3:, :].copy()
