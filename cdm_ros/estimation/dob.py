@@ -24,6 +24,7 @@ from scipy.signal import lfilter
 from cdm_ros.constants import GRAVITY, SIM_DT
 from cdm_ros.robot.contact_wrench import WRENCH_DIM
 from cdm_ros.robot.loaders import load_pinocchio
+from cdm_ros.robot.vec import cross
 
 DEFAULT_GAIN_JOINT = 100.0
 DEFAULT_GAIN_BASE = 100.0
@@ -49,31 +50,43 @@ class DisturbanceObserver:
         self._integral = np.zeros(WRENCH_DIM)
 
     def _raw_terms(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Per-sample Pinocchio terms: M qd (7,), C^T qd - g (7,), the arm's spatial
-        momentum about its CoM (6,) [linear, angular] and the CoM (3,).
+        """Pinocchio terms of samples q, qd (S, 7): M qd (S, 7), C^T qd - g (S, 7), the
+        arm's spatial momentum about its CoM (S, 6) [linear, angular] and the CoM (S, 3),
+        base_link.
 
-        This is the only per-sample Python work (1000 times per simulated second), so
-        everything that can be done on many samples at once lives in `_signals`.
+        Pinocchio has no batched call, so the loop over samples stays in Python; it only
+        copies each sample's M, C, g, hg and CoM into (S, ...) arrays, and the products
+        are then taken on all samples at once (the same products, to the bit, as one
+        sample at a time: `update` and `run` agree exactly).
         """
         model, data = self.model, self.data
-        pin.computeAllTerms(model, data, q, qd)  # M (upper triangle only), g, hg, com
-        p = np.where(self._upper, data.M, data.M.T) @ qd
-        beta = pin.computeCoriolisMatrix(model, data, q, qd).T @ qd - data.g
-        return p, beta, data.hg.vector.copy(), data.com[0].copy()
+        all_terms, coriolis = pin.computeAllTerms, pin.computeCoriolisMatrix
+        s, nv = len(q), model.nv
+        mass, cor = np.empty((s, nv, nv)), np.empty((s, nv, nv))
+        g, hg, com = np.empty((s, nv)), np.empty((s, 6)), np.empty((s, 3))
+        for i, (qi, vi) in enumerate(zip(q, qd)):
+            all_terms(model, data, qi, vi)  # M (upper triangle only), g, hg, com
+            mass[i] = data.M
+            cor[i] = coriolis(model, data, qi, vi)
+            g[i], hg[i], com[i] = data.g, data.hg.vector, data.com[0]
+        mass = np.where(self._upper, mass, np.swapaxes(mass, 1, 2))
+        p = (mass @ qd[:, :, None])[:, :, 0]
+        beta = (np.swapaxes(cor, 1, 2) @ qd[:, :, None])[:, :, 0] - g
+        return p, beta, hg, com
 
     def _signals(self, q: np.ndarray, qd: np.ndarray, tau_joint: np.ndarray,
                  wrench_mount: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Momenta x = [p, h] (S, 13) and their known rates u (S, 13), dx/dt = u + W_ext,
         for samples q, qd (S, 7), tau_joint (S, 7), wrench_mount (S, 6)."""
-        p, beta, hg, com = (np.array(a) for a in zip(*map(self._raw_terms, q, qd)))
+        p, beta, hg, com = self._raw_terms(q, qd)
         arm_mass = self.data.mass[0]
         h = hg.copy()
-        h[:, 3:] += np.cross(com, hg[:, :3])  # angular momentum about the base origin
+        h[:, 3:] += cross(com, hg[:, :3])  # angular momentum about the base origin
         weight = arm_mass * GRAVITY
         base_weight = self._base_mass * GRAVITY
         gravity = np.concatenate([
             np.broadcast_to(weight + base_weight, com.shape),
-            np.cross(com, weight) + np.cross(self._base_com, base_weight)], axis=1)
+            cross(com, weight) + cross(self._base_com, base_weight)], axis=1)
         u = np.concatenate([tau_joint + beta, wrench_mount + gravity], axis=1)
         return np.concatenate([p, h], axis=1), u
 
@@ -106,9 +119,12 @@ class DisturbanceObserver:
                              np.asarray(tau_joint, float), np.asarray(wrench_mount, float))
         k, x0 = self.gains, x[0]
         v = u + k * (x - x0)
-        integral = np.column_stack([
-            lfilter([0.0, self.dt], [1.0, -(1.0 - k[ch] * self.dt)], v[:, ch])
-            for ch in range(WRENCH_DIM)])
+        integral = np.empty_like(v)
+        # one filter call per distinct gain (all 13 channels share one by default)
+        for gain in np.unique(k):
+            ch = k == gain
+            integral[:, ch] = lfilter([0.0, self.dt], [1.0, -(1.0 - gain * self.dt)],
+                                      v[:, ch], axis=0)
         r = k * (x - x0 - integral)
         self._x0, self._integral = x0, integral[-1] + (u[-1] + r[-1]) * self.dt
         return r

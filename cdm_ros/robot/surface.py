@@ -114,6 +114,15 @@ class RobotSurface:
         directions toward them (N, 3), all in that link's frame."""
         return self._distance[link].query(np.asarray(points_link, dtype=float))
 
+    def box_gap_link(self, link: int, points_link: np.ndarray) -> np.ndarray:
+        """(N,) distance, m, of points (N, 3) in link `link`'s frame to that link's
+        bounding box (0 inside it): a cheap lower bound of the distance to the link's
+        surface, and a point with a positive gap is outside the link."""
+        local = np.atleast_2d(np.asarray(points_link, dtype=float))
+        gap = np.maximum(np.maximum(self._box_lo[link] - local, local - self._box_hi[link]),
+                         0.0)
+        return np.sqrt(np.sum(gap * gap, axis=1))
+
     def signed_distance_base(self, points_base: np.ndarray, pos: np.ndarray, rot: np.ndarray
                              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Signed distance of points (N, 3) to every link: (N, 7), with closest points

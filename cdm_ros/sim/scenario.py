@@ -120,6 +120,17 @@ class ScenarioSampler:
             if self._valid_configuration(q):
                 return q
 
+    def _clear_of(self, link: int, point_base: np.ndarray, pos: np.ndarray, rot: np.ndarray
+                  ) -> bool:
+        """Whether a point (1, 3) in base_link is more than CLEARANCE_M outside link `link`
+        at link poses pos (7, 3) m, rot (7, 3, 3)."""
+        local = (point_base - pos[link]) @ rot[link]
+        # Far outside the link's bounding box is far outside the link: the exact distance
+        # (a BVH descent, most of the sampler's time) is needed only for the points near it.
+        if self.surface.box_gap_link(link, local)[0] > CLEARANCE_M:
+            return True
+        return bool(self.surface.signed_distance_link(link, local)[0][0] > CLEARANCE_M)
+
     def _sample_contact(self, rng: np.random.Generator, pos: np.ndarray, rot: np.ndarray,
                         exclude_links: set[int], start_step: int) -> ContactSpec:
         while True:
@@ -130,13 +141,8 @@ class ScenarioSampler:
             point_base = to_base(np.array([link]), point[None], pos, rot)
             # Only the neighbours can reach into a link: the configuration check keeps
             # the other links apart (their convex hulls do not touch).
-            clear = True
-            for other in (link - 1, link + 1):
-                if 0 <= other < self.surface.n_links:
-                    local = (point_base - pos[other]) @ rot[other]
-                    clear &= bool(self.surface.signed_distance_link(other, local)[0][0]
-                                  > CLEARANCE_M)
-            if clear:
+            if all(self._clear_of(other, point_base, pos, rot) for other in (link - 1, link + 1)
+                   if 0 <= other < self.surface.n_links):
                 break
         inward_base = -(rot[link] @ normal)
         direction = friction_cone_direction(inward_base, self.mu, rng)
