@@ -46,8 +46,29 @@ class DisturbanceObserver:
         self._base_mass, self._base_com = base.mass, np.array(base.lever)
         nv = self.model.nv
         self._upper = np.triu(np.ones((nv, nv), dtype=bool))
+        self._views = self._data_views()
         self._x0: np.ndarray | None = None
         self._integral = np.zeros(WRENCH_DIM)
+
+    def _data_views(self) -> tuple[np.ndarray, ...]:
+        """Arrays viewing the Pinocchio Data members the observer reads: M (7, 7), C (7, 7),
+        g (7,), hg (6,) and the CoM (3,).
+
+        Pinocchio's Python bindings return views of Data's members, which stay in place
+        from call to call; holding them saves re-wrapping five arrays per sample (a fifth
+        of the observer's time). Checked here, so that bindings which copy fail loudly
+        instead of freezing the terms.
+        """
+        model, data = self.model, self.data
+        views = (data.M, data.C, data.g, data.hg.vector, data.com[0])
+        for q in (pin.neutral(model), np.full(model.nq, 0.3)):
+            v = np.linspace(-1.0, 1.0, model.nv)
+            pin.computeAllTerms(model, data, q, v)
+            pin.computeCoriolisMatrix(model, data, q, v)
+            fresh = (data.M, data.C, data.g, data.hg.vector, data.com[0])
+            if not all(np.array_equal(a, b) for a, b in zip(views, fresh)):
+                raise RuntimeError("pinocchio.Data members are not returned as views")
+        return views
 
     def _raw_terms(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, ...]:
         """Pinocchio terms of samples q, qd (S, 7): M qd (S, 7), C^T qd - g (S, 7), the
@@ -61,14 +82,15 @@ class DisturbanceObserver:
         """
         model, data = self.model, self.data
         all_terms, coriolis = pin.computeAllTerms, pin.computeCoriolisMatrix
+        m_view, c_view, g_view, hg_view, com_view = self._views
         s, nv = len(q), model.nv
         mass, cor = np.empty((s, nv, nv)), np.empty((s, nv, nv))
         g, hg, com = np.empty((s, nv)), np.empty((s, 6)), np.empty((s, 3))
         for i, (qi, vi) in enumerate(zip(q, qd)):
             all_terms(model, data, qi, vi)  # M (upper triangle only), g, hg, com
-            mass[i] = data.M
-            cor[i] = coriolis(model, data, qi, vi)
-            g[i], hg[i], com[i] = data.g, data.hg.vector, data.com[0]
+            mass[i] = m_view
+            coriolis(model, data, qi, vi)  # into data.C
+            cor[i], g[i], hg[i], com[i] = c_view, g_view, hg_view, com_view
         mass = np.where(self._upper, mass, np.swapaxes(mass, 1, 2))
         p = (mass @ qd[:, :, None])[:, :, 0]
         beta = (np.swapaxes(cor, 1, 2) @ qd[:, :, None])[:, :, 0] - g

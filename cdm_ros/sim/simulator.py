@@ -59,8 +59,16 @@ DAMPING = np.array([30.0] * 4 + [3.0] * 3)
 
 
 def build_sim_model() -> mujoco.MjModel:
-    """The Gen3 MuJoCo model plus the impedance controller's actuators."""
+    """The Gen3 MuJoCo model plus the impedance controller's actuators, without geoms."""
     spec = mujoco_spec(contacts=False)
+    # Nothing collides in this model and nothing draws it: its geoms (the links' convex
+    # pieces) would only cost their poses at every step, a tenth of the step. The links'
+    # inertias are the URDF's own, not the geoms', so the dynamics are the same to the bit.
+    for body in spec.bodies:
+        for geom in list(body.geoms):
+            spec.delete(geom)
+    for mesh in list(spec.meshes):
+        spec.delete(mesh)
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     for body in spec.bodies:
         if body.name in LINK_NAMES:
