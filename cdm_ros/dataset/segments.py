@@ -86,10 +86,11 @@ class TrajectoryGenerator:
         starts = np.array([c.start_step for c in scenario.contacts])
         second = scenario.contacts[1].start_step if len(scenario.contacts) > 1 else None
         n = len(ends)
+        lags = np.arange(-WINDOW_STEPS + 1, 1)
         out = {
-            "wrench": np.zeros((n, WINDOW_STEPS, 13), np.float32),
+            "wrench": w_hat[ends[:, None] + lags].astype(np.float32),
             "wrench_true": np.zeros((n, 13), np.float32),
-            "q": np.zeros((n, 7), np.float32),
+            "q": rec.q[ends].astype(np.float32),
             "link_pos": np.zeros((n, 7, 3), np.float32),
             "link_quat": np.zeros((n, 7, 4), np.float32),
             "contact_points": np.full((n, MAX_CONTACTS, 3), np.nan, np.float32),
@@ -98,17 +99,17 @@ class TrajectoryGenerator:
             "contact_links": np.full((n, MAX_CONTACTS), -1, np.int8),
             "n_contacts": np.zeros(n, np.int8),
             "first_contact": np.zeros((n, 3), np.float32),
-            "state": np.zeros(n, np.int8),
+            "state": np.array([contact_state(int(e), second) for e in ends], np.int8),
             "trajectory": np.full(n, trajectory, np.int64),
             "step": ends.astype(np.int16),
             # the latest contact onset at or before the window's end
             "onset_step": np.array([starts[starts <= e].max() for e in ends], np.int16),
         }
+        rot_all = np.zeros((n, 7, 3, 3))
         for i, e in enumerate(ends):
-            out["wrench"][i] = w_hat[e - WINDOW_STEPS + 1: e + 1]
             links, points, normals, forces = contact_truth(rec, int(e), self.kin)
-            pos, rot = self.kin.link_poses()  # contact_truth updated kin to q[e]
-            out["q"][i], out["link_pos"][i], out["link_quat"][i] = rec.q[e], pos, quat_wxyz(rot)
+            pos, rot_all[i] = self.kin.link_poses()  # contact_truth updated kin to q[e]
+            out["link_pos"][i] = pos
             n_c = len(links)
             out["n_contacts"][i] = n_c
             out["contact_points"][i, :n_c] = points
@@ -116,6 +117,6 @@ class TrajectoryGenerator:
             out["contact_normals"][i, :n_c] = normals
             out["contact_links"][i, :n_c] = links
             out["first_contact"][i] = points[0]  # contact 1 is active in every window kept
-            out["state"][i] = contact_state(int(e), second)
             out["wrench_true"][i] = contact_wrench(self.kin, links, points, forces)
+        out["link_quat"][:] = quat_wxyz(rot_all.reshape(-1, 3, 3)).reshape(n, 7, 4)
         return out

@@ -40,7 +40,7 @@ from cdm_ros.robot.loaders import (
     torque_limits,
 )
 from cdm_ros.robot.surface import to_base
-from cdm_ros.robot.vec import skew
+from cdm_ros.robot.vec import cross, skew
 from cdm_ros.sim.scenario import Scenario
 from cdm_ros.sim.sensors import DEFAULT_NOISE, SensorNoise
 from cdm_ros.sim.world import (
@@ -236,14 +236,15 @@ class Simulator:
         control[:, :nu] = q0
         xfrc = control[:, nu:].reshape(steps, self.model.nbody, 6)
         rotations = [np.broadcast_to(rot0[c.link], (steps, 3, 3)) for c in contacts]
-        for _ in range(2):
+        for second_pass in (False, True):
             xfrc[:] = 0.0
             for i, c in enumerate(contacts):
                 body = self._body_ids[c.link]
                 lever = rotations[i] @ (np.asarray(c.point_link) - ipos[c.link])
                 xfrc[:, body, :3] += forces[:, i]
-                xfrc[:, body, 3:] += np.cross(lever, forces[:, i])
+                xfrc[:, body, 3:] += cross(lever, forces[:, i])
             q, qd, sens = self._run(state0, control, steps)
-            rotations = [_rotation_increments((q - q0) @ jac_w[c.link].T) @ rot0[c.link]
-                         for c in contacts]
+            if not second_pass:
+                rotations = [_rotation_increments((q - q0) @ jac_w[c.link].T) @ rot0[c.link]
+                             for c in contacts]
         return q, qd, sens
