@@ -31,6 +31,7 @@ from cdm_ros.constants import (
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.loaders import joint_sampling_limits, load_mujoco
 from cdm_ros.robot.surface import robot_surface, to_base
+from cdm_ros.robot.vec import cross
 
 SINGLE_FRACTION = 0.2
 """Fraction of trajectories that stay single-contact for their whole 300 ms."""
@@ -79,9 +80,9 @@ def friction_cone_direction(inward: np.ndarray, mu: float, rng: np.random.Genera
     cos_t = rng.uniform(cos_max, 1.0)
     sin_t = np.sqrt(1.0 - cos_t**2)
     phi = rng.uniform(0.0, 2 * np.pi)
-    t1 = np.cross(inward, [1.0, 0.0, 0.0] if abs(inward[0]) < 0.9 else [0.0, 1.0, 0.0])
+    t1 = cross(inward, [1.0, 0.0, 0.0] if abs(inward[0]) < 0.9 else [0.0, 1.0, 0.0])
     t1 /= np.linalg.norm(t1)
-    t2 = np.cross(inward, t1)
+    t2 = cross(inward, t1)
     return cos_t * inward + sin_t * (np.cos(phi) * t1 + np.sin(phi) * t2)
 
 
