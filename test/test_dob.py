@@ -78,3 +78,38 @@ def test_noisy_residual_is_at_the_filtered_noise_level(scenarios):
 
 def _signals(rec):
     return rec.q, rec.qd, rec.tau_joint, rec.wrench_mount
+
+
+def _per_sample_terms(dob, q, qd):
+    """M qd, C^T qd - g, hg and the CoM of one sample, straight from Pinocchio."""
+    import pinocchio as pin
+
+    model, data = dob.model, dob.data
+    pin.computeAllTerms(model, data, q, qd)
+    upper = np.triu(np.ones((model.nv, model.nv), dtype=bool))
+    p = np.where(upper, data.M, data.M.T) @ qd
+    beta = pin.computeCoriolisMatrix(model, data, q, qd).T @ qd - data.g
+    return p, beta, data.hg.vector.copy(), data.com[0].copy()
+
+
+def test_batched_pinocchio_terms_equal_the_per_sample_calls_to_the_bit(scenarios):
+    rec = Simulator(noise=DEFAULT_NOISE).rollout(scenarios[2], np.random.default_rng(2))
+    dob = DisturbanceObserver()
+    batch = dob._raw_terms(rec.q, rec.qd)
+    reference = [np.array(a) for a in
+                 zip(*(_per_sample_terms(DisturbanceObserver(), q, v)
+                       for q, v in zip(rec.q[::10], rec.qd[::10])))]
+    for got, want in zip(batch, reference):
+        assert np.array_equal(got[::10], want)
+
+
+def test_whole_recording_signals_equal_the_online_per_sample_signals_to_the_bit(scenarios):
+    """`run` (the dataset's path) and `update` (dob_node's) see the same momenta and rates,
+    so their estimates differ only by the filter's rounding."""
+    rec = Simulator(noise=DEFAULT_NOISE).rollout(scenarios[3], np.random.default_rng(3))
+    dob = DisturbanceObserver()
+    x, u = dob._signals(rec.q, rec.qd, rec.tau_joint, rec.wrench_mount)
+    for i in (0, 1, 150, 299):
+        xi, ui = dob._signals(rec.q[i:i + 1], rec.qd[i:i + 1], rec.tau_joint[i:i + 1],
+                              rec.wrench_mount[i:i + 1])
+        assert np.array_equal(xi[0], x[i]) and np.array_equal(ui[0], u[i])
