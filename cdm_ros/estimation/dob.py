@@ -55,8 +55,8 @@ class DisturbanceObserver:
         g (7,), hg (6,) and the CoM (3,).
 
         Pinocchio's Python bindings return views of Data's members, which stay in place
-        from call to call; holding them saves re-wrapping five arrays per sample (a fifth
-        of the observer's time). Checked here, so that bindings which copy fail loudly
+        from call to call; holding them saves re-wrapping five arrays at every sample.
+        Checked here, so that bindings which copy fail loudly
         instead of freezing the terms.
         """
         model, data = self.model, self.data

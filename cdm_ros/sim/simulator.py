@@ -62,7 +62,7 @@ def build_sim_model() -> mujoco.MjModel:
     """The Gen3 MuJoCo model plus the impedance controller's actuators, without geoms."""
     spec = mujoco_spec(contacts=False)
     # Nothing collides in this model and nothing draws it: its geoms (the links' convex
-    # pieces) would only cost their poses at every step, a tenth of the step. The links'
+    # pieces) would only cost their poses at every step. The links'
     # inertias are the URDF's own, not the geoms', so the dynamics are the same to the bit.
     for body in spec.bodies:
         for geom in list(body.geoms):
