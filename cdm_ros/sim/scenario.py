@@ -31,6 +31,7 @@ from cdm_ros.constants import (
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.loaders import joint_sampling_limits, load_mujoco
 from cdm_ros.robot.surface import robot_surface, to_base
+from cdm_ros.robot.vec import cross
 
 SINGLE_FRACTION = 0.2
 """Fraction of trajectories that stay single-contact for their whole 300 ms."""
@@ -79,9 +80,9 @@ def friction_cone_direction(inward: np.ndarray, mu: float, rng: np.random.Genera
     cos_t = rng.uniform(cos_max, 1.0)
     sin_t = np.sqrt(1.0 - cos_t**2)
     phi = rng.uniform(0.0, 2 * np.pi)
-    t1 = np.cross(inward, [1.0, 0.0, 0.0] if abs(inward[0]) < 0.9 else [0.0, 1.0, 0.0])
+    t1 = cross(inward, [1.0, 0.0, 0.0] if abs(inward[0]) < 0.9 else [0.0, 1.0, 0.0])
     t1 /= np.linalg.norm(t1)
-    t2 = np.cross(inward, t1)
+    t2 = cross(inward, t1)
     return cos_t * inward + sin_t * (np.cos(phi) * t1 + np.sin(phi) * t2)
 
 
@@ -120,6 +121,17 @@ class ScenarioSampler:
             if self._valid_configuration(q):
                 return q
 
+    def _clear_of(self, link: int, point_base: np.ndarray, pos: np.ndarray, rot: np.ndarray
+                  ) -> bool:
+        """Whether a point (1, 3) in base_link is more than CLEARANCE_M outside link `link`
+        at link poses pos (7, 3) m, rot (7, 3, 3)."""
+        local = (point_base - pos[link]) @ rot[link]
+        # Far outside the link's bounding box is far outside the link: the exact distance
+        # (a BVH descent, most of the sampler's time) is needed only for the points near it.
+        if self.surface.box_gap_link(link, local)[0] > CLEARANCE_M:
+            return True
+        return bool(self.surface.signed_distance_link(link, local)[0][0] > CLEARANCE_M)
+
     def _sample_contact(self, rng: np.random.Generator, pos: np.ndarray, rot: np.ndarray,
                         exclude_links: set[int], start_step: int) -> ContactSpec:
         while True:
@@ -130,13 +142,8 @@ class ScenarioSampler:
             point_base = to_base(np.array([link]), point[None], pos, rot)
             # Only the neighbours can reach into a link: the configuration check keeps
             # the other links apart (their convex hulls do not touch).
-            clear = True
-            for other in (link - 1, link + 1):
-                if 0 <= other < self.surface.n_links:
-                    local = (point_base - pos[other]) @ rot[other]
-                    clear &= bool(self.surface.signed_distance_link(other, local)[0][0]
-                                  > CLEARANCE_M)
-            if clear:
+            if all(self._clear_of(other, point_base, pos, rot) for other in (link - 1, link + 1)
+                   if 0 <= other < self.surface.n_links):
                 break
         inward_base = -(rot[link] @ normal)
         direction = friction_cone_direction(inward_base, self.mu, rng)

@@ -40,7 +40,7 @@ from cdm_ros.robot.loaders import (
     torque_limits,
 )
 from cdm_ros.robot.surface import to_base
-from cdm_ros.robot.vec import skew
+from cdm_ros.robot.vec import cross, skew
 from cdm_ros.sim.scenario import Scenario
 from cdm_ros.sim.sensors import DEFAULT_NOISE, SensorNoise
 from cdm_ros.sim.world import (
@@ -59,8 +59,16 @@ DAMPING = np.array([30.0] * 4 + [3.0] * 3)
 
 
 def build_sim_model() -> mujoco.MjModel:
-    """The Gen3 MuJoCo model plus the impedance controller's actuators."""
+    """The Gen3 MuJoCo model plus the impedance controller's actuators, without geoms."""
     spec = mujoco_spec(contacts=False)
+    # Nothing collides in this model and nothing draws it: its geoms (the links' convex
+    # pieces) would only cost their poses at every step. The links'
+    # inertias are the URDF's own, not the geoms', so the dynamics are the same to the bit.
+    for body in spec.bodies:
+        for geom in list(body.geoms):
+            spec.delete(geom)
+    for mesh in list(spec.meshes):
+        spec.delete(mesh)
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     for body in spec.bodies:
         if body.name in LINK_NAMES:
@@ -228,14 +236,15 @@ class Simulator:
         control[:, :nu] = q0
         xfrc = control[:, nu:].reshape(steps, self.model.nbody, 6)
         rotations = [np.broadcast_to(rot0[c.link], (steps, 3, 3)) for c in contacts]
-        for _ in range(2):
+        for second_pass in (False, True):
             xfrc[:] = 0.0
             for i, c in enumerate(contacts):
                 body = self._body_ids[c.link]
                 lever = rotations[i] @ (np.asarray(c.point_link) - ipos[c.link])
                 xfrc[:, body, :3] += forces[:, i]
-                xfrc[:, body, 3:] += np.cross(lever, forces[:, i])
+                xfrc[:, body, 3:] += cross(lever, forces[:, i])
             q, qd, sens = self._run(state0, control, steps)
-            rotations = [_rotation_increments((q - q0) @ jac_w[c.link].T) @ rot0[c.link]
-                         for c in contacts]
+            if not second_pass:
+                rotations = [_rotation_increments((q - q0) @ jac_w[c.link].T) @ rot0[c.link]
+                             for c in contacts]
         return q, qd, sens
