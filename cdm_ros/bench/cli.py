@@ -26,7 +26,7 @@ from cdm_ros.files import write_json_atomic
 
 SECTIONS: dict[str, str] = {
     "qp": "cdm_ros.bench.qp:run_bench",
-    "dataset": "cdm_ros.dataset.bench:run_bench",
+    "dataset": "cdm_ros.bench.dataset:run_bench",
     "inference": "cdm_ros.bench.inference:run_bench",
     "pipeline": "cdm_ros.bench.pipeline:run_bench",
 }
