@@ -56,11 +56,9 @@ DDIM_TAIL: tuple[int, ...] = (50, 20, 5)
 """Extra DDIM steps k below the last uniform one (100), run after it: 13 network calls
 instead of 10. The uniform chain's last step jumps from k = 100 (noise ~5 cm) to the
 clean sample in one prediction, which is what leaves samples off the surface; a few
-low-noise steps let the SDF features pull them on. Measured on 300 held-out windows of
-the training split (s1 models): mean sample-to-surface distance 0.73 -> 0.27 cm, single
-M-RMSE 0.78 -> 0.54 cm, dual 2.97 / 2.96 -> 2.81 / 2.73 cm; (60, 30, 10) gave 0.31 cm,
-(40, 10) 0.32, (70, 40, 20, 5) 0.26; 20 uniform steps 0.56 cm. `()` is the paper's
-sampler."""
+low-noise steps let the SDF features pull them on. These three: about as close to the
+surface as the best tail tried, with fewer steps, and closer than 20 uniform steps
+(docs/eval/settings.md#ddim-tail). `()` is the paper's sampler."""
 
 # --- contact states ------------------------------------------------------------
 CONTACT_STATES: tuple[str, ...] = ("single", "trans_dual", "steady_dual")
@@ -74,4 +72,6 @@ DEVICES: tuple[str, ...] = ("cpu", "cuda")
 
 FORCE_PRIOR_N_PER_S = 10.0
 """Growth (N per second of age) of a remembered contact force's standard deviation in
-the refinement's force prior (`cdm_ros.inference.refinement`, where it is measured)."""
+the refinement's force prior (`cdm_ros.inference.refinement`). Chosen on validation
+seed 900 as the best C-RMSE-2 in the clean and the varying-force worlds, of the order of
+the latter's steepest force drift; figures: docs/eval/settings.md#force-prior."""

@@ -10,8 +10,8 @@
    once they are all discovered, sim_driver_node (which also waits for its subscribers).
 3. Runs S seconds (default 30, wall clock) of simulated contact scenarios at the
    real-time factor R (default: 1.0 with 4 or more CPU cores, else 0.5: the five
-   Python processes need about 1.4 cores at 0.5 and about 2.7 at 1.0, mostly rclpy's
-   per-message cost at 1 kHz), then stops the nodes in
+   Python processes need more than 2 cores at 1.0, mostly rclpy's per-message cost at
+   1 kHz; docs/eval/settings.md#demo-real-time-factor), then stops the nodes in
    data-flow order with SIGINT (waiting for each, then SIGTERM, then SIGKILL), the
    recorder last, so it receives everything the others published.
 4. Scores the bag (`cdm score DIR`) and prints the table: per contact state M-RMSE,

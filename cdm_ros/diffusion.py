@@ -342,15 +342,12 @@ def sample(sampler: Sampler, x_K: np.ndarray, eps_at: Callable[[np.ndarray, int]
 
 
 DEFAULT_SCHEDULE = "cosine"
-"""Schedule of the shipped denoisers: cosine, chosen by measurement over the paper's linear.
+"""Schedule of the shipped denoisers: cosine, not the paper's linear.
 
 alpha_bar_K: linear 1e-6 -> 1e-3 (paper) 0.61, cosine 2.4e-9. With 0.61, x^[K] =
 0.78 x0 + 0.63 eps is far from the N(0, I) the sampler starts from, and a history
 noised with the same schedule never loses its information (null-conditioning is then
-only seen through explicit N(0, I) draws). Short runs, everything else equal (12k
-trajectories of seed 2, 10 min on a shared CPU, ~1000 steps of 256 windows x 16
-points, null-conditioned DDIM-10 on 600 held-out windows), M-RMSE single / trans_dual /
-steady_dual, mean sample-to-surface distance:
-    cosine  1.99 / 3.94 / 3.83 cm, 2.17 cm
-    linear  4.28 / 4.56 / 4.67 cm, 3.36 cm
+only seen through explicit N(0, I) draws). In short runs with everything else equal,
+cosine gave the lower M-RMSE in every contact state and samples nearer the surface;
+figures: docs/eval/settings.md#noise-schedule.
 """

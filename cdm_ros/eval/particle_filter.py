@@ -92,16 +92,14 @@ LIKELIHOOD_SCALE = 1.0
 """s of exp(-e^2 / (2 s^2)), e the noise-weighted QP error (dimensionless, in units of
 the DOB's filtered noise sigma). At s = 1 this is the Gaussian likelihood of eq. (1)
 with white DOB noise: the true contacts leave e ~ 3 (a chi with 13 - 3 n_c degrees of
-freedom; measured median 3.0 over settled windows), points a few mm to 1 cm off leave
-e ~ 10 to several hundred (the friction cone follows the local face normal). Larger s
-(2, 3) were measured worse: dual M-RMSE median 0.60 / 0.85 cm against 0.32 at s = 1
-(12 + 12 trajectories), the single-contact error unchanged."""
+freedom), points a few mm to 1 cm off leave e ~ 10 to several hundred (the friction
+cone follows the local face normal). Larger s were worse on dual contacts and no better
+on single ones (docs/eval/settings.md#likelihood-scale)."""
 ANNEAL_SCALE0 = 8.0
 """A new set's likelihood scale; it decays by ANNEAL_DECAY per iteration down to s
 (reached after ~8 iterations). Why: at s = 1 the first weighting already keeps little
 but the best initial mode; tempered, the next-best modes survive until the walk has
-refined them (measured, 15 single-contact trajectories: 2 ended in a wrong mode 20-26
-cm away without the annealing, none with it)."""
+refined them, and fewer sets end in a wrong mode (docs/eval/settings.md#annealing)."""
 ANNEAL_DECAY = 0.75
 WALK_SIGMA0_M = 0.015
 """Tangent-plane random-walk sigma (per axis) of a new set: ~ the initial spacing."""
@@ -125,11 +123,11 @@ ESTIMATE_RADIUS_M = 0.02
 """Radius about the best particle of the local weighted mean that is the estimate."""
 SECOND_SET_THRESHOLD = 12.0
 """Start a second set when the best single-contact QP error (noise-weighted, units of
-sigma_dob) stays above this for TRIGGER_UPDATES updates. Measured on simulated
-trajectories: the true single contact leaves ~3 (rarely 10: the DOB lags a moving arm);
-a converged filter ~3 to 6; two contacts explained by the best single surface point
-leave 16 to several hundred (median ~160 over 18 dual trajectories) once the second
-force has built up."""
+sigma_dob) stays above this for TRIGGER_UPDATES updates: between what one contact
+leaves (the true single contact ~3, rarely 10 when the DOB lags a moving arm; a
+converged filter a few) and what two contacts explained by one point leave once the
+second force has built up (16 and more); figures:
+docs/eval/settings.md#second-set-threshold."""
 REMOVE_THRESHOLD = 8.0
 """Drop the second set when the best single-contact error stays below this (hysteresis
 below SECOND_SET_THRESHOLD, so that a borderline case does not toggle every update)."""
@@ -149,7 +147,7 @@ sigma about where its single-contact phase had put it (its estimate when the sec
 set started). Why: that phase saw the first contact alone for 90 ms or more, while
 a pair of contacts is often nearly ambiguous (other pairs explain W_hat almost as
 well); without the prior the resampling forgets that history and the first contact
-drifts along the ambiguity (measured: up to 3 cm within the second phase)."""
+drifts along the ambiguity (docs/eval/settings.md#anchor-sigma)."""
 PROJECTION_K = 8
 """Nearest face centroids `closest_near_link` tests per point."""
 MAX_PROJECTION_M = 0.01
@@ -306,7 +304,7 @@ class ContactParticleFilter:
         # A set that explained the last window but not this one has seen the data
         # change (a new contact), not its chance to improve: held until the rule
         # decides, it keeps the first contact's location instead of drifting to
-        # explain two contacts with one (measured: 2-3 cm in two updates).
+        # explain two contacts with one (docs/eval/settings.md#holding-the-first-set).
         self._holding = pre > SECOND_SET_THRESHOLD and (
             self._holding or self._last_single <= SECOND_SET_THRESHOLD)
         e = pre
@@ -470,8 +468,7 @@ class ContactParticleFilter:
 
         Why: a walk never leaves its link, and a contact near a joint is explained
         almost as well from the neighbour's housing a cm away, where a set can settle
-        (measured before jumps and long steps: 2 of the first 10 dual trajectories
-        had their first set on the true link's neighbour, 2.5 to 4 cm off); the
+        (it did, before jumps and long steps: docs/eval/settings.md#jumps); the
         fresh uniform samples land near the truth too rarely to get it out.
         """
         n = len(s.links)

@@ -32,47 +32,43 @@ from cdm_ros.sensor_noise import DEFAULT_NOISE, SensorNoise
 
 DEFAULT_REFINED = 32
 """Pairs refined per dual-contact inference (at most the smaller k-means cluster's size).
-Held-out seed 2000 (100 trajectories, `cdm eval --refined-pairs M`): Table I refined
-M-RMSE trans / steady 2.06 / 2.19 cm with 8 pairs, 1.94 / 1.99 with 32; Table III
-refined M-RMSE 1.13 -> 1.02 cm. 64 gives the same Table I and a worse Table III (1.95):
-with an anchor every pair carries a copy of it, and 64 copies crowd the samples out of
-the published cloud."""
+Why 32: more pairs than 8 improve Table I, and more than 32 crowd the published cloud
+out (with an anchor every pair carries a copy of it) for a worse Table III; figures:
+docs/eval/settings.md#refined-pairs."""
 DEFAULT_REFINED_SINGLE = N_SAMPLES
 """Candidates refined per single-contact inference: all of them. Fewer, chosen by the QP
 score, leave the true contact's basin unvisited when the best-scored samples sit on a
-neighbouring link. Held-out seed 2000 (100 trajectories, `cdm eval --refined-single M`):
-refined single-contact M-RMSE 0.26 / 0.22 / 0.18 cm with 8 / 32 / 64 for a refinement
-of about 2.5 / 3.1 / 4.0 ms (vectorised over candidates)."""
+neighbouring link, and refining all costs little more (vectorised over candidates);
+figures: docs/eval/settings.md#refined-single-contact-candidates."""
 DUAL_PRIOR_M = 0.01
 """Pairs are refined with a 1 cm prior around CDM's points (see SurfaceRefiner.refine)."""
 ANCHOR_PRIOR_M = 0.003
 """Prior (m) of an anchored contact 1: about the error of a refined single contact."""
 ANCHORED_SECOND_PRIOR_M = 0.03
 """Prior (m) of the second contact when contact 1 is anchored: looser than
-DUAL_PRIOR_M, the anchor already pins much of the pair (measured on 40 held-out
-trajectories, Table III refined M-RMSE 1.47 cm vs 1.53 with 1 cm, 1.50 with none)."""
-# The dual-contact levers below were measured on validation seed 900 (60 trajectories,
-# Table III windows, what cdm_node publishes; `cdm eval` refuses seeds < 1000 so that
-# the held-out figures are on other scenarios), clean world and varying-force world
-# (`cdm_ros.sim.world`), each lever off with the others on. M / C-RMSE-1 / C-RMSE-2 (cm).
-# FORCE_PRIOR_N_PER_S (cdm_ros.constants, 10 N/s), the growth of a remembered force's
-# std. Clean: off 0.55 / 0.44 / 2.16, 10 N/s 0.26 / 0.38 / 0.58, 20 0.29 / 0.39 / 0.85,
-# 50 0.37 / 0.44 / 1.26; varying force: off 0.60 / 1.38 / 1.94, 10 0.70 / 1.05 / 1.71,
-# 20 0.61 / 1.05 / 1.93, 50 0.69 / 1.21 / 2.38. That world drifts a 15 N force by up to
-# 30 % over 200-600 ms periods, about 5-14 N/s at its steepest.
+DUAL_PRIOR_M, the anchor already pins much of the pair; chosen as the best Table III
+M-RMSE against DUAL_PRIOR_M and no prior (docs/eval/settings.md#anchored-second-prior)."""
+# The dual-contact levers below (and FORCE_PRIOR_N_PER_S, cdm_ros.constants) were chosen
+# on validation seeds 900 and 901, clean and varying-force worlds (`cdm_ros.sim.world`),
+# each lever off with the others on, never on the evaluation seeds (`cdm eval` refuses
+# seeds < 1000). How, and the figures: docs/eval/settings.md#dual-contact-levers.
 SEARCH_POINTS = 512
-"""Surface search points for the anchored second contact. Without them: clean 0.35 /
-0.39 / 0.59, varying force 0.79 / 1.01 / 2.63 (with: see FORCE_PRIOR_N_PER_S, 10 N/s)."""
+"""Surface search points for the anchored second contact: a fixed area-uniform set
+(SEARCH_SEED) where contact 2 may also start, besides the projected samples. On
+validation seed 900 Table III is worse without them, most the varying-force world's
+C-RMSE-2; figures: docs/eval/settings.md#search-points."""
 SINGLE_RESIDUAL_MAX = 10.0
-"""A single estimate with a larger best residual is refined as dual. Residuals of the
-best refined single contact on single-contact windows: 99th percentile 8.2 (clean) /
-8.9 (varying force); on dual windows the classifier read as single, at least 10.5
-(transition) / 16.3 (steady). Table III wrong contact counts 2 % -> 0 % (clean)."""
+"""A single estimate with a larger best residual (noise-weighted norm) is refined as dual.
+The rule: above the 99th percentile of the best refined single contact's residual on
+single-contact windows (clean and varying force), below the least residual of dual
+windows the classifier read as single, on validation seed 900;
+figures: docs/eval/settings.md#single-residual-max."""
 DUAL_RESIDUAL_MIN = 2.0
-"""A dual estimate whose best single-contact refinement leaves less is single. Varying
-force, single-contact windows the classifier read as dual: residual 90th percentile
-1.05; steady dual at least 5.0 (1st percentile), transition 2.3 (10th: a second contact
-just begun). Varying force Table III wrong counts 10 % -> 2 %."""
+"""A dual estimate whose best single-contact refinement leaves less (noise-weighted
+norm) is single. The rule: above the 90th percentile of that residual on single-contact
+windows the classifier read as dual (varying force), below the 10th percentile on
+transition-dual windows (a second contact just begun), on validation seed 900;
+figures: docs/eval/settings.md#dual-residual-min."""
 CHECK_SINGLE_CANDIDATES = 8
 """Samples (the best by the single-contact cone QP) refined as one contact to check a
 dual estimate (`dual_residual_min`)."""
@@ -80,11 +76,9 @@ DUAL_CHECK_ABOVE = 4.0
 """With `dual_gain`, a single estimate whose best objective is above this is also
 refined as dual."""
 DUAL_GAIN = 0.03
-"""Default `dual_gain`. Validation seed 901 (200 trajectories, Table III refined M /
-C-RMSE-1 / C-RMSE-2, cm): off 0.39 / 0.73 / 0.82, 0.03 0.35 / 0.52 / 0.78, 0.1 0.33 /
-0.48 / 0.73; Table I (60 trajectories) single-contact failures 0.0 % off and at 0.03,
-0.8 % at 0.1; transition-dual failures 4.9 % -> 3.7 %. Varying force (100 trajectories,
-0.1): C-RMSE-1 1.05 -> 0.50 cm."""
+"""Default `dual_gain`: of the gains tried on validation seed 901, the larger that
+improves Table III without adding Table I single-contact failures (0.1 adds some);
+figures: docs/eval/settings.md#dual-gain."""
 
 
 def count_check_settings(on: bool) -> dict[str, float | None]:
@@ -96,11 +90,9 @@ def count_check_settings(on: bool) -> dict[str, float | None]:
 
 
 SWITCH_COST = 2.0
-"""Default `switch_cost` (noise-weighted squared residual units), for single contacts.
-Validation seed 901 (200 trajectories, Table III refined M / C-RMSE-1 / C-RMSE-2, cm):
-0 0.47 / 0.91 / 0.81, 1 0.41 / 0.79 / 0.82, 2 0.39 / 0.73 / 0.82, 4 0.42 / 0.80 / 0.82,
-8 0.42 / 0.80 / 0.82; on pairs too (2) 0.40 / 0.73 / 1.03. Varying force (100): 0.46 /
-1.07 / 1.87 without, 0.48 / 1.05 / 1.86 with."""
+"""Default `switch_cost` (noise-weighted squared residual units), for single contacts
+only: chosen on validation seed 901 as the best Table III M-RMSE and C-RMSE-1 (on pairs
+it costs C-RMSE-2); figures: docs/eval/settings.md#switch-cost."""
 WINDOW_ANCHOR_NULL = 20.0
 """A window's oldest sample is in contact when its noise-weighted norm is above this
 (twice SINGLE_RESIDUAL_MAX: a contact that one point explains, clearly not noise)."""
@@ -224,7 +216,7 @@ class Refinement:
     force, N(F_remembered, sigma^2 + (rate * age)^2) per component, so the pair solve
     sees the rest of the wrench as the other contact's. A force that changes faster
     than the rate is pulled back towards the remembered one (default
-    FORCE_PRIOR_N_PER_S, measured with forces that vary; `cdm eval --force-prior`).
+    FORCE_PRIOR_N_PER_S, chosen with forces that vary too; `cdm eval --force-prior`).
     search_points: 0, or (default SEARCH_POINTS) the size of a fixed area-uniform set
     of touchable surface points that join the samples as starting points of an
     anchored dual estimate's second contact (the samples may all miss its basin; with

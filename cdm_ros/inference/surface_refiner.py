@@ -72,8 +72,8 @@ class ForcePrior:
 class SurfaceRefiner:
     """Levenberg-Marquardt along the link surfaces, vectorised over candidates.
 
-    iterations: 4 by default; 5 measured the same accuracy (held-out seed 2000, 60
-    trajectories: refined single M-RMSE 0.30 vs 0.31 cm, Table III alike) for 0.45 ms more.
+    iterations: 4 by default: a fifth gave the same accuracy for more time
+    (docs/eval/settings.md#refiner-iterations).
     """
 
     def __init__(self, surface: RobotSurface | None = None,

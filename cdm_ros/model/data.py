@@ -8,9 +8,9 @@ observation layout (`observation.global_features`) and the one point normalisati
 
 How the windows are read (`WindowData.load(folder, read)`; the values, hence the trained
 weights, are the same in every mode):
-- `memory`: every field of every shard read into this process (the first release's path:
-  fastest per batch; a process holds the whole dataset, about 2.6x that at its peak
-  while the shards are concatenated and split);
+- `memory`: every field of every shard read into this process (fastest per batch; a
+  process holds the whole dataset, and a few times that at its peak while the shards
+  are concatenated and split: docs/eval/settings.md#data-read-modes);
 - `mmap`: each shard file mapped read-only. The shards are uncompressed .npz files, so
   each field's .npy lies as is inside its shard (`shards.shard_layout`) and a batch
   copies its rows out by fancy indexing. The pages live in the page cache, shared by

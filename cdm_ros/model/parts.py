@@ -59,12 +59,9 @@ def _tensor(a: np.ndarray, device: torch.device) -> torch.Tensor:
 
 # --- SDF ----------------------------------------------------------------------------------
 SDF_WIDTH = 32
-"""Hidden width of each link's SDF MLP (2 hidden layers). Measured (3.5 min of training
-on a shared CPU; ONNX Runtime, 64 points, 1 thread, p10 of the call):
-    width 32: |d| error within 5 cm 0.34 mm, g angle 9.2 deg, 0.092 ms
-    width 48:                       0.24 mm,           7.0 deg, 0.110 ms
-    width 64:                       0.16 mm,           5.2 deg, 0.127 ms
-32 is the widest that fits the runtime's 0.1 ms budget; all meet the 1 mm target."""
+"""Hidden width of each link's SDF MLP (2 hidden layers): the widest whose ONNX call
+(64 points, 1 thread) fits the runtime's 0.1 ms budget, and wide enough for the 1 mm
+distance target; figures: docs/eval/settings.md#sdf-width."""
 
 SDF_NORMAL_WEIGHT = 2.0
 """Weight of the normal term (1 - cos) against the distance term (|error| in cm)."""
@@ -196,9 +193,8 @@ class DenoiserSettings:
     """Probability of a pure N(0, I) history (Remark 1's null-conditioning) on top of
     the paper's k_h ~ U(1, K). Needed when alpha_bar_K is far from 0 (the paper's
     schedule); with the cosine schedule it puts more of the training on the case the
-    held-out metrics (and every first contact) use. Measured (short runs, single-contact
-    null-conditioned M-RMSE): 0.3 gave 1.81 cm after 800 steps where 0.1 gave 1.99 cm
-    after 1000."""
+    held-out metrics (and every first contact) use: 0.3 gave the lower null-conditioned
+    M-RMSE than 0.1 in short runs (docs/eval/settings.md#history-null-probability)."""
     val_windows_per_state: int = 200
 
 

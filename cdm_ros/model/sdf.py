@@ -11,10 +11,10 @@ axis), so a call is a handful of batched matmuls whatever the number of links.
 Inputs are encoded as Fourier features of the point's position u in the link's
 training box (link bounding box + `SDF_BOX_MARGIN_M`, scaled to [-1, 1]^3):
 sin(w_j u), cos(w_j u), w_j = pi/2 2^j (the lowest is monotone over the box, so no raw
-u is needed). ReLU hidden layers: on these shapes they fit distances 4-6x more
-accurately than SiLU for the same steps (measured). Outside the box the point is
-clamped to the box and the distance to the box is added: a sane, monotone far field
-instead of the periodic extrapolation Fourier features would give.
+u is needed). ReLU hidden layers: on these shapes they fit distances more accurately
+than SiLU for the same steps (docs/eval/settings.md#sdf-activation). Outside the box
+the point is clamped to the box and the distance to the box is added: a sane, monotone
+far field instead of the periodic extrapolation Fourier features would give.
 
 Frames: `points_base` (..., N, 3), link_pos (..., 7, 3) and link_rot (..., 7, 3, 3) in
 base_link (R maps link vectors to base); outputs distance (..., N, 7) m and direction

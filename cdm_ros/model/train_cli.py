@@ -12,15 +12,17 @@ denoiser needs OUT/sdf/. `--minutes` is the time budget of the command: with
 `--part all` it is shared out in proportion to PART_SHARES (time a part leaves unused
 goes to the next ones). `--steps` caps each part's steps (default: the part's own).
 
-Shipped models (about 1 h 46 min on 2 CPU cores, see models/model_card.json): two
+On 2 CPU cores (the shipped models' recipe and times: docs/training.md): two
 single-threaded tracks side by side, which keeps both cores busy without OpenMP threads
-waiting on each other (on a shared machine `--threads 2` measured 4-18x slower than
-`--threads 1`); nothing else should run on the machine meanwhile:
+waiting on each other (`--threads 2` was several times slower on a shared machine:
+docs/eval/settings.md#training-threads); nothing else should run on the machine
+meanwhile:
   cdm train --data data/train_s0 --out runs/s1 --part sdf --minutes 6 --threads 1 &&
     cdm train --data data/train_s0 --out runs/s1 --part denoiser --minutes 100 --threads 1
   cdm train --data data/train_s0 --out runs/s1 --part classifier --minutes 10 --threads 1 &&
     cdm train --data data/train_s0 --out runs/s1 --part denoiser_nosdf --minutes 30 --threads 1
-(A 40-minute classifier overfits: 43.7k steps gave 3.1 % held-out failure, 11.4k 2.3 %.)
+(The classifier gets 10 minutes: a 40-minute one overfits, with a higher held-out
+failure: docs/eval/settings.md#classifier-minutes.)
 or, in one process (about half the steps per part):
   cdm train --data data/train_s0 --out runs/s1 --part all --minutes 100 --threads 1
 
@@ -49,31 +51,19 @@ refused: it would draw other batches). Under --minutes every rank takes rank 0's
 so all stop at the same step. The log's first line says `world size N`.
 
 Data that does not fit in memory (`--data-read`, model/data.py): `memory` reads every
-shard into the process (the first release's path); `stream` reads each batch's rows
+shard into the process (the fastest per batch); `stream` reads each batch's rows
 from the shard files with pread, so a process's memory does not grow with the dataset;
 `mmap` maps the shards (the page cache, shared by the processes of a machine; the
 kernel counts the pages a process touched in its RSS, which then grows towards the
 dataset's size, reclaimably). `auto` (default): memory when 3x the shards' bytes per
 process fit in MemAvailable, else stream. The trained weights are the same in every
-mode. Peak RSS per process (ru_maxrss), measured on the 2-core development machine
-(torch 2.13 CPU, --threads 1, 30 classifier steps at batch 512 / 40 denoiser_nosdf
-steps at batch 256) on stand-ins for the datasets: one 7.3 MB shard of 2088 windows
-(the tiny dataset's windows tiled, the size of a 250-trajectory shard) linked 200 times
-(50k trajectories, 1.46 GB) and 4000 times (1M trajectories, 29.2 GB):
-                          tiny       50k            1M
-  memory  classifier      531 MB     3807 MB        (70 GB, from 17.4 MB per shard)
-          while training             1877 MB        (27 GB, from 6.7 MB per shard)
-  stream  classifier      534 MB     535 MB         556 MB
-          denoiser_nosdf             645 MB         659 MB
-  mmap    classifier      536 MB     2486 MB        24444 MB (24.0 GB of it mapped shards)
-The stream figures grow by 5.5 kB per shard (the 1-byte state label of its 2088
-windows, its layout and open file): about 0.67 GB at the paper's 6.144M trajectories.
-A run that computes the normalisation (the first on an --out folder: 50,000 windows,
-data.NORM_MAX_WINDOWS, whatever the dataset's size) peaks at 1.23 GB / 1.26 GB
-(50k / 1M) while it does. Streaming cost per step here: within the machine's noise
-(classifier 0.049 s vs 0.047 s in memory, denoiser_nosdf 0.089-0.094 s vs 0.092-0.097
-s; a batch's reads take 2-4 ms) while the shards are in the page cache; a dataset
-larger than the machine's memory pays a random disk read per row and field.
+mode. A streaming process's memory grows only by a few kB per shard (each window's
+1-byte state label, the shard's layout and open file), and a run that computes the
+normalisation (the first on an --out folder) reads at most data.NORM_MAX_WINDOWS
+windows for it, whatever the dataset's size. Streaming costs about nothing per step
+while the shards are in the page cache; a dataset larger than the machine's memory pays
+a random disk read per row and field. Peak memory per mode and the cost per step, with
+how they were measured: docs/eval/settings.md#data-read-modes.
 """
 
 from __future__ import annotations
@@ -118,8 +108,9 @@ SCHEDULES = ("linear", "cosine")
 
 MEMORY_PEAK_FACTOR = 3.0
 """`--data-read auto` reads into memory when this many times the dataset's bytes, per
-process on the machine, fit in its available memory (measured: the in-memory path
-peaks at 2.6x the shards' bytes while it concatenates and splits them)."""
+process on the machine, fit in its available memory: a margin above the in-memory
+path's peak while it concatenates and splits the shards
+(docs/eval/settings.md#data-read-modes)."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

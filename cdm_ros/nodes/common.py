@@ -18,13 +18,9 @@ Parameters: declared from the tables with a ParameterDescriptor (description wit
 unit, FloatingPointRange / IntegerRange, read_only: every parameter is read once at
 startup), and the parameter services are on, so `ros2 param list/get/describe` reach
 every node. Their cost: rclpy's executor adds every entity of a node to the wait set on
-every wait, and the services add six. Measured with dob_node fed 10 s of 1 kHz
-/joint_states + /base_ft (10,000 joined samples: 2 messages in, 2 out each), CPU of the
-node process during the feed (/proc utime + stime), three runs each, alternating, on
-the 2-core dev machine while a training job kept both cores busy: 561-667 us per sample
-without the services (mean 624), 619-741 us with them (mean 671): about +50 us (+8 %),
-within the run-to-run spread of that loaded machine (an earlier measurement on an idle
-one gave 119 us per message without services or QoS-event handlers). The subscriptions
+every wait, and the services add six; on dob_node at 1 kHz that was within the
+run-to-run spread of the node's CPU per sample, so they stay on (figures and method:
+docs/eval/settings.md#parameter-services). The subscriptions
 and publishers still get no default QoS-event handlers; incompatible QoS is still
 reported: once per second the node compares the reliability its inputs' publishers
 offer with what it requests and warns once per publisher.

@@ -19,10 +19,9 @@ in the forces; the QP errors agree to 1e-9):
   dual residuals are tiny but complementarity is not (forces off by up to 1e-3 N on
   random problems).
 - "auto" (default): Lawson-Hanson NNLS (scipy) over the pyramid edge weights, an
-  exact active-set method that ends in a finite number of steps: ~10 us per solve
-  against ProxSuite's ~30 (n_c = 1) and ~75 (n_c = 2) on the development machine,
-  which is what brings a whole check under 50 us. ProxSuite takes over if NNLS stops
-  at its iteration cap.
+  exact active-set method that ends in a finite number of steps, several times faster
+  per solve than ProxSuite at these sizes (docs/eval/settings.md#qp-solver; `cdm bench
+  --only qp` times both). ProxSuite takes over if NNLS stops at its iteration cap.
 `score_single` (many n_c = 1 candidates at once) always uses the closed-form batch
 solver of `cdm_ros.qp.exact`.
 
@@ -51,10 +50,10 @@ SOLVERS = ("auto", "proxsuite")
 WARM_START_Q_RAD = 0.05
 """ProxSuite starts from the previous solution (and its proximal state) when the new
 problem has the same n_c, the same links and a configuration within this (max abs,
-rad) of the previous one; otherwise from the unconstrained optimum. Measured (bench
-problems, n_c = 1 and 2 mixed): on unrelated consecutive problems a warm start more
-than doubles the iterations (14.4 vs 6.2); on nearby ones it cuts them (3.7 vs 6.1).
-ProxSuite's explicit warm start, solve(x, y, z), was worse than either (8.2)."""
+rad) of the previous one; otherwise from the unconstrained optimum. Why: a warm start
+cuts the iterations on nearby problems and raises them on unrelated ones, and
+ProxSuite's explicit warm start, solve(x, y, z), did worse than either
+(docs/eval/settings.md#warm-start)."""
 _PARTS = np.array([JTS.start, BASE_F.start, BASE_T.start])  # np.add.reduceat offsets
 _SOLVED = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
 _IG = proxsuite.proxqp.InitialGuess

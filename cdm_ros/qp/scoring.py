@@ -6,10 +6,11 @@ Two readings of the samples, both reported:
 (b) best of samples: the best contacts that are themselves samples. For n_c = 1 every
     (projected) sample is a single-contact candidate, solved in one batch, and the
     lowest QP error wins. For n_c = 2 the pair is one sample from each cluster. All
-    |C1| x |C2| pairs (up to 32 x 32 = 1024 QPs) would cost ~30 ms, so the search is
-    bounded: each sample is first scored paired with the other cluster's projected
-    centre (n_p QPs), and the best `top_m` of each cluster by that score are then paired
-    exhaustively (top_m^2 QPs). Ranking a sample by its single-contact QP error alone
+    |C1| x |C2| pairs (up to 32 x 32 = 1024 QPs) would cost more than cdm_node's 16 ms
+    period (docs/eval/settings.md#pair-search-bound), so the search is bounded: each
+    sample is first scored paired with the other cluster's projected centre (n_p QPs),
+    and the best `top_m` of each cluster by that score are then paired exhaustively
+    (top_m^2 QPs). Ranking a sample by its single-contact QP error alone
     would be cheaper but uninformative: one point cannot explain two contacts' wrench,
     so its lone score says little about how well it explains its own contact.
 

@@ -261,8 +261,9 @@ class MeshDistance:
        of the surviving leaves are tested exactly (after a cheap per-face disk bound).
        A node that is not opened holds no face nearer than d_best, so the result is exact.
     The certificate of step 1 needs the k-th centroid beyond d_best + r_max, which fails
-    for most points farther than a few triangle sizes from the surface (about 75 % of the
-    points within 5 cm of a 10k-face mesh, even with k = 32); the descent costs about the
+    for most points farther than a few triangle sizes from the surface (most of the
+    points within 5 cm of a 10k-face mesh, even with k = 32:
+    docs/eval/settings.md#closest-point-certificate); the descent costs about the
     same as testing 32 faces, whatever the distance. Hence the default k = 1: step 1 only
     seeds the bound, and nearly every point descends. `stats` counts both paths;
     `query_exhaustive` tests all faces (the reference the tests compare against).
@@ -281,7 +282,8 @@ class MeshDistance:
                  workers: int = 1) -> None:
         """mesh: the closed mesh. k: nearest centroids tested per point in step 1
         (k = min(32, F) and more makes the certificate hold for points very close to the
-        surface, but measured slower overall). leaf_size: least faces per BVH leaf.
+        surface, but was slower overall: docs/eval/settings.md#closest-point-certificate).
+        leaf_size: least faces per BVH leaf.
         require_watertight: raise ValueError for an open or inconsistently oriented mesh,
         where the sign has no meaning. chunk_size: points per internal batch (bounds the
         memory and keeps temporaries cache-sized). workers: cKDTree threads (-1: all cores;

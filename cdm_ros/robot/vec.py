@@ -1,7 +1,8 @@
 """Small vector helpers shared by the kinematics, eq. (1) and the solvers.
 
-Row-wise over leading axes. Written out because np.cross has a fixed cost of ~20 us per
-call, which dominates at the sizes used here (a few to a few hundred vectors).
+Row-wise over leading axes. Written out because np.cross has a fixed cost per call that
+dominates at the sizes used here, a few to a few hundred vectors
+(docs/eval/settings.md#written-out-vector-helpers).
 """
 
 from __future__ import annotations

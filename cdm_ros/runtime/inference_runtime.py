@@ -11,9 +11,9 @@ calls `cycle()`, which returns what to publish:
   contact at its last sample, not at its first): publish state 1 and DELETEALL, no
   samples, until the window is in contact throughout (one window, 60 ms, plus the
   observer's rise time). For models that never saw such a window (trained on a dataset
-  without `--onset-fraction`), which estimate it poorly: the first release's models
-  gave M-RMSE 3.3 cm and 3 % right contact counts on onset windows in `cdm demo`. The
-  shipped models are trained on onsets and estimate them (default True; README);
+  without `--onset-fraction`), which estimate it poorly
+  (docs/eval/settings.md#onset-windows). The shipped models are trained on onsets and
+  estimate them (default True; README);
 - "contact": the engine's estimate (64 samples, n_c, k-means centres).
 Consecutive joined samples must be one sample period apart (`StampSpacing`: 1 ms
 ± 25 % by default): a sample closer to the previous one than that is dropped
