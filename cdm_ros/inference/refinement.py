@@ -236,6 +236,9 @@ class Refinement:
     wrench is often explained about as well elsewhere (a force's line of action crosses the robot at
     more than one point that can push), and without it the estimate flips between the
     two with the noise. 0 = off.
+    count_by: which residual the count check reads: "best" (default), the best-ranked
+        candidate's, or "lowest", the lowest of any candidate (with `cone_select` the
+        best-ranked is not always the lowest).
     window_anchor: True (default): a dual estimate without an anchor from history takes
     contact 1 from the window's oldest sample when one contact explains it (`window`
     of __call__: a window in which the second contact begins).
@@ -250,7 +253,7 @@ class Refinement:
                  search_points: int = SEARCH_POINTS, cone_select: bool = True,
                  dual_residual_min: float | None = DUAL_RESIDUAL_MIN,
                  window_anchor: bool = True, switch_cost: float = SWITCH_COST,
-                 dual_gain: float | None = DUAL_GAIN) -> None:
+                 dual_gain: float | None = DUAL_GAIN, count_by: str = "best") -> None:
         if force_prior_n_per_s is not None and not force_prior_n_per_s > 0:
             raise ValueError(f"force_prior_n_per_s must be positive, got {force_prior_n_per_s}")
         self.force_prior_n_per_s = force_prior_n_per_s
@@ -260,6 +263,9 @@ class Refinement:
         self.window_anchor = window_anchor
         self.switch_cost = switch_cost
         self.dual_gain = dual_gain
+        if count_by not in ("best", "lowest"):
+            raise ValueError(f"count_by must be 'best' or 'lowest', got {count_by!r}")
+        self.count_by = count_by
         self._search: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.checker = checker or QPChecker()
         self.refiner = refiner or SurfaceRefiner(noise=noise)
@@ -319,10 +325,11 @@ class Refinement:
                 cand = self._with_tracked(cand, [anchor], kin)
             out, cand, objective = self._refine(kin, w_hat, cand, deadline_s)
             single = out, cand
+            residual = out.residual[0] if self.count_by == "best" else out.residual.min()
             if check_single:  # one contact explains it down to the noise: one contact
-                n_c = 1 if out.residual[0] < self.dual_residual_min else 2
+                n_c = 1 if residual < self.dual_residual_min else 2
             elif self.single_residual_max is not None \
-                    and out.residual[0] > self.single_residual_max:
+                    and residual > self.single_residual_max:
                 n_c = 2
             elif self.dual_gain is not None and anchor is not None \
                     and objective[0] > DUAL_CHECK_ABOVE \
