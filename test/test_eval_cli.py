@@ -13,6 +13,7 @@ from cdm_ros.eval.cli import parse_rate, parse_tail
 from cdm_ros.inference.refinement import (
     DEFAULT_REFINED,
     DEFAULT_REFINED_SINGLE,
+    PAIR_SEARCH,
     SEARCH_POINTS,
     SWITCH_COST,
 )
@@ -80,8 +81,8 @@ def test_meta_records_the_sampler_and_refinement_settings(report):
     assert result["meta"]["refined_pairs"] == DEFAULT_REFINED
     assert result["meta"]["levers"] == {
         "force_prior_n_per_s": FORCE_PRIOR_N_PER_S, "search_points": SEARCH_POINTS,
-        "cone_select": True, "count_check": True, "window_anchor": True,
-        "switch_cost": SWITCH_COST}
+        "pair_search": PAIR_SEARCH, "cone_select": True, "count_check": True,
+        "window_anchor": True, "switch_cost": SWITCH_COST}
 
 
 def test_lever_flags_turn_each_lever_off_and_name_it_in_the_command():
@@ -90,12 +91,13 @@ def test_lever_flags_turn_each_lever_off_and_name_it_in_the_command():
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     args = parser.parse_args(["--force-prior", "off", "--search-points", "0",
-                              "--cone-select", "off", "--count-check", "off",
+                              "--pair-search", "0", "--cone-select", "off", "--count-check", "off",
                               "--window-anchor", "off", "--switch-cost", "0"])
     assert levers(args) == {"force_prior_n_per_s": None, "search_points": 0,
-                            "cone_select": False, "count_check": False,
+                            "pair_search": 0, "cone_select": False, "count_check": False,
                             "window_anchor": False, "switch_cost": 0.0}
-    assert lever_flags(args) == (" --force-prior off --search-points 0 --switch-cost 0"
+    assert lever_flags(args) == (" --force-prior off --search-points 0 --pair-search 0"
+                                 " --switch-cost 0"
                                  " --cone-select off --count-check off --window-anchor off")
     assert lever_flags(parser.parse_args([])) == ""
     assert parse_rate("20") == 20.0 and parse_rate("off") is None

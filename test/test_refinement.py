@@ -396,3 +396,29 @@ def test_the_published_estimate_describes_the_refined_cloud_not_the_raw_samples(
     nearest = np.argmin(np.linalg.norm(
         est.samples_base[:, None] - est.centers_base[None], axis=2), axis=1)
     assert np.array_equal(est.labels, nearest) and est.labels.max() < est.n_contacts
+
+
+@pytest.mark.parametrize("seed", [3, 5, 11])
+def test_pair_search_finds_both_contacts_when_no_sample_is_near_the_second(seed):
+    """No history; the samples are a blob around contact 1 and points scattered at least
+    10 cm from both contacts, so no k-means pairing of samples starts near contact 2.
+    The pair search (contact 1 at the samples, contact 2 at the search points) starts a
+    pair near both, and the refined best pair lands within 1 cm of each (the search
+    points are ~3 cm apart and the pair prior holds the points near their start);
+    without it contact 2 is missed by more than 10 cm. (Not every case: where another
+    pair explains the wrench as well, the search can rank it first; Table I measures
+    how often.)"""
+    sc = _dual_case(4, seed=seed)
+    kin = Kinematics()
+    links, points, _, forces = sc.contacts_base(kin)
+    w = contact_wrench(kin, links, points, forces)
+    rng = np.random.default_rng(0)
+    samples = np.concatenate([points[0] + rng.normal(0, 0.01, (24, 3)),
+                              _surface_samples(kin, 40, rng, away_from=points)])
+    est = ContactEstimate(samples, 2, 0.9, points.copy(), False, 0.0)
+    searched = Refinement()(est, sc.q0, w)
+    assert np.all(searched.best_links == links)
+    assert np.linalg.norm(searched.centers_base - points, axis=1).max() < 0.01
+    assert (searched.source_indices[:, 1] == -2).any()  # contact 2 from a search point
+    blind = Refinement(pair_search=0)(est, sc.q0, w)
+    assert np.linalg.norm(blind.centers_base - points, axis=1).max() > 0.1

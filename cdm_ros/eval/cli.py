@@ -15,6 +15,7 @@ from cdm_ros.inference.refinement import (
     DEFAULT_REFINED_SINGLE,
     DUAL_GAIN,
     DUAL_RESIDUAL_MIN,
+    PAIR_SEARCH,
     SEARCH_POINTS,
     SINGLE_RESIDUAL_MAX,
     SWITCH_COST,
@@ -52,6 +53,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--search-points", type=int, default=SEARCH_POINTS,
                         help="surface points searched for an anchored second contact, 0 "
                              f"for none (default {SEARCH_POINTS})")
+    parser.add_argument("--pair-search", type=int, default=PAIR_SEARCH,
+                        help="samples tried as contact 1 of a dual estimate without "
+                             f"history, 0 for none (default {PAIR_SEARCH})")
     parser.add_argument("--cone-select", choices=("on", "off"), default="on",
                         help="rank refined candidates by the friction-cone QP (default on)")
     parser.add_argument("--switch-cost", type=float, default=SWITCH_COST,
@@ -104,7 +108,8 @@ def parse_rate(text: str) -> float | None:
 def levers(args: argparse.Namespace) -> dict:
     """The dual-contact levers of a run, as the JSON's meta records them."""
     return {"force_prior_n_per_s": args.force_prior, "search_points": args.search_points,
-            "cone_select": args.cone_select == "on", "count_check": args.count_check == "on",
+            "pair_search": args.pair_search, "cone_select": args.cone_select == "on",
+            "count_check": args.count_check == "on",
             "window_anchor": args.window_anchor == "on", "switch_cost": args.switch_cost}
 
 
@@ -116,6 +121,8 @@ def lever_flags(args: argparse.Namespace) -> str:
                                       else f"{args.force_prior:g}")
     if args.search_points != SEARCH_POINTS:
         flags += f" --search-points {args.search_points}"
+    if args.pair_search != PAIR_SEARCH:
+        flags += f" --pair-search {args.pair_search}"
     if args.switch_cost != SWITCH_COST:
         flags += f" --switch-cost {args.switch_cost:g}"
     for name in ("cone_select", "count_check", "window_anchor"):
@@ -195,11 +202,14 @@ def run(args: argparse.Namespace) -> int:
 
     if args.search_points < 0:
         raise SystemExit("cdm eval: --search-points must be >= 0")
+    if args.pair_search < 0:
+        raise SystemExit("cdm eval: --pair-search must be >= 0")
     if not args.switch_cost >= 0:
         raise SystemExit("cdm eval: --switch-cost must be >= 0")
     refinement = Refinement(m=args.refined_pairs, m_single=args.refined_single,
                             force_prior_n_per_s=args.force_prior,
                             search_points=args.search_points,
+                            pair_search=args.pair_search,
                             cone_select=args.cone_select == "on",
                             window_anchor=args.window_anchor == "on",
                             switch_cost=args.switch_cost,

@@ -57,6 +57,12 @@ SEARCH_POINTS = 512
 (SEARCH_SEED) where contact 2 may also start, besides the projected samples. On
 validation seed 900 Table III is worse without them, most the varying-force world's
 C-RMSE-2; figures: docs/eval/settings.md#search-points."""
+PAIR_SEARCH = 32
+"""Default `pair_search`: samples tried as contact 1 of a dual estimate without history.
+Chosen on validation seeds 901 and 902 (docs/eval/settings.md#pair-search)."""
+PAIR_SEARCH_POINTS = 256
+"""Default `pair_search_points`: of the SEARCH_POINTS search points, how many the pair
+search tries as contact 2 (docs/eval/settings.md#pair-search)."""
 SINGLE_RESIDUAL_MAX = 10.0
 """A single estimate with a larger best residual (noise-weighted norm) is refined as dual.
 The rule: above the 99th percentile of the best refined single contact's residual on
@@ -236,9 +242,11 @@ class Refinement:
     wrench is often explained about as well elsewhere (a force's line of action crosses the robot at
     more than one point that can push), and without it the estimate flips between the
     two with the noise. 0 = off.
-    count_by: which residual the count check reads: "best" (default), the best-ranked
-        candidate's, or "lowest", the lowest of any candidate (with `cone_select` the
-        best-ranked is not always the lowest).
+    pair_search: 0 (off), or (default PAIR_SEARCH) how many spread-out samples are tried
+    as contact 1 of a dual estimate without an anchor, each paired with every sample and
+    the first `pair_search_points` search points as contact 2; the m pairs that explain
+    the wrench best (least squares) are refined instead of the k-means pairing (which
+    pairs samples blindly, and the samples often miss contact 2's basin).
     window_anchor: True (default): a dual estimate without an anchor from history takes
     contact 1 from the window's oldest sample when one contact explains it (`window`
     of __call__: a window in which the second contact begins).
@@ -253,7 +261,8 @@ class Refinement:
                  search_points: int = SEARCH_POINTS, cone_select: bool = True,
                  dual_residual_min: float | None = DUAL_RESIDUAL_MIN,
                  window_anchor: bool = True, switch_cost: float = SWITCH_COST,
-                 dual_gain: float | None = DUAL_GAIN, count_by: str = "best") -> None:
+                 dual_gain: float | None = DUAL_GAIN, pair_search: int = PAIR_SEARCH,
+                 pair_search_points: int = PAIR_SEARCH_POINTS) -> None:
         if force_prior_n_per_s is not None and not force_prior_n_per_s > 0:
             raise ValueError(f"force_prior_n_per_s must be positive, got {force_prior_n_per_s}")
         self.force_prior_n_per_s = force_prior_n_per_s
@@ -263,9 +272,8 @@ class Refinement:
         self.window_anchor = window_anchor
         self.switch_cost = switch_cost
         self.dual_gain = dual_gain
-        if count_by not in ("best", "lowest"):
-            raise ValueError(f"count_by must be 'best' or 'lowest', got {count_by!r}")
-        self.count_by = count_by
+        self.pair_search = pair_search
+        self.pair_search_points = pair_search_points
         self._search: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.checker = checker or QPChecker()
         self.refiner = refiner or SurfaceRefiner(noise=noise)
@@ -325,7 +333,7 @@ class Refinement:
                 cand = self._with_tracked(cand, [anchor], kin)
             out, cand, objective = self._refine(kin, w_hat, cand, deadline_s)
             single = out, cand
-            residual = out.residual[0] if self.count_by == "best" else out.residual.min()
+            residual = out.residual[0]
             if check_single:  # one contact explains it down to the noise: one contact
                 n_c = 1 if residual < self.dual_residual_min else 2
             elif self.single_residual_max is not None \
@@ -338,7 +346,7 @@ class Refinement:
         if n_c == 2 and anchor is None and window is not None and self.window_anchor:
             anchor = self._anchor_from_window(kin, q, np.asarray(window, float), contacts)
         if n_c == 2:
-            cand = self._dual_candidates(kin, w_hat, est, contacts, anchor)
+            cand = self._dual_candidates(kin, w_hat, est, contacts, anchor, deadline_s)
             if pair is not None:
                 cand = self._with_tracked(cand, list(pair), kin)
             out, cand, dual_objective = self._refine(kin, w_hat, cand, deadline_s)
@@ -497,16 +505,21 @@ class Refinement:
                            contacts.normals[pick], None)
 
     def _dual_candidates(self, kin: Kinematics, w_hat: np.ndarray, est: ContactEstimate,
-                         contacts: SurfaceContacts, anchor: Anchor | None) -> _Candidates:
-        """Pairs: the i-th sample of one k-means cluster with the i-th of the other
-        (ordered by distance to their centres), or, with an anchor, the anchor with each
-        of the samples that best complete it."""
+                         contacts: SurfaceContacts, anchor: Anchor | None,
+                         deadline_s: float | None = None) -> _Candidates:
+        """Pairs: without an anchor, those the pair search finds (`pair_search`; else, or
+        past the deadline, the i-th sample of one k-means cluster with the i-th of the
+        other, ordered by distance to their centres); with an anchor, the anchor with each
+        of the samples or search points that best complete it."""
         if anchor is None:
             groups = self._clusters(est)
             n = min(self.m, len(groups[0]), len(groups[1]))
             pick = np.stack([groups[0][:n], groups[1][:n]], axis=1)  # (n, 2)
-            return _Candidates(pick, contacts.links[pick], contacts.points[pick],
+            cand = _Candidates(pick, contacts.links[pick], contacts.points[pick],
                                contacts.normals[pick], np.full(2, DUAL_PRIOR_M))
+            if self.pair_search and (deadline_s is None or time.perf_counter() < deadline_s):
+                cand = self._searched_pairs(kin, w_hat, contacts, cand)
+            return cand
         point_a, normal_a = anchor.on_surface(kin, self.refiner)
         mean, inv_var = self._anchor_prior([anchor, NO_FORCE])
         pool = self._second_pool(kin, contacts)
@@ -520,6 +533,27 @@ class Refinement:
             np.stack([np.broadcast_to(point_a, (n, 3)), pool.points[second]], axis=1),
             np.stack([np.broadcast_to(normal_a, (n, 3)), pool.normals[second]], axis=1),
             np.array([ANCHOR_PRIOR_M, ANCHORED_SECOND_PRIOR_M]), prior)
+
+    def _searched_pairs(self, kin: Kinematics, w_hat: np.ndarray,
+                        contacts: SurfaceContacts, cand: _Candidates) -> _Candidates:
+        """`cand` (the k-means pairs) with its pairs replaced by the pair search's: contact
+        1 at the samples nearest pair_search k-means centres of the projected samples,
+        contact 2 at every sample and the first pair_search_points search points at least
+        ANCHOR_EXCLUSION_M away; the len(cand) pairs of lowest least-squares cost."""
+        starts = kmeans(contacts.points, min(self.pair_search, len(contacts.points)), seed=0)
+        first = np.unique(np.argmin(np.linalg.norm(
+            contacts.points[None] - starts.centers[:, None], axis=2), axis=1))
+        pool = self._second_pool(kin, contacts)  # rows 0..n_p-1: the samples themselves
+        n = len(contacts.points) + min(self.pair_search_points,
+                                       len(pool.points) - len(contacts.points))
+        ia, ib = (g.ravel() for g in np.meshgrid(first, np.arange(n), indexing="ij"))
+        keep = np.linalg.norm(pool.points[ia] - pool.points[ib], axis=1) >= ANCHOR_EXCLUSION_M
+        ia, ib = ia[keep], ib[keep]
+        cost = self.refiner.pair_costs(kin, w_hat, pool.links[:n], pool.points[:n], ia, ib)
+        best = np.argsort(cost, kind="stable")[: len(cand.pick)]
+        pair = np.stack([ia[best], ib[best]], axis=1)  # (m, 2) pool rows
+        return replace(cand, pick=pool.pick[pair], links=pool.links[pair],
+                       points=pool.points[pair], normals=pool.normals[pair])
 
     def _second_pool(self, kin: Kinematics, contacts: SurfaceContacts) -> _Pool:
         """Where contact 2 may start: the projected samples and, with `search_points`,

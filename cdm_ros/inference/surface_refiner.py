@@ -114,6 +114,33 @@ class SurfaceRefiner:
         resid = b_w - np.einsum("mki,mi->mk", a_w, forces)
         return a_w, forces.reshape(m, n_c, 3), resid
 
+    def pair_costs(self, kin: Kinematics, w_hat: np.ndarray, links: np.ndarray,
+                   points: np.ndarray, first: np.ndarray, second: np.ndarray) -> np.ndarray:
+        """Noise-weighted squared LS residual (P,) of w_hat (13,) explained by pairs of
+        contacts (first[k], second[k]) among N points (N, 3) base_link on links (N,),
+        with unconstrained forces (as `solve_forces` with n_c = 2, to rounding).
+
+        Each point's A (13, 3) is built once; the second force comes from the 3 x 3
+        Schur complement of the first point's Gram block, the first force from it, and
+        the residual is computed from both (not from the normal equations, which lose
+        it to cancellation when it is small)."""
+        a_w = wrench_matrices(kin, links, points) / self.sigma[None, :, None]  # (N, 13, 3)
+        b_w = w_hat / self.sigma
+        a_t = a_w.transpose(0, 2, 1)
+        gram = a_t @ a_w  # (N, 3, 3)
+        rhs = a_t @ b_w  # (N, 3)
+        firsts, inverse = np.unique(first, return_inverse=True)
+        g1_inv = np.linalg.inv(gram[firsts] + 1e-9 * np.eye(3))[inverse]  # (P, 3, 3)
+        cross = a_t[first] @ a_w[second]  # A1^T A2 (P, 3, 3)
+        x = g1_inv @ cross
+        schur = gram[second] - cross.transpose(0, 2, 1) @ x + 1e-9 * np.eye(3)
+        y = (g1_inv @ rhs[first][..., None])[..., 0]
+        f2 = np.linalg.solve(schur, (rhs[second] - (cross.transpose(0, 2, 1)
+                                                    @ y[..., None])[..., 0])[..., None])
+        f1 = y[..., None] - x @ f2
+        resid = b_w - (a_w[first] @ f1)[..., 0] - (a_w[second] @ f2)[..., 0]
+        return np.einsum("pk,pk->p", resid, resid)
+
     def refine(self, kin: Kinematics, w_hat: np.ndarray, link_ids: np.ndarray,
                points_base: np.ndarray, prior_m: float | np.ndarray | None = None,
                normals_base: np.ndarray | None = None,
