@@ -1,5 +1,4 @@
-"""Refinement of engine estimates: the anchored dual search and the refining engine's
-history (a remembered single contact anchors the dual contact that follows)."""
+"""Refinement of CDM samples by physics (cdm_ros/inference/refinement.py)."""
 
 from __future__ import annotations
 
@@ -7,12 +6,8 @@ import numpy as np
 import pytest
 
 from cdm_ros.constants import WINDOW_STEPS
-from cdm_ros.dataset.generate import trajectory_rng
-from cdm_ros.dataset.segments import TrajectoryGenerator
-from cdm_ros.eval.experiments import TABLE3_ENDS, make_window
-from cdm_ros.inference.engine import CDMEngine, ContactEstimate
+from cdm_ros.inference.engine import ContactEstimate
 from cdm_ros.inference.refinement import Refinement
-from cdm_ros.inference.refining_engine import RefiningEngine
 from cdm_ros.inference.tracked import Anchor, away_from_last
 from cdm_ros.robot.contact_wrench import contact_wrench
 from cdm_ros.robot.kinematics import Kinematics
@@ -77,66 +72,6 @@ def test_anchored_dual_finds_the_second_contact_among_scattered_samples(seed):
     assert out.cloud_base.shape == samples.shape
     d, _, _ = surface.signed_distance_base(out.cloud_base, pos, rot)
     assert np.abs(d).min(axis=1).max() < 1e-9
-
-
-def test_anchor_moves_with_its_link():
-    kin = Kinematics()
-    q = np.zeros(7)
-    kin.update(q)
-    pos, rot = kin.link_poses()
-    point = pos[5] + rot[5] @ np.array([0.0, 0.05, -0.05])
-    anchor = Anchor.from_base(kin, 5, point)
-    q2 = q.copy()
-    q2[2] = 0.7
-    kin.update(q2)
-    pos2, rot2 = kin.link_poses()
-    expected = pos2[5] + rot2[5] @ anchor.point_link
-    assert np.allclose(expected, pos2[5] + rot2[5] @ np.array([0.0, 0.05, -0.05]))
-    assert not np.allclose(expected, point, atol=1e-3)
-
-
-@pytest.fixture(scope="module")
-def dual_windows():
-    gen, kin = TrajectoryGenerator(), Kinematics()
-    for j in range(20):
-        scenario, rec, w_hat = gen.simulate(trajectory_rng(1997, j))
-        if len(scenario.contacts) == 2:
-            second = scenario.contacts[1].start_step
-            return [make_window(rec, w_hat, int(e), second, kin) for e in TABLE3_ENDS]
-    pytest.fail("no dual-contact scenario drawn")
-
-
-def test_refining_engine_tracks_the_single_contact_and_the_pair_and_forgets_on_reset(
-        dual_windows):
-    engine = RefiningEngine(CDMEngine(seed=0))
-    assert engine.anchor is None and engine.pair is None
-    kin = engine.refinement.checker.kin
-    duals_after_dual = 0
-    for win in dual_windows:
-        had_anchor, had_pair = engine.anchor is not None, engine.pair is not None
-        _, refined = engine.refine_step(win.obs)
-        kin.update(win.q)
-        pos, rot = kin.link_poses()
-        remembered = [engine.anchor] if refined.n_contacts == 1 else list(engine.pair or [])
-        assert len(remembered) == refined.n_contacts  # the best refined contacts
-        for anchor, link, centre in zip(remembered, refined.best_links,
-                                        refined.centers_base):
-            assert anchor.link == link
-            assert np.allclose(rot[link] @ anchor.point_link + pos[link], centre)
-        if refined.n_contacts == 1:
-            assert engine.pair is None
-            if had_anchor:  # the anchor was refined again as one more candidate
-                assert (refined.source_indices[:, 0] == -1).sum() == 1
-        elif had_anchor:  # a dual estimate pairs the anchor with a sample
-            assert np.all(refined.source_indices[:, 0] == -1)
-        if refined.n_contacts == 2 and had_pair:  # the tracked pair: one more candidate
-            assert np.all(refined.source_indices == -1, axis=1).any()
-            duals_after_dual += 1
-    assert engine.anchor is not None  # the trajectory starts with a single contact
-    assert duals_after_dual > 0
-    engine.reset_history()
-    assert engine.anchor is None and engine.pair is None
-    assert not engine.engine.history.informed
 
 
 def _single_case_with_samples_elsewhere(seed: int):
@@ -317,30 +252,6 @@ def test_a_dual_estimate_that_one_contact_explains_is_published_as_single():
     assert Refinement(dual_residual_min=None)(as_dual, sc.q0, w).n_contacts == 2
 
 
-def test_a_single_estimate_whose_force_jumped_waits_for_a_second_before_it_is_the_anchor():
-    """In the window where a second contact begins, the classifier may still read one:
-    that estimate's force jumped from the anchor's. It is held back (the anchor stays
-    the clean one); a second single estimate agreeing with it makes it the anchor (the
-    contact's force did change). A small change updates the anchor at once."""
-    engine = RefiningEngine(None, Refinement())
-    kin = Kinematics()
-    kin.update(np.zeros(7))
-    clean = Anchor.from_base(kin, 6, np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, 10.0]), 0.1)
-    jumped = Anchor.from_base(kin, 6, np.array([0.0, 0.03, 1.0]), np.array([3.0, 0, 12.0]), 0.1)
-    engine._update_anchor(clean)
-    engine._update_anchor(Anchor.from_base(kin, 6, np.array([0.0, 0.0, 1.0]),
-                                           np.array([0.0, 0.05, 10.0]), 0.1))
-    assert engine.anchor.force_base[1] == 0.05 and engine.anchor_holds == 0  # small change
-    engine._update_anchor(jumped)
-    assert engine.anchor.force_base[1] == 0.05 and engine.anchor_holds == 1  # held back
-    engine._update_anchor(jumped)  # confirmed by the next single estimate
-    assert engine.anchor is jumped
-    off = RefiningEngine(None, Refinement(force_prior_n_per_s=None))
-    off._update_anchor(clean)
-    off._update_anchor(jumped)
-    assert off.anchor is jumped  # without the force prior the latest single is the anchor
-
-
 @pytest.mark.parametrize("seed", [3, 4, 6])
 def test_a_second_onset_inside_the_window_anchors_contact_1_on_the_samples_before_it(seed):
     """No history, contacts on adjacent links, the second beginning mid-window: the
@@ -384,18 +295,6 @@ def test_switch_cost_keeps_the_tracked_contact_unless_another_explains_the_wrenc
     pairs = np.array([[[0, 0, 0], [1, 0, 0]], [[1, 0, 0.001], [0, 0.001, 0]],
                       [[0, 0, 0], [1, 0.05, 0]], [[0, 0, 0], [1, 0, 0]]], dtype=float)
     assert away_from_last(pairs).tolist() == [False, False, True, False]
-
-
-def test_the_published_estimate_describes_the_refined_cloud_not_the_raw_samples():
-    gen, kin = TrajectoryGenerator(), Kinematics()
-    _, rec, w_hat = gen.simulate(trajectory_rng(1999, 0))
-    engine = RefiningEngine(CDMEngine(seed=0))
-    window = make_window(rec, w_hat, int(TABLE3_ENDS[2]), None, kin)
-    est = engine.step(window.obs)
-    assert est.link_distance is None  # the raw samples' distances are not this cloud's
-    nearest = np.argmin(np.linalg.norm(
-        est.samples_base[:, None] - est.centers_base[None], axis=2), axis=1)
-    assert np.array_equal(est.labels, nearest) and est.labels.max() < est.n_contacts
 
 
 @pytest.mark.parametrize("seed", [3, 5, 11])
