@@ -13,10 +13,9 @@ from cdm_ros.eval.cli import parse_rate, parse_tail
 from cdm_ros.inference.refinement import (
     DEFAULT_REFINED,
     DEFAULT_REFINED_SINGLE,
-    PAIR_SEARCH,
-    SEARCH_POINTS,
     SWITCH_COST,
 )
+from cdm_ros.inference.second_contact import PAIR_SEARCH, SEARCH_POINTS
 
 STATES = ("single", "trans_dual", "steady_dual")
 TABLE1_KEYS = ("n", "m_rmse_cm", "failure_rate_pct", "qp_error", "jts_error",

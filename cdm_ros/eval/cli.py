@@ -15,13 +15,12 @@ from cdm_ros.inference.refinement import (
     DEFAULT_REFINED_SINGLE,
     DUAL_GAIN,
     DUAL_RESIDUAL_MIN,
-    PAIR_SEARCH,
-    SEARCH_POINTS,
     SINGLE_RESIDUAL_MAX,
     SWITCH_COST,
     Refinement,
     count_check_settings,
 )
+from cdm_ros.inference.second_contact import PAIR_SEARCH, SEARCH_POINTS
 from cdm_ros.sim.world import WORLDS, world_by_name
 
 TRAINING_SEEDS = range(0, 1000)

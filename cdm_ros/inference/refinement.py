@@ -18,16 +18,21 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from cdm_ros.clustering import kmeans
 from cdm_ros.constants import FORCE_PRIOR_N_PER_S, N_SAMPLES, SIM_DT, WINDOW_STEPS
 from cdm_ros.inference.engine import ContactEstimate
+from cdm_ros.inference.second_contact import (
+    PAIR_SEARCH,
+    PAIR_SEARCH_POINTS,
+    SEARCH_POINTS,
+    SecondContactSearch,
+    kmeans_pairs,
+)
 from cdm_ros.inference.surface_refiner import ForcePrior, Refined, SurfaceRefiner
 from cdm_ros.inference.tracked import NO_FORCE, Anchor, away_from_last
 from cdm_ros.qp.checker import QPChecker, QPResult, noise_weights
 from cdm_ros.qp.friction_cone import pyramid
 from cdm_ros.qp.projection import SurfaceContacts
 from cdm_ros.robot.kinematics import Kinematics
-from cdm_ros.robot.surface import to_base
 from cdm_ros.sensor_noise import DEFAULT_NOISE, SensorNoise
 
 DEFAULT_REFINED = 32
@@ -52,17 +57,6 @@ M-RMSE against DUAL_PRIOR_M and no prior (docs/eval/settings.md#anchored-second-
 # on validation seeds 900 and 901, clean and varying-force worlds (`cdm_ros.sim.world`),
 # each lever off with the others on, never on the evaluation seeds (`cdm eval` refuses
 # seeds < 1000). How, and the figures: docs/eval/settings.md#dual-contact-levers.
-SEARCH_POINTS = 512
-"""Surface search points for the anchored second contact: a fixed area-uniform set
-(SEARCH_SEED) where contact 2 may also start, besides the projected samples. On
-validation seed 900 Table III is worse without them, most the varying-force world's
-C-RMSE-2; figures: docs/eval/settings.md#search-points."""
-PAIR_SEARCH = 32
-"""Default `pair_search`: samples tried as contact 1 of a dual estimate without history.
-Chosen on validation seeds 901 and 902 (docs/eval/settings.md#pair-search)."""
-PAIR_SEARCH_POINTS = 256
-"""Default `pair_search_points`: of the SEARCH_POINTS search points, how many the pair
-search tries as contact 2 (docs/eval/settings.md#pair-search)."""
 SINGLE_RESIDUAL_MAX = 10.0
 """A single estimate with a larger best residual (noise-weighted norm) is refined as dual.
 The rule: above the 99th percentile of the best refined single contact's residual on
@@ -106,10 +100,7 @@ WINDOW_ANCHOR_FLAT_STEPS = 10
 WINDOW_ANCHOR_FLAT = 3.0
 """The window's first WINDOW_ANCHOR_FLAT_STEPS samples are settled when they change by
 less than this (noise-weighted norm)."""
-SEARCH_SEED = 0
-"""Seed of the fixed set of surface search points (`Refinement(search_points=...)`)."""
-ANCHOR_EXCLUSION_M = 0.05
-"""Samples nearer than this to the anchor are not candidates for the second contact."""
+
 
 
 @dataclass
@@ -169,17 +160,6 @@ def _merged_cloud(samples_base: np.ndarray, source_indices: np.ndarray,
         gap[src[from_sample]] = -np.inf  # keep the refined points
         cloud[np.argsort(gap)[::-1][: len(extra)]] = extra
     return cloud
-
-
-@dataclass
-class _Pool:
-    """Starting points of one contact: pick (N,) the CDM sample (-2: a search point),
-    links (N,), points (N, 3) and outward normals (N, 3), base_link."""
-
-    pick: np.ndarray
-    links: np.ndarray
-    points: np.ndarray
-    normals: np.ndarray
 
 
 @dataclass
@@ -273,13 +253,13 @@ class Refinement:
         self.switch_cost = switch_cost
         self.dual_gain = dual_gain
         self.pair_search = pair_search
-        self.pair_search_points = pair_search_points
-        self._search: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.checker = checker or QPChecker()
         self.refiner = refiner or SurfaceRefiner(noise=noise)
         self.noise = noise
         self.weights = noise_weights(noise.sigma_wrench())
         self.m, self.m_single = m, m_single
+        self.second = SecondContactSearch(self.refiner, m, search_points, pair_search,
+                                          pair_search_points)
         self.single_residual_max = single_residual_max
 
     def _project(self, est: ContactEstimate, q: np.ndarray) -> SurfaceContacts:
@@ -512,18 +492,17 @@ class Refinement:
         other, ordered by distance to their centres); with an anchor, the anchor with each
         of the samples or search points that best complete it."""
         if anchor is None:
-            groups = self._clusters(est)
-            n = min(self.m, len(groups[0]), len(groups[1]))
-            pick = np.stack([groups[0][:n], groups[1][:n]], axis=1)  # (n, 2)
-            cand = _Candidates(pick, contacts.links[pick], contacts.points[pick],
-                               contacts.normals[pick], np.full(2, DUAL_PRIOR_M))
+            pick = kmeans_pairs(est, self.m)
             if self.pair_search and (deadline_s is None or time.perf_counter() < deadline_s):
-                cand = self._searched_pairs(kin, w_hat, contacts, cand)
-            return cand
+                pool, rows = self.second.search_pairs(kin, w_hat, contacts, len(pick))
+                return _Candidates(pool.pick[rows], pool.links[rows], pool.points[rows],
+                                   pool.normals[rows], np.full(2, DUAL_PRIOR_M))
+            return _Candidates(pick, contacts.links[pick], contacts.points[pick],
+                               contacts.normals[pick], np.full(2, DUAL_PRIOR_M))
         point_a, normal_a = anchor.on_surface(kin, self.refiner)
         mean, inv_var = self._anchor_prior([anchor, NO_FORCE])
-        pool = self._second_pool(kin, contacts)
-        second = self._second_contacts(kin, w_hat, anchor.link, point_a, pool, mean, inv_var)
+        pool = self.second.pool(kin, contacts)
+        second = self.second.complete(kin, w_hat, anchor.link, point_a, pool, mean, inv_var)
         n = len(second)
         prior = None if not inv_var.any() else ForcePrior(
             np.broadcast_to(mean, (n, 2, 3)).copy(), np.broadcast_to(inv_var, (n, 2)).copy())
@@ -533,66 +512,6 @@ class Refinement:
             np.stack([np.broadcast_to(point_a, (n, 3)), pool.points[second]], axis=1),
             np.stack([np.broadcast_to(normal_a, (n, 3)), pool.normals[second]], axis=1),
             np.array([ANCHOR_PRIOR_M, ANCHORED_SECOND_PRIOR_M]), prior)
-
-    def _searched_pairs(self, kin: Kinematics, w_hat: np.ndarray,
-                        contacts: SurfaceContacts, cand: _Candidates) -> _Candidates:
-        """`cand` (the k-means pairs) with its pairs replaced by the pair search's: contact
-        1 at the samples nearest pair_search k-means centres of the projected samples,
-        contact 2 at every sample and the first pair_search_points search points at least
-        ANCHOR_EXCLUSION_M away; the len(cand) pairs of lowest least-squares cost."""
-        starts = kmeans(contacts.points, min(self.pair_search, len(contacts.points)), seed=0)
-        first = np.unique(np.argmin(np.linalg.norm(
-            contacts.points[None] - starts.centers[:, None], axis=2), axis=1))
-        pool = self._second_pool(kin, contacts)  # rows 0..n_p-1: the samples themselves
-        n = len(contacts.points) + min(self.pair_search_points,
-                                       len(pool.points) - len(contacts.points))
-        ia, ib = (g.ravel() for g in np.meshgrid(first, np.arange(n), indexing="ij"))
-        keep = np.linalg.norm(pool.points[ia] - pool.points[ib], axis=1) >= ANCHOR_EXCLUSION_M
-        ia, ib = ia[keep], ib[keep]
-        cost = self.refiner.pair_costs(kin, w_hat, pool.links[:n], pool.points[:n], ia, ib)
-        best = np.argsort(cost, kind="stable")[: len(cand.pick)]
-        pair = np.stack([ia[best], ib[best]], axis=1)  # (m, 2) pool rows
-        return replace(cand, pick=pool.pick[pair], links=pool.links[pair],
-                       points=pool.points[pair], normals=pool.normals[pair])
-
-    def _second_pool(self, kin: Kinematics, contacts: SurfaceContacts) -> _Pool:
-        """Where contact 2 may start: the projected samples and, with `search_points`,
-        a fixed area-uniform set of touchable surface points (pick -2), base_link."""
-        picks = np.arange(len(contacts.points))
-        if not self.search_points:
-            return _Pool(picks, contacts.links, contacts.points, contacts.normals)
-        if self._search is None:
-            rng = np.random.default_rng(SEARCH_SEED)
-            self._search = self.refiner.surface.sample(self.search_points, rng)
-        links, points_link, normals_link = self._search
-        pos, rot = kin.link_poses()
-        return _Pool(np.concatenate([picks, np.full(len(links), -2)]),
-                     np.concatenate([contacts.links, links]),
-                     np.concatenate([contacts.points, to_base(links, points_link, pos, rot)]),
-                     np.concatenate([contacts.normals,
-                                     to_base(links, normals_link, pos, rot, points=False)]))
-
-    def _second_contacts(self, kin: Kinematics, w_hat: np.ndarray, link_a: int,
-                         point_a: np.ndarray, pool: _Pool,
-                         prior_mean: np.ndarray, prior_inv_var: np.ndarray) -> np.ndarray:
-        """Indices (<= m,) into the pool of the points that best explain w_hat together
-        with the anchor (least-squares residual of the pair, plus the anchor's force
-        prior when it has one: prior_mean (2, 3) N, prior_inv_var (2,)), among those
-        ANCHOR_EXCLUSION_M or more from it (nearer ones are the anchor's own contact
-        again)."""
-        far = np.flatnonzero(np.linalg.norm(pool.points - point_a, axis=1)
-                             >= ANCHOR_EXCLUSION_M)
-        if len(far) == 0:
-            far = np.arange(len(pool.points))
-        links = np.stack([np.full(len(far), link_a), pool.links[far]], axis=1)
-        points = np.stack([np.broadcast_to(point_a, (len(far), 3)), pool.points[far]], 1)
-        prior = None
-        if prior_inv_var.any():
-            prior = ForcePrior(np.broadcast_to(prior_mean, (len(far), 2, 3)),
-                               np.broadcast_to(prior_inv_var, (len(far), 2)))
-        _, forces, resid = self.refiner.solve_forces(kin, w_hat, links, points, prior)
-        cost = (resid**2).sum(1) + (0.0 if prior is None else prior.cost(forces))
-        return far[np.argsort(cost)[: self.m]]
 
     def _with_tracked(self, cand: _Candidates, tracked: list[Anchor], kin: Kinematics
                       ) -> _Candidates:
@@ -613,18 +532,3 @@ class Refinement:
                            np.concatenate([cand.points, points]),
                            np.concatenate([cand.normals, normals]), cand.prior_m, prior,
                            tracked=True)
-
-    @staticmethod
-    def _clusters(est: ContactEstimate) -> list[np.ndarray]:
-        """Sample indices of the two k-means clusters, each ordered by distance to its
-        centre (the engine's labels when it clustered into two)."""
-        labels = est.labels
-        if labels is None or est.centers_base.shape[0] != 2:
-            labels = kmeans(est.samples_base, 2, seed=0).labels
-        groups = []
-        for c in (0, 1):
-            idx = np.flatnonzero(labels == c)
-            centre = est.samples_base[idx].mean(0)
-            order = np.argsort(np.linalg.norm(est.samples_base[idx] - centre, axis=1))
-            groups.append(idx[order])
-        return groups

@@ -1,0 +1,146 @@
+"""Where the second contact of a dual estimate may start, and the searches that pick it.
+
+The samples CDM draws often miss the second contact's basin, and pairing them blindly
+(the i-th sample of one k-means cluster with the i-th of the other, `kmeans_pairs`)
+leaves it unvisited. `SecondContactSearch` widens the starts to a fixed area-uniform set
+of surface search points (`pool`) and ranks pairs by how well they explain the wrench,
+by least squares: against a remembered first contact (`complete`, with that contact's
+force prior) or, without history, over spread-out samples as the first contact
+(`search_pairs`). The refinement then polishes the best pairs (`refinement.Refinement`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cdm_ros.clustering import kmeans
+from cdm_ros.inference.engine import ContactEstimate
+from cdm_ros.inference.surface_refiner import ForcePrior, SurfaceRefiner
+from cdm_ros.qp.projection import SurfaceContacts
+from cdm_ros.robot.kinematics import Kinematics
+from cdm_ros.robot.surface import to_base
+
+SEARCH_POINTS = 512
+"""Surface search points for the anchored second contact: a fixed area-uniform set
+(SEARCH_SEED) where contact 2 may also start, besides the projected samples. On
+validation seed 900 Table III is worse without them, most the varying-force world's
+C-RMSE-2; figures: docs/eval/settings.md#search-points."""
+PAIR_SEARCH = 32
+"""Default `pair_search`: samples tried as contact 1 of a dual estimate without history.
+Chosen on validation seeds 901 and 902 (docs/eval/settings.md#pair-search)."""
+PAIR_SEARCH_POINTS = 256
+"""Default `pair_search_points`: of the SEARCH_POINTS search points, how many the pair
+search tries as contact 2 (docs/eval/settings.md#pair-search)."""
+SEARCH_SEED = 0
+"""Seed of the fixed set of surface search points (`Refinement(search_points=...)`)."""
+ANCHOR_EXCLUSION_M = 0.05
+"""Samples nearer than this to the anchor are not candidates for the second contact."""
+
+
+@dataclass
+class Pool:
+    """Starting points of one contact: pick (N,) the CDM sample (-2: a search point),
+    links (N,), points (N, 3) and outward normals (N, 3), base_link."""
+
+    pick: np.ndarray
+    links: np.ndarray
+    points: np.ndarray
+    normals: np.ndarray
+
+
+class SecondContactSearch:
+    """The starts of a second contact and the least-squares searches over them.
+
+    refiner: its `solve_forces` / `pair_costs` and its surface (for the search points);
+    m: pairs returned; search_points: size of the fixed set (0: the samples only);
+    pair_search, pair_search_points: see `search_pairs`.
+    """
+
+    def __init__(self, refiner: SurfaceRefiner, m: int, search_points: int = SEARCH_POINTS,
+                 pair_search: int = PAIR_SEARCH,
+                 pair_search_points: int = PAIR_SEARCH_POINTS) -> None:
+        self.refiner = refiner
+        self.m = m
+        self.search_points = search_points
+        self.pair_search = pair_search
+        self.pair_search_points = pair_search_points
+        self._search: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def pool(self, kin: Kinematics, contacts: SurfaceContacts) -> Pool:
+        """Where contact 2 may start: the projected samples (rows 0..n_p-1) and, with
+        `search_points`, the fixed area-uniform set of touchable surface points (pick
+        -2), base_link at kin's q."""
+        picks = np.arange(len(contacts.points))
+        if not self.search_points:
+            return Pool(picks, contacts.links, contacts.points, contacts.normals)
+        if self._search is None:
+            rng = np.random.default_rng(SEARCH_SEED)
+            self._search = self.refiner.surface.sample(self.search_points, rng)
+        links, points_link, normals_link = self._search
+        pos, rot = kin.link_poses()
+        return Pool(np.concatenate([picks, np.full(len(links), -2)]),
+                    np.concatenate([contacts.links, links]),
+                    np.concatenate([contacts.points, to_base(links, points_link, pos, rot)]),
+                    np.concatenate([contacts.normals,
+                                    to_base(links, normals_link, pos, rot, points=False)]))
+
+    def complete(self, kin: Kinematics, w_hat: np.ndarray, link_a: int,
+                 point_a: np.ndarray, pool: Pool,
+                 prior_mean: np.ndarray, prior_inv_var: np.ndarray) -> np.ndarray:
+        """Indices (<= m,) into the pool of the points that best explain w_hat together
+        with the anchor (least-squares residual of the pair, plus the anchor's force
+        prior when it has one: prior_mean (2, 3) N, prior_inv_var (2,)), among those
+        ANCHOR_EXCLUSION_M or more from it (nearer ones are the anchor's own contact
+        again)."""
+        far = np.flatnonzero(np.linalg.norm(pool.points - point_a, axis=1)
+                             >= ANCHOR_EXCLUSION_M)
+        if len(far) == 0:
+            far = np.arange(len(pool.points))
+        links = np.stack([np.full(len(far), link_a), pool.links[far]], axis=1)
+        points = np.stack([np.broadcast_to(point_a, (len(far), 3)), pool.points[far]], 1)
+        prior = None
+        if prior_inv_var.any():
+            prior = ForcePrior(np.broadcast_to(prior_mean, (len(far), 2, 3)),
+                               np.broadcast_to(prior_inv_var, (len(far), 2)))
+        _, forces, resid = self.refiner.solve_forces(kin, w_hat, links, points, prior)
+        cost = (resid**2).sum(1) + (0.0 if prior is None else prior.cost(forces))
+        return far[np.argsort(cost)[: self.m]]
+
+    def search_pairs(self, kin: Kinematics, w_hat: np.ndarray, contacts: SurfaceContacts,
+                     n_pairs: int) -> tuple[Pool, np.ndarray]:
+        """Without history: contact 1 at the samples nearest pair_search k-means centres
+        of the projected samples, contact 2 at every sample and the first
+        pair_search_points search points at least ANCHOR_EXCLUSION_M away; returns the
+        pool and the rows (n_pairs, 2) into it of the pairs of lowest least-squares cost
+        (`SurfaceRefiner.pair_costs`), best first."""
+        starts = kmeans(contacts.points, min(self.pair_search, len(contacts.points)), seed=0)
+        first = np.unique(np.argmin(np.linalg.norm(
+            contacts.points[None] - starts.centers[:, None], axis=2), axis=1))
+        pool = self.pool(kin, contacts)  # rows 0..n_p-1: the samples themselves
+        n = len(contacts.points) + min(self.pair_search_points,
+                                       len(pool.points) - len(contacts.points))
+        ia, ib = (g.ravel() for g in np.meshgrid(first, np.arange(n), indexing="ij"))
+        keep = np.linalg.norm(pool.points[ia] - pool.points[ib], axis=1) >= ANCHOR_EXCLUSION_M
+        ia, ib = ia[keep], ib[keep]
+        cost = self.refiner.pair_costs(kin, w_hat, pool.links[:n], pool.points[:n], ia, ib)
+        best = np.argsort(cost, kind="stable")[:n_pairs]
+        return pool, np.stack([ia[best], ib[best]], axis=1)
+
+
+def kmeans_pairs(est: ContactEstimate, m: int) -> np.ndarray:
+    """(n, 2) sample indices, n <= m: the i-th sample of one k-means cluster with the i-th
+    of the other, each cluster ordered by distance to its centre (the engine's labels
+    when it clustered into two)."""
+    labels = est.labels
+    if labels is None or est.centers_base.shape[0] != 2:
+        labels = kmeans(est.samples_base, 2, seed=0).labels
+    groups = []
+    for c in (0, 1):
+        idx = np.flatnonzero(labels == c)
+        centre = est.samples_base[idx].mean(0)
+        order = np.argsort(np.linalg.norm(est.samples_base[idx] - centre, axis=1))
+        groups.append(idx[order])
+    n = min(m, len(groups[0]), len(groups[1]))
+    return np.stack([groups[0][:n], groups[1][:n]], axis=1)
