@@ -215,10 +215,12 @@ class PipelineConfig:
 
 # (topic, at least this many subscribers, at least this many publishers) that the
 # demo's own graph view must show before the simulator starts.
-READY_GRAPH = (("/joint_states", 4, 0), ("/base_ft", 2, 0), ("/contact_truth", 1, 0),
-               ("/external_joint_torque", 3, 1), ("/external_base_wrench", 3, 1),
+READY_GRAPH = (("/joint_states", 3, 0), ("/base_ft", 2, 0), ("/contact_truth", 1, 0),
+               ("/external_joint_torque", 2, 1), ("/external_base_wrench", 2, 1),
                ("/contact_samples", 2, 1), ("/contact_markers", 2, 1),
-               ("/contact_state", 1, 1), ("/contact_score", 1, 1), ("/diagnostics", 1, 3))
+               ("/contact_state", 1, 1), ("/contact_inputs/joint_state", 2, 1),
+               ("/contact_inputs/base_wrench", 2, 1), ("/contact_score", 1, 1),
+               ("/diagnostics", 1, 3))
 
 
 class Pipeline:
@@ -251,7 +253,7 @@ class Pipeline:
         self.sim = node("sim_driver", "cdm_ros.nodes.sim_driver_node", {
             "seed": cfg.seed, "scenarios": cfg.scenarios,
             "real_time_factor": cfg.real_time_factor, "pause_s": cfg.pause_s,
-            "wait_for_subscribers": 4})
+            "wait_for_subscribers": 3})
         self.nodes = [self.recorder, self.dob, self.cdm, self.qp, self.sim]
         self.status: dict[str, int | None] = {}
 

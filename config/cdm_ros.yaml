@@ -108,6 +108,11 @@ cdm:
     # explain the wrench is refined as two; two that one contact explains are published
     # as one). Expects a bool (true or false).
     count_check: true
+    # Publish what each cloud was estimated from, stamped like it:
+    # /contact_inputs/joint_state (q, tau_ext) and /contact_inputs/base_wrench, so
+    # qp_checker_node inputs:=cdm scores without 1 kHz subscriptions. Expects a bool
+    # (true or false).
+    publish_inputs: true
     # Estimate the windows in which a contact began too (false: report them on
     # /contact_state only, for models not trained on them). Expects a bool (true or
     # false).
@@ -196,6 +201,11 @@ qp_checker:
     # Largest stamp difference of the inputs joined into one sample. Expects a double in
     # [0, 0.5] s.
     pair_tolerance_s: 0.0
+    # Where q and W_ext_hat come from: 'cdm' (what cdm_node estimated each cloud from,
+    # /contact_inputs/*, 62.5 Hz) or 'streams' (the 1 kHz /joint_states,
+    # /external_joint_torque, /external_base_wrench: scores any estimator's clouds).
+    # Expects one of cdm, streams.
+    inputs: "cdm"
 
 cdm_recorder:
   ros__parameters:
@@ -212,7 +222,8 @@ cdm_recorder:
     # strings.
     topics: ["/joint_states", "/base_ft", "/contact_truth", "/external_joint_torque",
              "/external_base_wrench", "/contact_samples", "/contact_markers",
-             "/contact_state", "/contact_score", "/diagnostics"]
+             "/contact_state", "/contact_inputs/joint_state",
+             "/contact_inputs/base_wrench", "/contact_score", "/diagnostics"]
     # Storage plugin of the bag. Expects one of mcap, sqlite3.
     storage: "mcap"
     # Folder of the nodes' count files (*.json), stored in the bag's metadata for `cdm

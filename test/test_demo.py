@@ -27,7 +27,7 @@ def test_arguments_and_defaults() -> None:
     pipeline = demo.Pipeline(cfg)
     assert [p.name for p in pipeline.nodes] == ["recorder", "dob", "cdm", "qp_checker",
                                                 "sim_driver"]
-    assert "wait_for_subscribers:=4" in " ".join(pipeline.sim.command())
+    assert "wait_for_subscribers:=3" in " ".join(pipeline.sim.command())
 
 
 def test_demo_reports_a_node_that_cannot_start(tmp_path) -> None:

@@ -93,6 +93,33 @@ def test_every_due_cycle_is_published_or_skipped_with_a_reason(run) -> None:
     assert counts["published"][T.CONTACT_SAMPLES.name] == final["contact_cycles"]
 
 
+def test_every_cloud_comes_with_its_inputs_and_is_scored_or_counted(run) -> None:
+    """cdm_node publishes what each cloud was estimated from, with the cloud's stamp, and
+    qp_checker_node (inputs:=cdm, its default) scores the clouds from those alone: every
+    cloud is scored, dropped (counted by reason) or pending at the end."""
+    bag, pipeline = run
+    stamps: dict[str, list[int]] = {}
+    topics = [T.CONTACT_SAMPLES.name, T.CONTACT_INPUT_JOINTS.name,
+              T.CONTACT_INPUT_WRENCH.name, T.CONTACT_SCORE.name]
+    with BagReader(bag) as reader:
+        for m in reader.messages(topics):
+            stamps.setdefault(m.topic, []).append(stamp_to_ns(m.msg.header.stamp))
+            if m.topic == T.CONTACT_INPUT_JOINTS.name:
+                assert len(m.msg.position) == len(m.msg.effort) == 7
+                assert list(m.msg.name) == list(T.JOINT_NAMES)
+            if m.topic == T.CONTACT_INPUT_WRENCH.name:
+                assert m.msg.header.frame_id == T.BASE_FRAME
+    clouds = stamps[T.CONTACT_SAMPLES.name]
+    assert len(clouds) >= MIN_ESTIMATES
+    assert stamps[T.CONTACT_INPUT_JOINTS.name] == clouds
+    assert stamps[T.CONTACT_INPUT_WRENCH.name] == clouds
+    scored = stamps.get(T.CONTACT_SCORE.name, [])
+    assert set(scored) <= set(clouds) and len(scored) > 0
+    final = json.loads((pipeline.cfg.aux / "counts" / "qp_checker.json").read_text())["final"]
+    assert final["scored"] == len(scored)
+    assert final["scored"] + final["dropped_clouds"] + final["pending_clouds"] == len(clouds)
+
+
 def test_markers_land_near_the_true_contacts(run) -> None:
     bag, _ = run
     truth, distances = {}, []

@@ -51,7 +51,8 @@ def bad_clouds(stamp_ns: int) -> dict[str, PointCloud2]:
 def test_qp_checker_survives_bad_clouds(tmp_path) -> None:
     counts = tmp_path / "qp.json"
     log = tmp_path / "qp.log"
-    proc = start_node("cdm_ros.nodes.qp_checker_node", log, {"count_file": str(counts)})
+    proc = start_node("cdm_ros.nodes.qp_checker_node", log, {"count_file": str(counts),
+                                                              "inputs": "streams"})
     probe = Probe("qp_bad_input_probe")
     try:
         node = probe.node

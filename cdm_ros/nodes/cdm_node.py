@@ -61,7 +61,7 @@ from cdm_ros.constants import (
     N_SAMPLES,
 )
 from cdm_ros.nodes.common import BaseNode, StartupError, run_node
-from cdm_ros.nodes.messages import cloud_msg, stamp_msg
+from cdm_ros.nodes.messages import JointStateBuilder, WrenchBuilder, cloud_msg, stamp_msg
 from cdm_ros.nodes.params import INT32_MAX, Param, check_unique
 from cdm_ros.runtime import topics as T
 from cdm_ros.runtime.contact_detection import DEFAULT_DETECTOR, ContactDetector
@@ -192,6 +192,9 @@ PARAMS = check_unique((
     Param("force_prior_n_per_s", FORCE_PRIOR_N_PER_S, "Growth of a remembered contact "
           "force's standard deviation: the force prior of dual estimates after a single "
           "contact; 0 = off.", unit="N/s", low=0.0, high=1000.0),
+    Param("publish_inputs", True, "Publish what each cloud was estimated from, stamped like "
+          "it: /contact_inputs/joint_state (q, tau_ext) and /contact_inputs/base_wrench, so "
+          "qp_checker_node inputs:=cdm scores without 1 kHz subscriptions."),
     Param("count_check", True, "The residuals check the classifier's contact count (a "
           "single contact that cannot explain the wrench is refined as two; two that one "
           "contact explains are published as one)."),
@@ -293,6 +296,11 @@ class CdmInferenceNode(BaseNode):
         self.pub_samples = self.publisher(PointCloud2, T.CONTACT_SAMPLES)
         self.pub_markers = self.publisher(MarkerArray, T.CONTACT_MARKERS)
         self.pub_state = self.publisher(Int8, T.CONTACT_STATE)
+        self.pub_inputs = None
+        if self.param("publish_inputs"):
+            self.inputs_joints, self.inputs_wrench = JointStateBuilder(), WrenchBuilder()
+            self.pub_inputs = (self.publisher(JointState, T.CONTACT_INPUT_JOINTS),
+                               self.publisher(WrenchStamped, T.CONTACT_INPUT_WRENCH))
         self.subscribe(JointState, T.JOINT_STATES, self.on_joint_state)
         self.subscribe(JointState, T.EXTERNAL_JOINT_TORQUE, self.on_tau_ext)
         self.subscribe(WrenchStamped, T.EXTERNAL_BASE_WRENCH, self.on_base_wrench)
@@ -402,6 +410,12 @@ class CdmInferenceNode(BaseNode):
             self.pub_markers.publish(markers_msg(result.stamp_ns, None))
         else:
             est = result.estimate
+            if self.pub_inputs is not None:  # before the cloud: a scorer finds them first
+                q, w_ext = result.inputs
+                self.pub_inputs[0].publish(self.inputs_joints.build(result.stamp_ns, q,
+                                                                    effort=w_ext[:7]))
+                self.pub_inputs[1].publish(self.inputs_wrench.build(result.stamp_ns,
+                                                                    w_ext[7:13]))
             self.pub_samples.publish(cloud_msg(result.stamp_ns, pack_xyz(est.samples_base)))
             self.pub_markers.publish(markers_msg(result.stamp_ns, est.centers_base))
             self.pub_state.publish(Int8(data=int(est.n_contacts)))

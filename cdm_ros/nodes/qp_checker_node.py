@@ -4,7 +4,10 @@ Thin adapter over `cdm_ros.runtime.qp_runtime.QPRuntime`, which calls the QP lib
 (`cdm_ros.qp.scoring.score_samples`: eq. (2) with the friction cone, k-means clusters and
 best of samples):
 - /joint_states (q), /external_joint_torque and /external_base_wrench are validated,
-  joined by stamp and kept for `buffer_s` (2 s);
+  joined by stamp and kept for `buffer_s` (2 s); with `inputs:=cdm` the q, tau_ext and
+  base wrench cdm_node estimated each cloud from (/contact_inputs/joint_state and
+  /contact_inputs/base_wrench, stamped like the cloud) instead: the same scores of
+  cdm_node's clouds without three 1 kHz subscriptions;
 - each /contact_samples cloud is joined by stamp with its /contact_markers (the number
   of SPHERE markers is cdm_node's n_c) and scored with q and W_ext_hat at that stamp;
 - /contact_score (diagnostic_msgs/DiagnosticArray, stamped like the cloud): statuses
@@ -62,6 +65,10 @@ PARAMS = check_unique((
     Param("seed", 0, "k-means seed.", low=0, high=INT32_MAX),
     Param("pair_tolerance_s", 0.0, "Largest stamp difference of the inputs joined into "
           "one sample.", "s", 0.0, 0.5),
+    Param("inputs", "cdm", "Where q and W_ext_hat come from: 'cdm' (what cdm_node "
+          "estimated each cloud from, /contact_inputs/*, 62.5 Hz) or 'streams' (the 1 kHz "
+          "/joint_states, /external_joint_torque, /external_base_wrench: scores any "
+          "estimator's clouds).", choices=("cdm", "streams")),
 ))
 """qp_checker_node's parameters (plus `common.COMMON`)."""
 
@@ -84,9 +91,15 @@ class QPCheckerNode(BaseNode):
         self.joints = JointStateReader()
         self.clocks = StreamClocks(("q", "tau", "wrench", "samples", "markers"))
         self.pub_score = self.publisher(DiagnosticArray, T.CONTACT_SCORE)
-        self.subscribe(JointState, T.JOINT_STATES, self.on_joint_state)
-        self.subscribe(JointState, T.EXTERNAL_JOINT_TORQUE, self.on_tau_ext)
-        self.subscribe(WrenchStamped, T.EXTERNAL_BASE_WRENCH, self.on_base_wrench)
+        streams = self.param("inputs") == "streams"
+        self.wrench_topic = (T.EXTERNAL_BASE_WRENCH if streams else T.CONTACT_INPUT_WRENCH).name
+        if streams:
+            self.subscribe(JointState, T.JOINT_STATES, self.on_joint_state)
+            self.subscribe(JointState, T.EXTERNAL_JOINT_TORQUE, self.on_tau_ext)
+            self.subscribe(WrenchStamped, T.EXTERNAL_BASE_WRENCH, self.on_base_wrench)
+        else:
+            self.subscribe(JointState, T.CONTACT_INPUT_JOINTS, self.on_cdm_joints)
+            self.subscribe(WrenchStamped, T.CONTACT_INPUT_WRENCH, self.on_base_wrench)
         self.subscribe(PointCloud2, T.CONTACT_SAMPLES, self.on_samples)
         self.subscribe(MarkerArray, T.CONTACT_MARKERS, self.on_markers)
 
@@ -116,8 +129,16 @@ class QPCheckerNode(BaseNode):
                       lambda m: self.joints.read(m, ("effort",))[0],
                       lambda s, v: self.runtime.add_input(self.TAU, s, v))
 
+    def on_cdm_joints(self, msg: JointState) -> None:
+        def add(stamp: int, value) -> None:
+            self.runtime.add_input(self.Q, stamp, value[0])
+            self.runtime.add_input(self.TAU, stamp, value[1])
+
+        self._checked(T.CONTACT_INPUT_JOINTS.name, "q", msg,
+                      lambda m: self.joints.read(m, ("position", "effort")), add)
+
     def on_base_wrench(self, msg: WrenchStamped) -> None:
-        self._checked(T.EXTERNAL_BASE_WRENCH.name, "wrench", msg, read_wrench,
+        self._checked(self.wrench_topic, "wrench", msg, read_wrench,
                       lambda s, v: self.runtime.add_input(self.WRENCH, s, v))
 
     def on_samples(self, msg: PointCloud2) -> None:

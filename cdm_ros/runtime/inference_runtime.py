@@ -70,13 +70,15 @@ class CycleResult:
     """kind: "skip", "none", "onset" or "contact"; stamp_ns: the observation time (the
     window's last sample) for all but "skip"; reason for "skip"; estimate for "contact" (a
     ContactEstimate: samples_base (64, 3) m, n_contacts, p_dual, centers_base (n_c, 3)
-    m, history_used, latency_ms)."""
+    m, history_used, latency_ms); inputs for "contact": (q (7,) rad, W_ext_hat (13,):
+    tau_ext N m then the base wrench N, N m) at stamp_ns, what the estimate came from."""
 
     kind: str
     stamp_ns: int | None = None
     reason: str | None = None
     detail: str = ""
     estimate: Any = None
+    inputs: tuple[np.ndarray, np.ndarray] | None = None
 
 
 @dataclass
@@ -244,7 +246,9 @@ class InferenceRuntime:
         self.stats.contact_cycles += 1
         self.stats.degraded += int(bool(getattr(estimate, "degraded", False)))
         self.stats.dual += int(estimate.n_contacts == 2)
-        return CycleResult("contact", stamp_ns=snap.stamp_ns, estimate=estimate)
+        return CycleResult("contact", stamp_ns=snap.stamp_ns, estimate=estimate,
+                           inputs=(np.array(snap.q, dtype=float),
+                                   np.array(snap.wrench[-1], dtype=float)))
 
     def record_cycle_time(self, ms: float, period_s: float) -> bool:
         """Account a finished cycle (work + publishing); True if it missed the deadline."""

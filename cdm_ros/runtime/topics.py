@@ -46,13 +46,22 @@ CONTACT_SAMPLES = Topic("/contact_samples", "sensor_msgs/msg/PointCloud2", OUTPU
 CONTACT_MARKERS = Topic("/contact_markers", "visualization_msgs/msg/MarkerArray",
                         OUTPUT_DEPTH, 62.5)
 CONTACT_STATE = Topic("/contact_state", "std_msgs/msg/Int8", OUTPUT_DEPTH, 62.5)
+CONTACT_INPUT_JOINTS = Topic("/contact_inputs/joint_state", "sensor_msgs/msg/JointState",
+                             OUTPUT_DEPTH, 62.5)
+"""What cdm_node estimated each /contact_samples cloud from, stamped like it: q (position,
+rad) and tau_ext (effort, N m) at the window's last sample. With /contact_inputs/base_wrench
+a scorer needs no 1 kHz subscription (qp_checker_node inputs:=cdm)."""
+CONTACT_INPUT_WRENCH = Topic("/contact_inputs/base_wrench", "geometry_msgs/msg/WrenchStamped",
+                             OUTPUT_DEPTH, 62.5)
+"""The base wrench F_ext (base_link, N and N m) each cloud was estimated from."""
 CONTACT_SCORE = Topic("/contact_score", "diagnostic_msgs/msg/DiagnosticArray",
                       OUTPUT_DEPTH, 62.5)
 DIAGNOSTICS = Topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", OUTPUT_DEPTH, 1.0)
 
 ALL_TOPICS: tuple[Topic, ...] = (
     JOINT_STATES, BASE_FT, CONTACT_TRUTH, EXTERNAL_JOINT_TORQUE, EXTERNAL_BASE_WRENCH,
-    CONTACT_SAMPLES, CONTACT_MARKERS, CONTACT_STATE, CONTACT_SCORE, DIAGNOSTICS)
+    CONTACT_SAMPLES, CONTACT_MARKERS, CONTACT_STATE, CONTACT_INPUT_JOINTS, CONTACT_INPUT_WRENCH,
+    CONTACT_SCORE, DIAGNOSTICS)
 """Every topic of the system (what the recorder records by default)."""
 
 TOPICS_BY_NAME: dict[str, Topic] = {t.name: t for t in ALL_TOPICS}
