@@ -256,6 +256,8 @@ class Pipeline:
             "wait_for_subscribers": 3})
         self.nodes = [self.recorder, self.dob, self.cdm, self.qp, self.sim]
         self.status: dict[str, int | None] = {}
+        self.memory: dict[str, list[tuple[float, float]]] = {}
+        """Per node: (seconds into run_for, resident MB) samples."""
 
     def _wait_graph(self, deadline: float) -> str | None:
         """None when READY_GRAPH holds; else what is missing (or which process died)."""
@@ -320,9 +322,18 @@ class Pipeline:
             rclpy.shutdown(context=context)
 
     def run_for(self, seconds: float, progress: Callable[[str], None] | None = None) -> None:
-        """Wait `seconds` (or until the simulator ends); stop early if a node dies."""
-        end = time.monotonic() + seconds
+        """Wait `seconds` (or until the simulator ends); stop early if a node dies. Every
+        MEMORY_PERIOD_S each node's resident memory is sampled (`memory`)."""
+        start = time.monotonic()
+        end, next_sample = start + seconds, start
         while time.monotonic() < end:
+            if time.monotonic() >= next_sample:
+                next_sample += MEMORY_PERIOD_S
+                for p in self.nodes:
+                    mb = resident_mb(p.proc.pid) if p.alive() else None
+                    if mb is not None:
+                        self.memory.setdefault(p.name, []).append(
+                            (time.monotonic() - start, mb))
             dead = [p.name for p in self.nodes if p is not self.sim and not p.alive()]
             if dead or not self.sim.alive():
                 if dead and progress:
@@ -350,6 +361,35 @@ class Pipeline:
     def logs(self, lines: int = 15) -> str:
         return "\n".join(f"--- {p.name} ({p.log}) ---\n{p.tail(lines)}" for p in self.nodes
                          if p.proc is not None)
+
+
+MEMORY_PERIOD_S = 5.0
+"""How often `Pipeline.run_for` samples the nodes' resident memory."""
+MEMORY_WARMUP_S = 30.0
+"""Memory growth is measured from the first sample this far into the run (allocations of
+the first estimates, caches) to the last."""
+
+
+def resident_mb(pid: int) -> float | None:
+    """Resident memory (MB, VmRSS) of process `pid` from /proc (Linux); None elsewhere or
+    when the process is gone."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def memory_growth(samples: list[tuple[float, float]], warmup_s: float = MEMORY_WARMUP_S
+                  ) -> tuple[float, float, float] | None:
+    """(MB after warm-up, MB at the end, growth %) of one node's (t, MB) samples; None
+    when none was taken after the warm-up (a run shorter than it)."""
+    after = [mb for t, mb in samples if t >= warmup_s]
+    if not after:
+        return None
+    return after[0], after[-1], 100.0 * (after[-1] - after[0]) / after[0]
 
 
 # ------------------------------------------------------------------------- command
@@ -411,6 +451,11 @@ def run(args: argparse.Namespace) -> int:
     status = pipeline.stop()
     print("cdm demo: exit status " + ", ".join(f"{k} {v}" for k, v in status.items()),
           flush=True)
+    growth = {name: memory_growth(samples) for name, samples in pipeline.memory.items()}
+    if any(g is not None for g in growth.values()):
+        print(f"cdm demo: resident memory, {MEMORY_WARMUP_S:g} s in -> end: " + ", ".join(
+            f"{name} {g[0]:.1f} -> {g[1]:.1f} MB ({g[2]:+.1f} %)"
+            for name, g in growth.items() if g is not None), flush=True)
     failed = {k: v for k, v in status.items() if v != 0}
     if failed or not (bag / "metadata.yaml").is_file():
         print(pipeline.logs(), flush=True)

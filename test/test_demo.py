@@ -43,3 +43,14 @@ def test_demo_reports_a_node_that_cannot_start(tmp_path) -> None:
     assert f"{empty / 'model_card.json'}: missing" in proc.stdout
     left = subprocess.run(["pgrep", "-f", f"bag:={bag}"], capture_output=True, text=True)
     assert left.returncode == 1, f"processes left running: {left.stdout}"
+
+
+def test_resident_memory_of_a_live_process_and_its_growth() -> None:
+    import os
+
+    mb = demo.resident_mb(os.getpid())
+    assert mb is not None and 10.0 < mb < 100_000.0
+    assert demo.resident_mb(2**22 + 12345) is None  # no such process
+    samples = [(0.0, 50.0), (29.0, 80.0), (30.0, 100.0), (60.0, 101.0), (90.0, 102.0)]
+    assert demo.memory_growth(samples, warmup_s=30.0) == (100.0, 102.0, 2.0)
+    assert demo.memory_growth(samples[:2], warmup_s=30.0) is None
