@@ -1,10 +1,10 @@
 """qp_checker_node end to end over DDS with bad clouds: each one is dropped and counted
 with its reason, the node keeps running, and the next good cloud is scored.
 
-The bad clouds are what used to raise a KeyError inside the node's callback (and so end
-the process): a field with datatype 0 or an undefined code, and a cloud without `z`;
-plus a cloud in another frame than base_link, which used to be scored as if it were in
-base_link.
+The bad clouds are those a naive decoder would fail on inside the node's callback (and
+so end the process): a field with datatype 0 or an undefined code, and a cloud without
+`z`; plus a cloud in another frame than base_link, which must not be scored as if it
+were in base_link.
 """
 
 from __future__ import annotations

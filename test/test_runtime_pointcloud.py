@@ -66,7 +66,7 @@ def rejected(reason: str, fn, msg) -> str:
 
 def test_unreadable_clouds_are_rejected_with_a_reason_not_a_key_error() -> None:
     """Each way a subscriber's cloud can be unreadable is an InputRejected naming why
-    (a KeyError used to escape qp_checker_node's callback and kill it)."""
+    (never a KeyError, which would escape qp_checker_node's callback and end it)."""
     x, y = (pc.FieldSpec(a, 4 * i, pc.FLOAT32) for i, a in enumerate("xy"))
     for code in (0, 9, 255):  # unset, and codes sensor_msgs does not define
         msg = bad_cloud(fields=(x, y, pc.FieldSpec("z", 8, code)))
