@@ -75,3 +75,7 @@ FORCE_PRIOR_N_PER_S = 10.0
 the refinement's force prior (`cdm_ros.inference.refinement`). Chosen on validation
 seed 900 as the best C-RMSE-2 in the clean and the varying-force worlds, of the order of
 the latter's steepest force drift; figures: docs/eval/settings.md#force-prior."""
+PAIR_SEARCH = 32
+"""Samples the refinement's pair search tries as contact 1 of a dual estimate without
+history (`cdm_ros.inference.second_contact`). Chosen on validation seeds 901 and 902;
+figures: docs/eval/settings.md#pair-search."""

@@ -108,6 +108,10 @@ cdm:
     # explain the wrench is refined as two; two that one contact explains are published
     # as one). Expects a bool (true or false).
     count_check: true
+    # Samples tried as the first contact of a dual estimate without history (the pair
+    # search of the refinement; 0 = off: the k-means pairing, cheaper). Expects an
+    # integer in [0, 64].
+    pair_search: 32
     # Publish what each cloud was estimated from, stamped like it:
     # /contact_inputs/joint_state (q, tau_ext) and /contact_inputs/base_wrench, so
     # qp_checker_node inputs:=cdm scores without 1 kHz subscriptions. Expects a bool

@@ -243,7 +243,8 @@ def test_started_as_node() -> None:
 
 def test_parameter_services(tmp_path) -> None:
     """Real nodes: dob_node given an integer for a double (gain_joint:=50), cdm_node
-    given a noisier F/T sensor; list, get, describe (ranges), set refused (read-only)."""
+    given a noisier F/T sensor and two refinement levers off; list, get, describe
+    (ranges), set refused (read-only); the levers reach the refinement."""
     from rcl_interfaces.msg import ParameterType
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
@@ -256,7 +257,8 @@ def test_parameter_services(tmp_path) -> None:
                                {"gain_joint": 50})}
     if model_dir is not None:
         procs["cdm"] = start_node("cdm_ros.nodes.cdm_node", tmp_path / "cdm.log",
-                                  {"model_dir": model_dir, "base_force_noise_n": 0.5})
+                                  {"model_dir": model_dir, "base_force_noise_n": 0.5,
+                                   "pair_search": 0, "count_check": False})
     probe = Probe("param_client_probe")
 
     def call(future):
@@ -297,6 +299,9 @@ def test_parameter_services(tmp_path) -> None:
     assert codes == {node: 0 for node in procs}, codes
     if model_dir is None:
         pytest.skip(f"cdm_node part: {why}")
+    # the refinement was built with the levers given as parameters
+    log = (tmp_path / "cdm.log").read_text()
+    assert "refinement: force prior 10 N/s, pair search 0, count check off" in log, log
 
 
 def test_declaration_by_rclpy_is_one_line_too() -> None:

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cdm_ros.clustering import kmeans
+from cdm_ros.constants import PAIR_SEARCH
 from cdm_ros.inference.engine import ContactEstimate
 from cdm_ros.inference.surface_refiner import ForcePrior, SurfaceRefiner
 from cdm_ros.qp.projection import SurfaceContacts
@@ -27,9 +28,6 @@ SEARCH_POINTS = 512
 (SEARCH_SEED) where contact 2 may also start, besides the projected samples. On
 validation seed 900 Table III is worse without them, most the varying-force world's
 C-RMSE-2; figures: docs/eval/settings.md#search-points."""
-PAIR_SEARCH = 32
-"""Default `pair_search`: samples tried as contact 1 of a dual estimate without history.
-Chosen on validation seeds 901 and 902 (docs/eval/settings.md#pair-search)."""
 PAIR_SEARCH_POINTS = 256
 """Default `pair_search_points`: of the SEARCH_POINTS search points, how many the pair
 search tries as contact 2 (docs/eval/settings.md#pair-search)."""

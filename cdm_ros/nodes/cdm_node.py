@@ -59,6 +59,7 @@ from cdm_ros.constants import (
     FORCE_PRIOR_N_PER_S,
     LOOP_PERIOD_S,
     N_SAMPLES,
+    PAIR_SEARCH,
 )
 from cdm_ros.nodes.common import BaseNode, StartupError, run_node
 from cdm_ros.nodes.messages import JointStateBuilder, WrenchBuilder, cloud_msg, stamp_msg
@@ -129,6 +130,13 @@ def make_engine(node: BaseNode, model_dir: str, variant: str, seed: int, n_sampl
         raise StartupError(str(err)) from err
     node.get_logger().info(f"models loaded from {files.folder} (variant {variant}, "
                            f"onnxruntime {', '.join(engine_providers(engine))})")
+    if refine:
+        r = engine.refinement
+        prior = ("off" if r.force_prior_n_per_s is None
+                 else f"{r.force_prior_n_per_s:g} N/s")
+        node.get_logger().info(
+            f"refinement: force prior {prior}, pair search {r.pair_search}, count check "
+            f"{'on' if r.single_residual_max is not None else 'off'}")
     return engine
 
 
@@ -192,6 +200,9 @@ PARAMS = check_unique((
     Param("force_prior_n_per_s", FORCE_PRIOR_N_PER_S, "Growth of a remembered contact "
           "force's standard deviation: the force prior of dual estimates after a single "
           "contact; 0 = off.", unit="N/s", low=0.0, high=1000.0),
+    Param("pair_search", PAIR_SEARCH, "Samples tried as the first contact of a dual "
+          "estimate without history (the pair search of the refinement; 0 = off: the "
+          "k-means pairing, cheaper).", low=0, high=N_SAMPLES),
     Param("publish_inputs", True, "Publish what each cloud was estimated from, stamped like "
           "it: /contact_inputs/joint_state (q, tau_ext) and /contact_inputs/base_wrench, so "
           "qp_checker_node inputs:=cdm scores without 1 kHz subscriptions."),
@@ -325,6 +336,7 @@ class CdmInferenceNode(BaseNode):
 
         rate = self.param("force_prior_n_per_s")
         return {"force_prior_n_per_s": rate if rate > 0 else None,
+                "pair_search": self.param("pair_search"),
                 **count_check_settings(self.param("count_check"))}
 
     def _detector_parameters(self, noise: SensorNoise, sample_period_s: float
