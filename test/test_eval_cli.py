@@ -8,14 +8,14 @@ import json
 import pytest
 
 from cdm_ros.cli import main
-from cdm_ros.constants import DDIM_TAIL, FORCE_PRIOR_N_PER_S
+from cdm_ros.constants import DDIM_TAIL, FORCE_PRIOR_N_PER_S, PAIR_SEARCH
 from cdm_ros.eval.cli import parse_rate, parse_tail
 from cdm_ros.inference.refinement import (
     DEFAULT_REFINED,
     DEFAULT_REFINED_SINGLE,
     SWITCH_COST,
 )
-from cdm_ros.inference.second_contact import PAIR_SEARCH, SEARCH_POINTS
+from cdm_ros.inference.second_contact import SEARCH_POINTS
 
 STATES = ("single", "trans_dual", "steady_dual")
 TABLE1_KEYS = ("n", "m_rmse_cm", "failure_rate_pct", "qp_error", "jts_error",

@@ -7,7 +7,7 @@ import json
 import time
 from pathlib import Path
 
-from cdm_ros.constants import DDIM_TAIL, FORCE_PRIOR_N_PER_S, N_SAMPLES
+from cdm_ros.constants import DDIM_TAIL, FORCE_PRIOR_N_PER_S, N_SAMPLES, PAIR_SEARCH
 from cdm_ros.eval.experiments import Evaluator, summary
 from cdm_ros.files import write_json_atomic
 from cdm_ros.inference.refinement import (
@@ -20,7 +20,7 @@ from cdm_ros.inference.refinement import (
     Refinement,
     count_check_settings,
 )
-from cdm_ros.inference.second_contact import PAIR_SEARCH, SEARCH_POINTS
+from cdm_ros.inference.second_contact import SEARCH_POINTS
 from cdm_ros.sim.world import WORLDS, world_by_name
 
 TRAINING_SEEDS = range(0, 1000)

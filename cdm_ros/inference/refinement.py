@@ -2,13 +2,14 @@
 
 Single contact (predicted n_c = 1): the samples are projected onto the nearest link,
 slid along their links by `SurfaceRefiner` (all of them by default; with `m_single` fewer,
-the best by friction-cone QP score). Dual contact: k-means splits the samples into two
-clusters; the i-th sample of one cluster (ordered by distance to its centre) is paired
-with the i-th of the other, and `m` pairs are refined jointly. Each candidate ends in its
-own local minimum, so distinct modes stay distinct. Contacts known from history (an
-`Anchor`, a remembered pair) join the candidates (`RefiningEngine`). The output keeps the
-refined points as the samples (m_single or 2m of them, plus any from history), their
-residuals and force estimates, and the friction-cone QP of the best candidate.
+the best by friction-cone QP score). Dual contact: `m` pairs are refined jointly, found
+by `second_contact.SecondContactSearch` (the anchor with the points that best complete
+it; without an anchor the pair search, or the k-means pairing when it is off). Each
+candidate ends in its own local minimum, so distinct modes stay distinct. Contacts known
+from history (an `Anchor`, a remembered pair) join the candidates (`RefiningEngine`).
+The output keeps the refined points as the samples (m_single or 2m of them, plus any
+from history), their residuals and force estimates, and the friction-cone QP of the best
+candidate.
 """
 
 from __future__ import annotations
@@ -100,7 +101,6 @@ WINDOW_ANCHOR_FLAT_STEPS = 10
 WINDOW_ANCHOR_FLAT = 3.0
 """The window's first WINDOW_ANCHOR_FLAT_STEPS samples are settled when they change by
 less than this (noise-weighted norm)."""
-
 
 
 @dataclass
@@ -246,13 +246,11 @@ class Refinement:
         if force_prior_n_per_s is not None and not force_prior_n_per_s > 0:
             raise ValueError(f"force_prior_n_per_s must be positive, got {force_prior_n_per_s}")
         self.force_prior_n_per_s = force_prior_n_per_s
-        self.search_points = search_points
         self.cone_select = cone_select
         self.dual_residual_min = dual_residual_min
         self.window_anchor = window_anchor
         self.switch_cost = switch_cost
         self.dual_gain = dual_gain
-        self.pair_search = pair_search
         self.checker = checker or QPChecker()
         self.refiner = refiner or SurfaceRefiner(noise=noise)
         self.noise = noise
@@ -493,7 +491,8 @@ class Refinement:
         of the samples or search points that best complete it."""
         if anchor is None:
             pick = kmeans_pairs(est, self.m)
-            if self.pair_search and (deadline_s is None or time.perf_counter() < deadline_s):
+            if self.second.pair_search and (deadline_s is None
+                                            or time.perf_counter() < deadline_s):
                 pool, rows = self.second.search_pairs(kin, w_hat, contacts, len(pick))
                 return _Candidates(pool.pick[rows], pool.links[rows], pool.points[rows],
                                    pool.normals[rows], np.full(2, DUAL_PRIOR_M))

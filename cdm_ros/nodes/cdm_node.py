@@ -135,7 +135,7 @@ def make_engine(node: BaseNode, model_dir: str, variant: str, seed: int, n_sampl
         prior = ("off" if r.force_prior_n_per_s is None
                  else f"{r.force_prior_n_per_s:g} N/s")
         node.get_logger().info(
-            f"refinement: force prior {prior}, pair search {r.pair_search}, count check "
+            f"refinement: force prior {prior}, pair search {r.second.pair_search}, count check "
             f"{'on' if r.single_residual_max is not None else 'off'}")
     return engine
 
