@@ -28,6 +28,7 @@ from cdm_ros.robot.vec import cross
 
 DEFAULT_GAIN_JOINT = 100.0
 DEFAULT_GAIN_BASE = 100.0
+GRAVITY_NORM = float(-GRAVITY[2])
 
 
 class DisturbanceObserver:
@@ -47,6 +48,13 @@ class DisturbanceObserver:
         nv = self.model.nv
         self._upper = np.triu(np.ones((nv, nv), dtype=bool))
         self._views = self._data_views()
+        if not np.array_equal(GRAVITY, [0.0, 0.0, -GRAVITY_NORM]):
+            raise RuntimeError("_sample_signals assumes gravity along -z")
+        arm_mass = self.data.mass[0]  # filled by _data_views' computeAllTerms
+        base_weight = self._base_mass * GRAVITY
+        self._gravity_const = np.concatenate([arm_mass * GRAVITY + base_weight,
+                                              cross(self._base_com, base_weight)])
+        """The gravity wrench (6,) on the FT less the arm's com x weight (which moves)."""
         self._x0: np.ndarray | None = None
         self._integral = np.zeros(WRENCH_DIM)
 
@@ -77,8 +85,8 @@ class DisturbanceObserver:
 
         Pinocchio has no batched call, so the loop over samples stays in Python; it only
         copies each sample's M, C, g, hg and CoM into (S, ...) arrays, and the products
-        are then taken on all samples at once (the same products, to the bit, as one
-        sample at a time: `update` and `run` agree exactly).
+        are then taken on all samples at once (the same products, to the bit, as for a
+        one-sample batch; `update`'s own one-sample path agrees to rounding).
         """
         model, data = self.model, self.data
         all_terms, coriolis = pin.computeAllTerms, pin.computeCoriolisMatrix
@@ -122,13 +130,38 @@ class DisturbanceObserver:
         """One sample: q (7,) rad, qd (7,) rad/s, measured link-side joint torques (7,)
         N m, and the F/T reading (6,) [force N, torque N m]: the wrench the mount exerts on
         base_link, at the base origin in base_link axes. Returns the W_ext estimate (13,)."""
-        x, u = self._signals(*(np.asarray(a, float)[None] for a in
-                               (q, qd, tau_joint, wrench_mount)))
+        x, u = self._sample_signals(np.asarray(q, float), np.asarray(qd, float),
+                                    np.asarray(tau_joint, float),
+                                    np.asarray(wrench_mount, float))
         if self._x0 is None:
-            self._x0 = x[0]
-        r = self.gains * (x[0] - self._x0 - self._integral)
-        self._integral += (u[0] + r) * self.dt
+            self._x0 = x
+        r = self.gains * (x - self._x0 - self._integral)
+        self._integral += (u + r) * self.dt
         return r
+
+    def _sample_signals(self, q: np.ndarray, qd: np.ndarray, tau_joint: np.ndarray,
+                        wrench_mount: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`_signals` of one sample, x (13,) and u (13,), written for one sample: the
+        (S, ...) path costs ~50 us of numpy overhead per call at S = 1, ten times the
+        Pinocchio calls, and dob_node calls this at 1 kHz. Equal to `_signals` to
+        rounding (test_dob)."""
+        model, data = self.model, self.data
+        m_view, c_view, g_view, hg_view, com_view = self._views
+        pin.computeAllTerms(model, data, q, qd)  # M (upper triangle only), g, hg, com
+        p = np.where(self._upper, m_view, m_view.T) @ qd
+        pin.computeCoriolisMatrix(model, data, q, qd)
+        beta = c_view.T @ qd - g_view
+        (cx, cy, cz), (lx, ly, lz) = com_view, hg_view[:3]
+        h = hg_view.copy()
+        h[3] += cy * lz - cz * ly  # angular momentum about the base origin: + com x l
+        h[4] += cz * lx - cx * lz
+        h[5] += cx * ly - cy * lx
+        wz = -data.mass[0] * GRAVITY_NORM  # the arm's weight (0, 0, wz) at its CoM
+        gravity = self._gravity_const.copy()
+        gravity[3] += cy * wz  # + com x weight
+        gravity[4] -= cx * wz
+        return (np.concatenate([p, h]),
+                np.concatenate([tau_joint + beta, wrench_mount + gravity]))
 
     def run(self, q: np.ndarray, qd: np.ndarray, tau_joint: np.ndarray,
             wrench_mount: np.ndarray) -> np.ndarray:

@@ -61,7 +61,7 @@ from cdm_ros.constants import (
     N_SAMPLES,
     PAIR_SEARCH,
 )
-from cdm_ros.nodes.common import BaseNode, StartupError, run_node
+from cdm_ros.nodes.common import BaseNode, StartupError, input_batch_param, run_node
 from cdm_ros.nodes.messages import JointStateBuilder, WrenchBuilder, cloud_msg, stamp_msg
 from cdm_ros.nodes.params import INT32_MAX, Param, check_unique
 from cdm_ros.runtime import topics as T
@@ -186,6 +186,7 @@ def markers_msg(stamp_ns: int, centers_base) -> MarkerArray:
 
 
 PARAMS = check_unique((
+    input_batch_param(0.002),
     Param("model_dir", "", "Exported model folder ('' = the default search: "
           "$CDM_MODELS_DIR, the package share, the checkout's models/)."),
     Param("variant", "sdf", "Denoiser variant: sdf (the paper's CDM) or nosdf (the "

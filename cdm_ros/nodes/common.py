@@ -61,6 +61,9 @@ from cdm_ros.runtime.stats import WarningThrottle
 DIAGNOSTICS_PERIOD_S = 1.0
 WARN_PERIOD_S = 2.0
 """Throttle of the bad-input warnings: one per kind (topic and reason) per period."""
+TAKE_LIMIT = 1000
+"""Most messages `take_inputs` takes from one subscription per wake (1 s at 1 kHz), so
+that a flood cannot starve the timers."""
 ACK_TIMEOUT_S = 3.0
 """Longest wait at shutdown for the subscribers to acknowledge what was published."""
 
@@ -77,6 +80,15 @@ COMMON = check_unique((
           choices=("reliable", "best_effort")),
 ))
 """Parameters of every node."""
+
+
+def input_batch_param(default_s: float) -> Param:
+    """The `input_batch_s` parameter of a node with 1 kHz inputs (see `BaseNode.spin`)."""
+    return Param("input_batch_s", default_s, "Longest time input messages queue before "
+                 "the node takes all of them at once: rclpy's cost per wake (~0.1-0.2 ms "
+                 "on a 2-core machine) is paid once per batch instead of once per "
+                 "message; each message waits at most this long (0 = each as it arrives).",
+                 "s", 0.0, 0.1)
 
 
 class StartupError(RuntimeError):
@@ -150,9 +162,11 @@ class BaseNode(Node):
         self._qos_warned: set[tuple[str, str]] = set()
         self.exit_code = 0
         self._pubs: list[CountingPublisher] = []
+        self._inputs: list[tuple[Any, Callable[[Any], None]]] = []
         self._specs = {p.name: p for p in all_params(type(self))}
         self.count_file = self.param("count_file")
         self.input_reliability = self.param("input_reliability")
+        self.input_batch_s = self.param("input_batch_s") if "input_batch_s" in self._specs else 0.0
         self._diagnostics = None
         self.diagnostics_level: int | None = None
         """Level of the last /diagnostics report published (None: none yet)."""
@@ -224,9 +238,11 @@ class BaseNode(Node):
         profile = profile or self.input_qos(topic)
         self._watched[topic.name] = (
             "reliable" if profile.reliability == ReliabilityPolicy.RELIABLE else "best_effort")
-        return self.create_subscription(
+        sub = self.create_subscription(
             msg_type, topic.name, callback, profile,
             event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False), **kwargs)
+        self._inputs.append((sub, callback))
+        return sub
 
     def _check_qos(self) -> None:
         """Warn once per publisher whose reliability cannot reach our subscription."""
@@ -297,8 +313,39 @@ class BaseNode(Node):
 
     # -- life cycle
     def spin(self, executor, stop: threading.Event) -> None:
+        """Serve callbacks until `stop`. With `input_batch_s` > 0 the node wakes at most
+        once per that period and then takes everything queued on every input
+        (`take_inputs`): rclpy's cost per wake (building the wait set, ~0.1-0.2 ms of
+        Python) is paid once per batch instead of once per message."""
+        period = self.input_batch_s
         while not stop.is_set() and rclpy.ok(context=self.context):
             executor.spin_once(timeout_sec=0.1)
+            if period > 0:
+                woke = time.monotonic()
+                self.take_inputs()
+                rest = woke + period - time.monotonic()
+                if rest > 0:
+                    stop.wait(rest)
+
+    def take_inputs(self, limit: int = TAKE_LIMIT) -> int:
+        """Take the messages already queued on every subscription (at most `limit` per
+        subscription) and run their callbacks, in the executor's thread (every node's
+        executor is single-threaded). Returns how many were taken.
+
+        The take is rclpy's own (`Subscription.handle.take_message`, what the executor
+        calls, in Jazzy as in later releases); the messages of one topic keep their
+        order, topics are taken one after the other (the nodes join streams by stamp).
+        """
+        taken = 0
+        for sub, callback in self._inputs:
+            for _ in range(limit):
+                with sub.handle:
+                    got = sub.handle.take_message(sub.msg_type, sub.raw)
+                if got is None:
+                    break
+                callback(got[0])
+                taken += 1
+        return taken
 
     def final_report(self) -> dict[str, Any]:
         """Extra content of the count file (final statistics)."""

@@ -26,7 +26,7 @@ import numpy as np
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 
-from cdm_ros.nodes.common import BaseNode, StartupError, run_node
+from cdm_ros.nodes.common import BaseNode, StartupError, input_batch_param, run_node
 from cdm_ros.nodes.messages import JointStateBuilder, WrenchBuilder
 from cdm_ros.nodes.params import Param, check_unique
 from cdm_ros.runtime import topics as T
@@ -48,6 +48,7 @@ DEFAULT_GAIN_JOINT = DEFAULT_GAIN_BASE = 100.0
 from there, which would load Pinocchio for `--help`."""
 
 PARAMS = check_unique((
+    input_batch_param(0.002),
     Param("gain_joint", DEFAULT_GAIN_JOINT, "Momentum observer gain K_J.", "1/s",
           0.001, 10000.0),
     Param("gain_base", DEFAULT_GAIN_BASE, "Base wrench observer gain K_B.", "1/s",

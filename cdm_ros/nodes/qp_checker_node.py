@@ -37,7 +37,7 @@ from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState, PointCloud2
 from visualization_msgs.msg import Marker, MarkerArray
 
-from cdm_ros.nodes.common import BaseNode, run_node
+from cdm_ros.nodes.common import BaseNode, input_batch_param, run_node
 from cdm_ros.nodes.messages import diagnostic_array, diagnostic_status
 from cdm_ros.nodes.params import INT32_MAX, Param, check_unique
 from cdm_ros.runtime import topics as T
@@ -56,6 +56,7 @@ NODE_NAME = T.QP_CHECKER_NODE
 
 
 PARAMS = check_unique((
+    input_batch_param(0.005),
     Param("buffer_s", 2.0, "History of q and W_ext_hat kept for the clouds to be "
           "scored at their stamps.", "s", 0.01, 600.0),
     Param("max_backlog", 32, "Clouds waiting to be scored at most (when scoring falls "

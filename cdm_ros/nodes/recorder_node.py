@@ -24,7 +24,7 @@ from pathlib import Path
 from rclpy.executors import SingleThreadedExecutor
 
 from cdm_ros.bag.writer import BagWriter
-from cdm_ros.nodes.common import BaseNode, StartupError, qos, run_node
+from cdm_ros.nodes.common import BaseNode, StartupError, input_batch_param, qos, run_node
 from cdm_ros.nodes.params import Param, check_unique
 from cdm_ros.runtime import topics as T
 
@@ -42,6 +42,7 @@ def _msg_class(msgtype: str):
 
 
 PARAMS = check_unique((
+    input_batch_param(0.02),
     Param("bag", "", "rosbag2 folder to create (required; must not exist).",
           default_note="required: give it per run, -p bag:=DIR"),
     Param("topics", tuple(t.name for t in T.ALL_TOPICS), "Topics to record (of the "
