@@ -53,6 +53,11 @@ dob:
     # QoS reliability of the subscriptions (best_effort for a driver that publishes best
     # effort). Expects one of reliable, best_effort.
     input_reliability: "reliable"
+    # Longest time input messages queue before the node takes all of them at once:
+    # rclpy's cost per wake (~0.1-0.2 ms on a 2-core machine) is paid once per batch
+    # instead of once per message; each message waits at most this long (0 = each as
+    # it arrives). Expects a double in [0, 0.1] s.
+    input_batch_s: 0.002
     # Momentum observer gain K_J. Expects a double in [0.001, 10000] 1/s.
     gain_joint: 100.0
     # Base wrench observer gain K_B. Expects a double in [0.001, 10000] 1/s.
@@ -84,6 +89,11 @@ cdm:
     # QoS reliability of the subscriptions (best_effort for a driver that publishes best
     # effort). Expects one of reliable, best_effort.
     input_reliability: "reliable"
+    # Longest time input messages queue before the node takes all of them at once:
+    # rclpy's cost per wake (~0.1-0.2 ms on a 2-core machine) is paid once per batch
+    # instead of once per message; each message waits at most this long (0 = each as
+    # it arrives). Expects a double in [0, 0.1] s.
+    input_batch_s: 0.002
     # Exported model folder ('' = the default search: $CDM_MODELS_DIR, the package
     # share, the checkout's models/). Expects a string.
     model_dir: ""
@@ -191,6 +201,11 @@ qp_checker:
     # QoS reliability of the subscriptions (best_effort for a driver that publishes best
     # effort). Expects one of reliable, best_effort.
     input_reliability: "reliable"
+    # Longest time input messages queue before the node takes all of them at once:
+    # rclpy's cost per wake (~0.1-0.2 ms on a 2-core machine) is paid once per batch
+    # instead of once per message; each message waits at most this long (0 = each as
+    # it arrives). Expects a double in [0, 0.1] s.
+    input_batch_s: 0.005
     # History of q and W_ext_hat kept for the clouds to be scored at their stamps.
     # Expects a double in [0.01, 600] s.
     buffer_s: 2.0
@@ -219,6 +234,11 @@ cdm_recorder:
     # QoS reliability of the subscriptions (best_effort for a driver that publishes best
     # effort). Expects one of reliable, best_effort.
     input_reliability: "reliable"
+    # Longest time input messages queue before the node takes all of them at once:
+    # rclpy's cost per wake (~0.1-0.2 ms on a 2-core machine) is paid once per batch
+    # instead of once per message; each message waits at most this long (0 = each as
+    # it arrives). Expects a double in [0, 0.1] s.
+    input_batch_s: 0.02
     # rosbag2 folder to create (required; must not exist). Expects a string. Given per
     # run on the command line (-p bag:=DIR; the launch file's record:=DIR).
     # bag: ""
