@@ -27,9 +27,10 @@ from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 
 from cdm_ros.nodes.common import BaseNode, StartupError, input_batch_param, run_node
-from cdm_ros.nodes.messages import JointStateBuilder, WrenchBuilder
+from cdm_ros.nodes.messages import RawReader
 from cdm_ros.nodes.params import Param, check_unique
 from cdm_ros.runtime import topics as T
+from cdm_ros.runtime.cdr import JointStateEncoder, WrenchEncoder
 from cdm_ros.runtime.stats import ReasonCounter
 from cdm_ros.runtime.validation import (
     InputRejected,
@@ -99,11 +100,14 @@ class DobNode(BaseNode):
         self.rejected = ReasonCounter()
         self.joints = JointStateReader()
         self.clocks = StreamClocks(("joint_states", "base_ft"))
-        self.out_tau, self.out_wrench = JointStateBuilder(), WrenchBuilder()
+        # 1 kHz in and out as CDR bytes (runtime.cdr): no rclpy message objects
+        self.read_joints, self.read_ft = RawReader(JointState), RawReader(WrenchStamped)
+        self.out_tau = JointStateEncoder(T.JOINT_NAMES)
+        self.out_wrench = WrenchEncoder(T.BASE_FRAME)
         self.pub_tau = self.publisher(JointState, T.EXTERNAL_JOINT_TORQUE)
         self.pub_wrench = self.publisher(WrenchStamped, T.EXTERNAL_BASE_WRENCH)
-        self.subscribe(JointState, T.JOINT_STATES, self.on_joint_state)
-        self.subscribe(WrenchStamped, T.BASE_FT, self.on_ft)
+        self.subscribe(JointState, T.JOINT_STATES, self.on_joint_state, raw=True)
+        self.subscribe(WrenchStamped, T.BASE_FT, self.on_ft, raw=True)
         self._gaps_logged = 0
 
     def _reject(self, topic: str, err: InputRejected) -> None:
@@ -117,8 +121,9 @@ class DobNode(BaseNode):
             self.runtime.restart()
         return stamp
 
-    def on_joint_state(self, msg: JointState) -> None:
+    def on_joint_state(self, data: bytes) -> None:
         try:  # content first: a rejected message leaves the stream's state alone
+            msg = self.read_joints(data)
             q, qd, tau = self.joints.read(msg)
             stamp = self._stamp("joint_states", msg)
             outputs = self.runtime.add_joint_state(stamp, q, qd, tau)
@@ -127,8 +132,9 @@ class DobNode(BaseNode):
             return
         self._publish(outputs)
 
-    def on_ft(self, msg: WrenchStamped) -> None:
+    def on_ft(self, data: bytes) -> None:
         try:
+            msg = self.read_ft(data)
             wrench = read_wrench(msg, self.ft_frame) - self.ft_bias
             stamp = self._stamp("base_ft", msg)
             outputs = self.runtime.add_ft(stamp, wrench)
@@ -143,8 +149,8 @@ class DobNode(BaseNode):
                 self._gaps_logged = self.runtime.gaps
                 self.warn_throttled("gap", f"gap of {self.runtime.last_gap_ns * 1e-6:.1f} ms "
                                     "in the input stream: observer restarted")
-            self.pub_tau.publish(self.out_tau.build(out.stamp_ns, effort=out.wrench[:7]))
-            self.pub_wrench.publish(self.out_wrench.build(out.stamp_ns, out.wrench[7:13]))
+            self.pub_tau.publish(self.out_tau.encode(out.stamp_ns, effort=out.wrench[:7]))
+            self.pub_wrench.publish(self.out_wrench.encode(out.stamp_ns, out.wrench[7:13]))
 
     def diagnostic_values(self):
         values = {"observer_restarts": self.runtime.resets, "stream_gaps": self.runtime.gaps,

@@ -1,5 +1,6 @@
 """ROS messages of the package's topics built from numpy (and the builders that reuse
-one message per topic): stamps, JointState, WrenchStamped, PointCloud2, diagnostics."""
+one message per topic): stamps, JointState, WrenchStamped, PointCloud2, diagnostics; and
+the readers of raw (CDR) subscriptions on the 1 kHz topics."""
 
 from __future__ import annotations
 
@@ -14,8 +15,39 @@ from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState, PointCloud2, PointField
 
 from cdm_ros.runtime import topics as T
+from cdm_ros.runtime.cdr import CdrError, JointStateDecoder, decode_wrench
 from cdm_ros.runtime.pointcloud import PackedCloud
 from cdm_ros.runtime.stamps import ns_to_sec_nanosec
+from cdm_ros.runtime.validation import InputRejected
+
+
+class RawReader:
+    """Reads the bytes of a raw subscription (`subscribe(..., raw=True)`) of a
+    JointState or WrenchStamped topic: `runtime.cdr`'s decoder first, rclpy's own
+    deserializer for what it does not decode (another CDR encapsulation); bytes neither
+    reads raise InputRejected("encoding")."""
+
+    def __init__(self, msg_type) -> None:
+        self.msg_type = msg_type
+        if msg_type is JointState:
+            self.decode = JointStateDecoder().decode
+        elif msg_type is WrenchStamped:
+            self.decode = decode_wrench
+        else:
+            raise TypeError(f"no CDR decoder for {msg_type.__name__}")
+
+    def __call__(self, data: bytes):
+        try:
+            return self.decode(data)
+        except CdrError:
+            pass
+        from rclpy.serialization import deserialize_message
+
+        try:
+            return deserialize_message(data, self.msg_type)
+        except Exception as err:  # rclpy raises several kinds for bad bytes
+            raise InputRejected("encoding", f"{len(data)} bytes do not decode as "
+                                f"{self.msg_type.__name__}: {err}") from None
 
 
 def stamp_msg(stamp_ns: int) -> Time:

@@ -5,7 +5,7 @@ Every check raises `InputRejected` with a short machine-readable `reason` (count
 produces no output: the nodes never publish what they computed from bad input.
 
 Readers are duck-typed: `msg.name`, `msg.position`, ... as in sensor_msgs/JointState and
-geometry_msgs/WrenchStamped, from rclpy or from rosbags.
+geometry_msgs/WrenchStamped, from rclpy, from rosbags or from `runtime.cdr`'s decoders.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from cdm_ros.runtime.cdr import WrenchData
 from cdm_ros.runtime.stamps import stamp_to_ns
 from cdm_ros.runtime.topics import BASE_FRAME, JOINT_NAMES
 
@@ -31,6 +32,7 @@ REASONS: tuple[str, ...] = (
     "out_of_bounds",   # a wrench or joint torque beyond what the arm can physically see
     "spacing_short",   # joined sample closer to the previous one than the sample period
     "spacing_long",    # joined sample further from the previous one (not yet a gap)
+    "encoding",        # serialized bytes that do not decode as the topic's type
 )
 
 
@@ -117,8 +119,11 @@ def require_frame(msg, frame_id: str = BASE_FRAME, what: str = "message") -> Non
 def read_wrench(msg, frame_id: str = BASE_FRAME) -> np.ndarray:
     """(6,) [force x y z (N), torque x y z (N m)] of a WrenchStamped in `frame_id`."""
     require_frame(msg, frame_id, "wrench")
-    f, t = msg.wrench.force, msg.wrench.torque
-    values = np.array([f.x, f.y, f.z, t.x, t.y, t.z], dtype=float)
+    if isinstance(msg, WrenchData):
+        values = np.array(msg.values, dtype=float)
+    else:
+        f, t = msg.wrench.force, msg.wrench.torque
+        values = np.array([f.x, f.y, f.z, t.x, t.y, t.z], dtype=float)
     return _finite(values, "WrenchStamped.wrench")
 
 
