@@ -118,3 +118,27 @@ def test_one_decoder_follows_a_stream_whose_names_change():
         got = decoder.decode(serialize_message(msg))
         assert got.name == tuple(names)
         assert np.array_equal(got.effort, np.asarray(msg.effort, float))
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 64])
+@pytest.mark.parametrize("frame", ["base_link", "ab"])
+def test_encoded_clouds_deserialize_in_rclpy_to_the_packed_cloud(n, frame):
+    from sensor_msgs.msg import PointCloud2
+
+    from cdm_ros.runtime.cdr import CloudEncoder
+    from cdm_ros.runtime.pointcloud import pack_truth, pack_xyz, unpack
+
+    rng = np.random.default_rng(n)
+    enc = CloudEncoder(frame)
+    for packed in (pack_xyz(rng.normal(size=(n, 3))),
+                   pack_truth(rng.normal(size=(n, 3)), rng.normal(size=(n, 3)),
+                              rng.integers(0, 7, n))):
+        msg = deserialize_message(enc.encode(42_000_000_007, packed), PointCloud2)
+        assert stamp_to_ns(msg.header.stamp) == 42_000_000_007 and msg.header.frame_id == frame
+        assert (msg.height, msg.width, msg.point_step, msg.row_step) == (
+            1, n, packed.point_step, packed.row_step)
+        assert not msg.is_bigendian and msg.is_dense and bytes(msg.data) == packed.data
+        assert [(f.name, f.offset, f.datatype, f.count) for f in msg.fields] == [
+            (f.name, f.offset, f.datatype, f.count) for f in packed.fields]
+        cols = unpack(msg)
+        assert set(cols) == {f.name for f in packed.fields}

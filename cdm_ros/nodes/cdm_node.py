@@ -62,7 +62,13 @@ from cdm_ros.constants import (
     PAIR_SEARCH,
 )
 from cdm_ros.nodes.common import BaseNode, StartupError, input_batch_param, run_node
-from cdm_ros.nodes.messages import JointStateBuilder, WrenchBuilder, cloud_msg, stamp_msg
+from cdm_ros.nodes.messages import (
+    JointStateBuilder,
+    RawReader,
+    WrenchBuilder,
+    cloud_msg,
+    stamp_msg,
+)
 from cdm_ros.nodes.params import INT32_MAX, Param, check_unique
 from cdm_ros.runtime import topics as T
 from cdm_ros.runtime.contact_detection import DEFAULT_DETECTOR, ContactDetector
@@ -313,9 +319,12 @@ class CdmInferenceNode(BaseNode):
             self.inputs_joints, self.inputs_wrench = JointStateBuilder(), WrenchBuilder()
             self.pub_inputs = (self.publisher(JointState, T.CONTACT_INPUT_JOINTS),
                                self.publisher(WrenchStamped, T.CONTACT_INPUT_WRENCH))
-        self.subscribe(JointState, T.JOINT_STATES, self.on_joint_state)
-        self.subscribe(JointState, T.EXTERNAL_JOINT_TORQUE, self.on_tau_ext)
-        self.subscribe(WrenchStamped, T.EXTERNAL_BASE_WRENCH, self.on_base_wrench)
+        # the 1 kHz inputs as CDR bytes (runtime.cdr): no rclpy message objects
+        self.read_q, self.read_tau = RawReader(JointState), RawReader(JointState)
+        self.read_wrench = RawReader(WrenchStamped)
+        self.subscribe(JointState, T.JOINT_STATES, self.on_joint_state, raw=True)
+        self.subscribe(JointState, T.EXTERNAL_JOINT_TORQUE, self.on_tau_ext, raw=True)
+        self.subscribe(WrenchStamped, T.EXTERNAL_BASE_WRENCH, self.on_base_wrench, raw=True)
         self.ticks = TickLatch()
         self._worker_stop = threading.Event()
         self._worker = threading.Thread(target=self._work, name="cdm_inference", daemon=True)
@@ -354,8 +363,9 @@ class CdmInferenceNode(BaseNode):
         self.rejected[err.reason] += 1
         self.warn_throttled(f"{topic} {err.reason}", f"{topic}: dropped ({err.reason}): {err}")
 
-    def _add(self, topic: str, stream: int, msg, read) -> None:
+    def _add(self, topic: str, stream: int, data: bytes, decode: RawReader, read) -> None:
         try:  # content first: a rejected message leaves the stream's state alone
+            msg = decode(data)
             value = read(msg)
             stamp = header_stamp_ns(msg)
             if self.clocks.check(stream, stamp):
@@ -373,16 +383,16 @@ class CdmInferenceNode(BaseNode):
                                 f" ms before stamp {stamp_ns} ns: the window starts again"
                                 " from it")
 
-    def on_joint_state(self, msg: JointState) -> None:
-        self._add(T.JOINT_STATES.name, self.Q, msg,
+    def on_joint_state(self, data: bytes) -> None:
+        self._add(T.JOINT_STATES.name, self.Q, data, self.read_q,
                   lambda m: self.joints.read(m, ("position",))[0])
 
-    def on_tau_ext(self, msg: JointState) -> None:
-        self._add(T.EXTERNAL_JOINT_TORQUE.name, self.TAU, msg,
+    def on_tau_ext(self, data: bytes) -> None:
+        self._add(T.EXTERNAL_JOINT_TORQUE.name, self.TAU, data, self.read_tau,
                   lambda m: self.bounds.check_joint_torque(self.joints.read(m, ("effort",))[0]))
 
-    def on_base_wrench(self, msg: WrenchStamped) -> None:
-        self._add(T.EXTERNAL_BASE_WRENCH.name, self.WRENCH, msg,
+    def on_base_wrench(self, data: bytes) -> None:
+        self._add(T.EXTERNAL_BASE_WRENCH.name, self.WRENCH, data, self.read_wrench,
                   lambda m: self.bounds.check_wrench(read_wrench(m)))
 
     # -- the 16 ms cycle

@@ -33,9 +33,9 @@ from sensor_msgs.msg import JointState, PointCloud2
 
 from cdm_ros.constants import SIM_DT
 from cdm_ros.nodes.common import BaseNode, StartupError, run_node
-from cdm_ros.nodes.messages import CloudBuilder, JointStateBuilder, WrenchBuilder
 from cdm_ros.nodes.params import INT32_MAX, Param, check_unique
 from cdm_ros.runtime import topics as T
+from cdm_ros.runtime.cdr import CloudEncoder, JointStateEncoder, WrenchEncoder
 from cdm_ros.runtime.pointcloud import pack_truth
 
 NODE_NAME = T.SIM_DRIVER_NODE
@@ -82,7 +82,9 @@ class SimDriverNode(BaseNode):
         self.pub_joints = self.publisher(JointState, T.JOINT_STATES)
         self.pub_ft = self.publisher(WrenchStamped, T.BASE_FT)
         self.pub_truth = self.publisher(PointCloud2, T.CONTACT_TRUTH)
-        self.joints, self.ft, self.truth = JointStateBuilder(), WrenchBuilder(), CloudBuilder()
+        # 1 kHz as CDR bytes (runtime.cdr): no rclpy message objects
+        self.joints = JointStateEncoder(T.JOINT_NAMES)
+        self.ft, self.truth = WrenchEncoder(T.BASE_FRAME), CloudEncoder(T.BASE_FRAME)
         self.samples = 0
         self.scenario = -1
         self.reanchored = 0
@@ -90,11 +92,11 @@ class SimDriverNode(BaseNode):
 
     # -- publishing
     def _publish_sample(self, seg, k: int, stamp_ns: int) -> None:
-        self.pub_joints.publish(self.joints.build(stamp_ns, seg.q[k], seg.qd[k],
-                                                  seg.tau_joint[k]))
-        self.pub_ft.publish(self.ft.build(stamp_ns, seg.wrench_mount[k]))
+        self.pub_joints.publish(self.joints.encode(stamp_ns, seg.q[k], seg.qd[k],
+                                                   seg.tau_joint[k]))
+        self.pub_ft.publish(self.ft.encode(stamp_ns, seg.wrench_mount[k]))
         points, forces, links = seg.truth(k)
-        self.pub_truth.publish(self.truth.build(stamp_ns, pack_truth(points, forces, links)))
+        self.pub_truth.publish(self.truth.encode(stamp_ns, pack_truth(points, forces, links)))
 
     def _wait_for_subscribers(self, executor, stop: threading.Event) -> bool:
         if self.wait_for <= 0:

@@ -272,3 +272,46 @@ class WrenchEncoder:
         if wrench.shape[0] < 6:
             raise ValueError(f"a wrench needs 6 values, got {wrench.shape}")
         return self._template.fill(stamp_ns, (wrench[:6],))
+
+
+class CloudEncoder:
+    """sensor_msgs/PointCloud2 bytes (height 1, little-endian, dense) in a fixed frame,
+    of a packed cloud (`runtime.pointcloud.PackedCloud`: fields with name, offset,
+    datatype and count, point_step, width, row_step, data)."""
+
+    def __init__(self, frame_id: str) -> None:
+        self._head = _Template()
+        self._head.stamp()
+        self._head.string(frame_id)
+        self._head.uint32(1)  # height
+        self._head.uint32(0)  # width, filled per cloud
+        self._width_at = len(self._head.buf) - 4
+        self._layouts: dict[tuple, bytes] = {}
+
+    def _layout(self, fields, point_step: int) -> bytes:
+        """fields..point_step, as they follow the width (same offset for every cloud)."""
+        t = _Template()
+        t.buf = bytearray(self._head.buf)
+        start = len(t.buf)
+        t.uint32(len(fields))
+        for f in fields:
+            t.string(f.name)
+            t.uint32(int(f.offset))
+            t.buf += struct.pack("<B", int(f.datatype))
+            t.uint32(int(f.count))
+        t.buf += b"\x00"  # is_bigendian
+        t.uint32(point_step)
+        return bytes(t.buf[start:])
+
+    def encode(self, stamp_ns: int, packed) -> bytes:
+        key = (tuple(packed.fields), packed.point_step)
+        layout = self._layouts.get(key)
+        if layout is None:
+            layout = self._layouts[key] = self._layout(packed.fields, packed.point_step)
+        head = bytearray(self._head.buf)
+        struct.pack_into("<iI", head, self._head.stamp_at, *ns_to_sec_nanosec(stamp_ns))
+        struct.pack_into("<I", head, self._width_at, packed.width)
+        data = bytes(packed.data)
+        # row_step and the data's count follow point_step, whose end is 4-aligned
+        return b"".join((head, layout, struct.pack("<II", packed.row_step, len(data)), data,
+                         b"\x01"))
