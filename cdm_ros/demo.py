@@ -9,9 +9,9 @@
    rosbag2 DIR, default bags/demo_<time>), dob_node, cdm_node, qp_checker_node, then,
    once they are all discovered, sim_driver_node (which also waits for its subscribers).
 3. Runs S seconds (default 30, wall clock) of simulated contact scenarios at the
-   real-time factor R (default: 1.0 with 4 or more CPU cores, else 0.5: the five
-   Python processes need more than 2 cores at 1.0, mostly rclpy's per-message cost at
-   1 kHz; docs/eval/settings.md#demo-real-time-factor), then stops the nodes in
+   real-time factor R (default 1.0: real time; on a 2-core machine the five processes
+   then take both cores and cdm_node publishes fewer than 62.5 cycles per second, nothing
+   is lost: docs/eval/settings.md#demo-real-time-factor), then stops the nodes in
    data-flow order with SIGINT (waiting for each, then SIGTERM, then SIGKILL), the
    recorder last, so it receives everything the others published.
 4. Scores the bag (`cdm score DIR`) and prints the table: per contact state M-RMSE,
@@ -393,9 +393,8 @@ def memory_growth(samples: list[tuple[float, float]], warmup_s: float = MEMORY_W
 
 
 # ------------------------------------------------------------------------- command
-def default_real_time_factor() -> float:
-    """1.0 with 4 or more CPU cores, else 0.5 (see the module docstring)."""
-    return 1.0 if (os.cpu_count() or 1) >= 4 else 0.5
+DEFAULT_REAL_TIME_FACTOR = 1.0
+"""`--real-time-factor` default (module docstring)."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -405,8 +404,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="rosbag2 folder to record into (default bags/demo_<time>)")
     parser.add_argument("--seed", type=int, default=0, help="scenario and sampler seed")
     parser.add_argument("--real-time-factor", type=float, default=None,
-                        help="simulator speed, 1 = real time (default: 1.0 with >= 4 CPU "
-                        "cores, else 0.5; lower it on a loaded machine)")
+                        help="simulator speed, 1 = real time (default 1.0; lower it on a "
+                        "loaded machine)")
     parser.add_argument("--model-dir", default="", help="exported models (default search)")
     parser.add_argument("--withhold-onsets", action="store_true",
                         help="cdm_node estimate_onsets:=false (report the windows in which "
@@ -430,7 +429,7 @@ def run(args: argparse.Namespace) -> int:
     if bag.exists():
         print(f"cdm demo: {bag} exists; rosbag2 needs a new folder", flush=True)
         return 2
-    rtf = args.real_time_factor or default_real_time_factor()
+    rtf = args.real_time_factor or DEFAULT_REAL_TIME_FACTOR
     cfg = PipelineConfig(bag=bag, seed=args.seed, real_time_factor=rtf,
                          model_dir=args.model_dir,
                          extra={"cdm": {"estimate_onsets": not args.withhold_onsets}})

@@ -18,7 +18,7 @@ def test_arguments_and_defaults() -> None:
     args = parser.parse_args([])
     assert args.duration == 30.0 and args.bag is None and args.seed == 0
     assert args.real_time_factor is None
-    assert demo.default_real_time_factor() in (0.5, 1.0)
+    assert demo.DEFAULT_REAL_TIME_FACTOR == 1.0
     args = parser.parse_args(["--duration", "5", "--bag", "b", "--seed", "3",
                               "--real-time-factor", "0.25"])
     assert (args.duration, args.bag, args.seed, args.real_time_factor) == (5.0, "b", 3, 0.25)

@@ -7,7 +7,8 @@ read over a steady window. Reported per process:
 - `core_share`: CPU seconds per wall second (the share of one core it took);
 - `core_share_at_1khz`: CPU seconds per second of sensor input (wall seconds x real-time
   factor): the share of a core it would need at real time, 1 kHz, if its cost is per
-  message (the targets of issue 16 are in these units);
+  message (equal to `core_share` at the default real-time factor 1; cdm_node's and
+  qp_checker_node's cost is mostly per 16 ms cycle, which a lower factor does not slow);
 beside `meta.reference_ms.pipeline`, the fixed workload `cdm bench` times before each
 section (`cdm_ros.bench.reference_workload`), so that figures compare across machines.
 """
@@ -19,8 +20,8 @@ import tempfile
 import time
 from pathlib import Path
 
-DEFAULT_RTF = 0.5
-"""Real-time factor of the measured run (what `cdm demo` uses on 2 cores)."""
+DEFAULT_RTF = 1.0
+"""Real-time factor of the measured run (what `cdm demo` uses)."""
 WINDOW_S = 10.0
 """Wall seconds over which the CPU time is read."""
 
