@@ -10,6 +10,7 @@ geometry_msgs/WrenchStamped, from rclpy, from rosbags or from `runtime.cdr`'s de
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -181,7 +182,8 @@ class PhysicalBounds:
 
     def check_wrench(self, wrench: np.ndarray) -> np.ndarray:
         """wrench (6,) [force N, torque N m], returned; out_of_bounds beyond the limits."""
-        force, torque = float(np.linalg.norm(wrench[:3])), float(np.linalg.norm(wrench[3:6]))
+        f, t = wrench[:3], wrench[3:6]  # 1 kHz: a dot product costs a fifth of norm()
+        force, torque = math.sqrt(f @ f), math.sqrt(t @ t)
         if force > self.force_n:
             raise InputRejected("out_of_bounds", f"|F_ext| is {force:.1f} N, above "
                                 f"{self.force_n:g} N")
