@@ -93,3 +93,22 @@ def test_the_published_estimate_describes_the_refined_cloud_not_the_raw_samples(
     nearest = np.argmin(np.linalg.norm(
         est.samples_base[:, None] - est.centers_base[None], axis=2), axis=1)
     assert np.array_equal(est.labels, nearest) and est.labels.max() < est.n_contacts
+
+
+def test_a_deadline_the_inference_used_up_skips_the_refinement_and_keeps_the_tracked(
+        dual_windows):
+    """With less than refine_min_s left after the inference, the step publishes the
+    engine's own estimate marked degraded, counts it, and keeps the tracked contacts."""
+    import time
+
+    engine = RefiningEngine(CDMEngine(seed=0))
+    engine.step(dual_windows[0].obs)  # a refined single contact: the anchor
+    anchor = engine.anchor
+    assert anchor is not None
+    est = engine.step(dual_windows[1].obs, deadline_s=time.perf_counter())
+    assert est.degraded and engine.unrefined == 1
+    assert est.samples_base.shape == (64, 3) and est.link_distance is not None  # raw
+    assert engine.anchor.link == anchor.link
+    assert np.array_equal(engine.anchor.point_link, anchor.point_link)
+    fresh = engine.step(dual_windows[2].obs, deadline_s=time.perf_counter() + 10.0)
+    assert engine.unrefined == 1 and fresh.link_distance is None  # refined again

@@ -291,7 +291,8 @@ class Refinement:
         With `single_residual_max` set, a single estimate whose best refined residual is
         above it is refined again as a dual one (the returned n_contacts says which).
         deadline_s: a `time.perf_counter()` instant after which no refinement iteration
-        starts (`SurfaceRefiner.refine`); the result says whether it cut any (`degraded`).
+        starts (`SurfaceRefiner.refine`), nor the pair search or the window's anchor;
+        the result says whether it cut any iteration (`degraded`).
         window: the window's DOB estimates (T, 13), oldest first; without an anchor, a
         dual estimate takes contact 1 from its oldest sample when one contact explains
         it (`window_anchor`).
@@ -321,7 +322,8 @@ class Refinement:
                     and objective[0] > DUAL_CHECK_ABOVE \
                     and (deadline_s is None or time.perf_counter() < deadline_s):
                 n_c, try_dual = 2, True  # kept only if two contacts explain it far better
-        if n_c == 2 and anchor is None and window is not None and self.window_anchor:
+        if n_c == 2 and anchor is None and window is not None and self.window_anchor \
+                and (deadline_s is None or time.perf_counter() < deadline_s):
             anchor = self._anchor_from_window(kin, q, np.asarray(window, float), contacts)
         if n_c == 2:
             cand = self._dual_candidates(kin, w_hat, est, contacts, anchor, deadline_s)
@@ -493,7 +495,8 @@ class Refinement:
             pick = kmeans_pairs(est, self.m)
             if self.second.pair_search and (deadline_s is None
                                             or time.perf_counter() < deadline_s):
-                pool, rows = self.second.search_pairs(kin, w_hat, contacts, len(pick))
+                pool, rows = self.second.search_pairs(kin, w_hat, contacts, len(pick),
+                                                      deadline_s)
                 return _Candidates(pool.pick[rows], pool.links[rows], pool.points[rows],
                                    pool.normals[rows], np.full(2, DUAL_PRIOR_M))
             return _Candidates(pick, contacts.links[pick], contacts.points[pick],

@@ -4,11 +4,12 @@ estimate (`Refinement`) and tracks the refined contacts from one estimate to the
 
 from __future__ import annotations
 
+import time
 from dataclasses import replace
 
 import numpy as np
 
-from cdm_ros.constants import LOOP_PERIOD_S
+from cdm_ros.constants import LOOP_PERIOD_S, REFINE_MIN_S
 from cdm_ros.inference.engine import CDMEngine, ContactEstimate
 from cdm_ros.inference.refinement import RefinedEstimate, Refinement
 from cdm_ros.inference.tracked import Anchor, force_jump
@@ -29,10 +30,16 @@ class RefiningEngine:
     """
 
     def __init__(self, engine: CDMEngine, refinement: Refinement | None = None,
-                 period_s: float = LOOP_PERIOD_S) -> None:
+                 period_s: float = LOOP_PERIOD_S,
+                 refine_min_s: float = REFINE_MIN_S) -> None:
         self.engine = engine
         self.refinement = refinement or Refinement()
         self.period_s = period_s
+        self.refine_min_s = refine_min_s
+        """Least time the deadline must leave after the inference for the refinement to
+        run at all (`refine_step`)."""
+        self.unrefined = 0
+        """Steps whose refinement the deadline left out."""
         self.anchor: Anchor | None = None
         self.pair: tuple[Anchor, Anchor] | None = None
         self._pending: Anchor | None = None  # a single estimate held back
@@ -44,15 +51,22 @@ class RefiningEngine:
         self.anchor = self.pair = self._pending = None
 
     def refine_step(self, obs: Observation, deadline_s: float | None = None
-                    ) -> tuple[ContactEstimate, RefinedEstimate]:
+                    ) -> tuple[ContactEstimate, RefinedEstimate | None]:
         """One Algorithm 2 step and its refinement: (the engine's estimate, refined).
-        deadline_s: when the refinement must stop iterating (`Refinement.__call__`)."""
+        deadline_s: a `time.perf_counter()` instant when the refinement must stop
+        iterating (`Refinement.__call__`). When the inference leaves less than
+        `refine_min_s` before it, the refinement does not run (its projection and
+        ranking alone take about that long, so starting it would overrun the
+        deadline): refined is None, the tracked contacts stay as they were."""
         history = self.engine.history
         if self.anchor is not None:  # one period older than at the last step
             self.anchor = self.anchor.aged(self.period_s)
         if self.pair is not None:
             self.pair = (self.pair[0].aged(self.period_s), self.pair[1].aged(self.period_s))
         est = self.engine.step(obs)
+        if deadline_s is not None and time.perf_counter() > deadline_s - self.refine_min_s:
+            self.unrefined += 1
+            return est, None
         refined = self.refinement(est, obs.q.astype(float), obs.wrench[-1].astype(float),
                                   self.anchor, self.pair, deadline_s,
                                   window=obs.wrench.astype(float))
@@ -92,8 +106,11 @@ class RefiningEngine:
         """One step (`refine_step`) as a ContactEstimate of the published cloud: the
         refined cloud and centres, the count after the physics check, labels by the
         nearest centre; p_dual stays the classifier's, and the raw samples' SDF
-        distances (link_distance) do not describe this cloud, so they are dropped."""
+        distances (link_distance) do not describe this cloud, so they are dropped.
+        A step the deadline left unrefined is the engine's estimate, `degraded`."""
         est, refined = self.refine_step(obs, deadline_s)
+        if refined is None:  # what it has: the raw samples, marked degraded
+            return replace(est, degraded=True)
         return cloud_estimate(est, refined)
 
 

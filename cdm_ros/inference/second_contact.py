@@ -11,6 +11,7 @@ force prior) or, without history, over spread-out samples as the first contact
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +32,9 @@ C-RMSE-2; figures: docs/eval/settings.md#search-points."""
 PAIR_SEARCH_POINTS = 256
 """Default `pair_search_points`: of the SEARCH_POINTS search points, how many the pair
 search tries as contact 2 (docs/eval/settings.md#pair-search)."""
+PAIR_SEARCH_CHUNK = 8
+"""Contact-1 starts the pair search costs between two looks at the deadline (8 starts x
+~320 partners: ~2-3 ms on the development machine)."""
 SEARCH_SEED = 0
 """Seed of the fixed set of surface search points (`Refinement(search_points=...)`)."""
 ANCHOR_EXCLUSION_M = 0.05
@@ -107,22 +111,43 @@ class SecondContactSearch:
         return far[np.argsort(cost)[: self.m]]
 
     def search_pairs(self, kin: Kinematics, w_hat: np.ndarray, contacts: SurfaceContacts,
-                     n_pairs: int) -> tuple[Pool, np.ndarray]:
+                     n_pairs: int, deadline_s: float | None = None
+                     ) -> tuple[Pool, np.ndarray]:
         """Without history: contact 1 at the samples nearest pair_search k-means centres
         of the projected samples, contact 2 at every sample and the first
         pair_search_points search points at least ANCHOR_EXCLUSION_M away; returns the
         pool and the rows (n_pairs, 2) into it of the pairs of lowest least-squares cost
-        (`SurfaceRefiner.pair_costs`), best first."""
+        (`SurfaceRefiner.pair_costs`), best first.
+
+        Anytime: the contact-1 starts are costed PAIR_SEARCH_CHUNK at a time, those of
+        the most populated clusters first; past `deadline_s` (a `time.perf_counter()`
+        instant) no further chunk starts, and the best pairs of the starts costed so far
+        are returned (at least one chunk always runs). Without a deadline every start is
+        costed, whatever the chunking."""
         starts = kmeans(contacts.points, min(self.pair_search, len(contacts.points)), seed=0)
-        first = np.unique(np.argmin(np.linalg.norm(
-            contacts.points[None] - starts.centers[:, None], axis=2), axis=1))
+        nearest = np.argmin(np.linalg.norm(
+            contacts.points[None] - starts.centers[:, None], axis=2), axis=1)
+        sizes = np.bincount(starts.labels, minlength=len(starts.centers))
+        ordered = nearest[np.argsort(-sizes, kind="stable")]
+        _, at = np.unique(ordered, return_index=True)
+        first = ordered[np.sort(at)]  # distinct samples, most populated cluster first
         pool = self.pool(kin, contacts)  # rows 0..n_p-1: the samples themselves
         n = len(contacts.points) + min(self.pair_search_points,
                                        len(pool.points) - len(contacts.points))
-        ia, ib = (g.ravel() for g in np.meshgrid(first, np.arange(n), indexing="ij"))
-        keep = np.linalg.norm(pool.points[ia] - pool.points[ib], axis=1) >= ANCHOR_EXCLUSION_M
-        ia, ib = ia[keep], ib[keep]
-        cost = self.refiner.pair_costs(kin, w_hat, pool.links[:n], pool.points[:n], ia, ib)
+        ias, ibs, costs = [], [], []
+        for lo in range(0, len(first), PAIR_SEARCH_CHUNK):
+            if costs and deadline_s is not None and time.perf_counter() >= deadline_s:
+                break
+            ia, ib = (g.ravel() for g in np.meshgrid(first[lo:lo + PAIR_SEARCH_CHUNK],
+                                                     np.arange(n), indexing="ij"))
+            keep = np.linalg.norm(pool.points[ia] - pool.points[ib],
+                                  axis=1) >= ANCHOR_EXCLUSION_M
+            ia, ib = ia[keep], ib[keep]
+            ias.append(ia)
+            ibs.append(ib)
+            costs.append(self.refiner.pair_costs(kin, w_hat, pool.links[:n],
+                                                 pool.points[:n], ia, ib))
+        ia, ib, cost = np.concatenate(ias), np.concatenate(ibs), np.concatenate(costs)
         best = np.argsort(cost, kind="stable")[:n_pairs]
         return pool, np.stack([ia[best], ib[best]], axis=1)
 

@@ -60,6 +60,7 @@ from cdm_ros.constants import (
     LOOP_PERIOD_S,
     N_SAMPLES,
     PAIR_SEARCH,
+    REFINE_MIN_S,
 )
 from cdm_ros.nodes.common import BaseNode, StartupError, input_batch_param, run_node
 from cdm_ros.nodes.messages import (
@@ -98,8 +99,10 @@ from cdm_ros.sensor_noise import DEFAULT_NOISE, SensorNoise
 
 NODE_NAME = T.CDM_NODE
 MARKER_NS = "cdm_contacts"
-CYCLE_MARGIN_S = 0.002
-"""Kept from the period for publishing when cycle_budget_s is 0 (the default)."""
+CYCLE_MARGIN_S = 0.004
+"""Kept from the period when cycle_budget_s is 0 (the default): publishing, and what
+the refinement still does after the budget stopped it (up to ~3.5 ms at p99 on the
+development machine: docs/eval/settings.md#cycle-budget)."""
 MARKER_DIAMETER_M = 0.03
 MARKER_LIFETIME_S = 0.5
 MARKER_COLORS = ((0.9, 0.1, 0.1), (0.1, 0.3, 0.9))
@@ -109,7 +112,7 @@ MARKER_COLORS = ((0.9, 0.1, 0.1), (0.1, 0.3, 0.9))
 def make_engine(node: BaseNode, model_dir: str, variant: str, seed: int, n_samples: int,
                 ddim_steps: int, threads: int, refine: bool, ddim_tail: tuple[int, ...],
                 noise: SensorNoise = DEFAULT_NOISE, device: str = "cpu",
-                levers: dict | None = None):
+                levers: dict | None = None, refine_min_s: float = REFINE_MIN_S):
     """CDMEngine for the parameters (refined with residuals weighted by `noise`, and
     `levers`: keyword arguments of Refinement); StartupError naming the file when a
     model is bad."""
@@ -129,7 +132,8 @@ def make_engine(node: BaseNode, model_dir: str, variant: str, seed: int, n_sampl
             from cdm_ros.inference.refinement import Refinement
             from cdm_ros.inference.refining_engine import RefiningEngine
 
-            engine = RefiningEngine(engine, Refinement(noise=noise, **levers))
+            engine = RefiningEngine(engine, Refinement(noise=noise, **levers),
+                                    refine_min_s=refine_min_s)
     except ModelFileError as err:
         raise StartupError(f"model files: {err}") from err
     except ValueError as err:
@@ -201,8 +205,11 @@ PARAMS = check_unique((
     Param("period_s", LOOP_PERIOD_S, "Inference period (wall clock).", "s", 0.001, 1.0),
     Param("cycle_budget_s", 0.0, "Time a cycle may spend up to the refined estimate; the "
           "refinement stops iterating at it and the cycle counts as degraded "
-          "(degraded_cycles); 0 = period_s - CYCLE_MARGIN_S (2 ms, kept for publishing).",
-          "s", 0.0, 1.0),
+          "(degraded_cycles); 0 = period_s - CYCLE_MARGIN_S (4 ms, kept for publishing "
+          "and for what the refinement does after its budget).", "s", 0.0, 1.0),
+    Param("refine_min_s", REFINE_MIN_S, "Least time the budget must leave after the "
+          "inference for the refinement to start; with less the cycle publishes the raw "
+          "samples (degraded_cycles, unrefined_cycles).", "s", 0.0, 1.0),
     Param("refine", True, "Physics refinement of the samples (when the engine offers it)."),
     Param("force_prior_n_per_s", FORCE_PRIOR_N_PER_S, "Growth of a remembered contact "
           "force's standard deviation: the force prior of dual estimates after a single "
@@ -338,7 +345,7 @@ class CdmInferenceNode(BaseNode):
                            self.param("seed"), self.param("n_samples"),
                            self.param("ddim_steps"), self.param("threads"),
                            self.param("refine"), ddim_tail, noise, self.param("device"),
-                           self._levers())
+                           self._levers(), self.param("refine_min_s"))
 
     def _levers(self) -> dict:
         """Refinement's dual-contact levers from the parameters (others: defaults)."""

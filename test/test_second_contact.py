@@ -1,0 +1,61 @@
+"""The pair search (cdm_ros/inference/second_contact.py) is anytime: chunked by
+contact-1 start, the most populated clusters first, and a deadline stops it early."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+import cdm_ros.inference.second_contact as second_contact
+from cdm_ros.inference.refinement import Refinement
+from cdm_ros.robot.contact_wrench import contact_wrench
+from cdm_ros.robot.kinematics import Kinematics
+from test_refinement import _dual_case, _surface_samples
+
+
+def _case(seed: int = 5):
+    sc = _dual_case(4, seed=seed)
+    kin = Kinematics()
+    links, points, _, forces = sc.contacts_base(kin)
+    w = contact_wrench(kin, links, points, forces)
+    rng = np.random.default_rng(0)
+    samples = np.concatenate([points[0] + rng.normal(0, 0.01, (24, 3)),
+                              _surface_samples(kin, 40, rng, away_from=points)])
+    refinement = Refinement()
+    contacts = refinement.checker.project(sc.q0, samples)
+    refinement.checker.kin.update(sc.q0)
+    return refinement, w, contacts
+
+
+def test_without_a_deadline_the_chunking_does_not_change_the_pairs(monkeypatch):
+    refinement, w, contacts = _case()
+    search = refinement.second
+    _, chunked = search.search_pairs(refinement.checker.kin, w, contacts, 16)
+    monkeypatch.setattr(second_contact, "PAIR_SEARCH_CHUNK", 10**6)
+    _, whole = search.search_pairs(refinement.checker.kin, w, contacts, 16)
+    assert chunked.shape == (16, 2) and np.array_equal(chunked, whole)
+
+
+def test_past_the_deadline_one_chunk_of_starts_is_costed_the_largest_clusters_first(
+        monkeypatch):
+    refinement, w, contacts = _case()
+    search, kin = refinement.second, refinement.checker.kin
+    costed: list[np.ndarray] = []
+    pair_costs = search.refiner.pair_costs
+
+    def counting(kin, w_hat, links, points, ia, ib):
+        costed.append(np.unique(ia))
+        return pair_costs(kin, w_hat, links, points, ia, ib)
+
+    monkeypatch.setattr(search.refiner, "pair_costs", counting)
+    _, rows = search.search_pairs(kin, w, contacts, 16, deadline_s=time.perf_counter())
+    assert len(costed) == 1 and len(costed[0]) == second_contact.PAIR_SEARCH_CHUNK
+    assert set(rows[:, 0]) <= set(costed[0]) and len(rows) == 16
+    costed.clear()
+    search.search_pairs(kin, w, contacts, 16)  # no deadline: every start
+    starts = np.concatenate(costed)
+    assert len(costed) > 1 and len(set(starts)) == len(starts)
+    # the blob around contact 1 holds 24 of the 64 samples: its starts come first
+    blob = np.arange(24)
+    assert np.isin(costed[0], blob).sum() > np.isin(costed[-1], blob).sum()
