@@ -79,9 +79,9 @@ PAIR_SEARCH = 32
 """Samples the refinement's pair search tries as contact 1 of a dual estimate without
 history (`cdm_ros.inference.second_contact`). Chosen on validation seeds 901 and 902;
 figures: docs/eval/settings.md#pair-search."""
-REFINE_MIN_S = 0.003
-"""Least time a cycle's deadline must leave after the inference for the refinement to
-start (`RefiningEngine.refine_min_s`): what the refinement takes at least when the
-deadline stops its iterations at once (projection, candidate ranking, the final QP:
-p50 about 2 ms, p90 about 3 ms on the development machine;
-docs/eval/settings.md#cycle-budget)."""
+REFINE_MIN_S = 0.0
+"""Default `RefiningEngine.refine_min_s` (cdm_node `refine_min_s`): 0, the refinement
+always runs, also when the inference left no time before the cycle's deadline. With
+3 ms (what the refinement takes at least when the deadline stops its iterations at
+once) `cdm demo` published 50 instead of 45 Hz and doubled the live dual-contact errors:
+docs/eval/settings.md#cycle-budget."""

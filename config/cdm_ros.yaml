@@ -106,13 +106,13 @@ cdm:
     period_s: 0.016
     # Time a cycle may spend up to the refined estimate; the refinement stops iterating at
     # it and the cycle counts as degraded (degraded_cycles); 0 = period_s - CYCLE_MARGIN_S
-    # (4 ms, kept for publishing and for what the refinement does after its budget).
-    # Expects a double in [0, 1] s.
+    # (2 ms, kept for publishing). Expects a double in [0, 1] s.
     cycle_budget_s: 0.0
     # Least time the budget must leave after the inference for the refinement to start;
     # with less the cycle publishes the raw samples (degraded_cycles, unrefined_cycles).
-    # Expects a double in [0, 1] s.
-    refine_min_s: 0.003
+    # 0 = the refinement always runs: a strict deadline costs dual contacts about twice
+    # their error. Expects a double in [0, 1] s.
+    refine_min_s: 0.0
     # Physics refinement of the samples (when the engine offers it). Expects a bool
     # (true or false).
     refine: true

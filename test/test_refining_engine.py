@@ -98,10 +98,15 @@ def test_the_published_estimate_describes_the_refined_cloud_not_the_raw_samples(
 def test_a_deadline_the_inference_used_up_skips_the_refinement_and_keeps_the_tracked(
         dual_windows):
     """With less than refine_min_s left after the inference, the step publishes the
-    engine's own estimate marked degraded, counts it, and keeps the tracked contacts."""
+    engine's own estimate marked degraded, counts it, and keeps the tracked contacts;
+    with refine_min_s 0 (the default) the refinement runs past any deadline."""
     import time
 
-    engine = RefiningEngine(CDMEngine(seed=0))
+    always = RefiningEngine(CDMEngine(seed=0))
+    assert always.refine_min_s == 0
+    est = always.step(dual_windows[1].obs, deadline_s=time.perf_counter())
+    assert always.unrefined == 0 and est.link_distance is None  # refined
+    engine = RefiningEngine(CDMEngine(seed=0), refine_min_s=0.003)
     engine.step(dual_windows[0].obs)  # a refined single contact: the anchor
     anchor = engine.anchor
     assert anchor is not None

@@ -37,7 +37,7 @@ class RefiningEngine:
         self.period_s = period_s
         self.refine_min_s = refine_min_s
         """Least time the deadline must leave after the inference for the refinement to
-        run at all (`refine_step`)."""
+        run at all (`refine_step`); 0: it always runs."""
         self.unrefined = 0
         """Steps whose refinement the deadline left out."""
         self.anchor: Anchor | None = None
@@ -54,17 +54,19 @@ class RefiningEngine:
                     ) -> tuple[ContactEstimate, RefinedEstimate | None]:
         """One Algorithm 2 step and its refinement: (the engine's estimate, refined).
         deadline_s: a `time.perf_counter()` instant when the refinement must stop
-        iterating (`Refinement.__call__`). When the inference leaves less than
-        `refine_min_s` before it, the refinement does not run (its projection and
-        ranking alone take about that long, so starting it would overrun the
-        deadline): refined is None, the tracked contacts stay as they were."""
+        iterating (`Refinement.__call__`). With `refine_min_s` > 0, when the inference
+        leaves less than that before the deadline the refinement does not run (its
+        projection and ranking alone take about that long, so starting it would
+        overrun the deadline): refined is None, the tracked contacts stay as they
+        were."""
         history = self.engine.history
         if self.anchor is not None:  # one period older than at the last step
             self.anchor = self.anchor.aged(self.period_s)
         if self.pair is not None:
             self.pair = (self.pair[0].aged(self.period_s), self.pair[1].aged(self.period_s))
         est = self.engine.step(obs)
-        if deadline_s is not None and time.perf_counter() > deadline_s - self.refine_min_s:
+        if self.refine_min_s > 0 and deadline_s is not None \
+                and time.perf_counter() > deadline_s - self.refine_min_s:
             self.unrefined += 1
             return est, None
         refined = self.refinement(est, obs.q.astype(float), obs.wrench[-1].astype(float),

@@ -99,10 +99,10 @@ from cdm_ros.sensor_noise import DEFAULT_NOISE, SensorNoise
 
 NODE_NAME = T.CDM_NODE
 MARKER_NS = "cdm_contacts"
-CYCLE_MARGIN_S = 0.004
-"""Kept from the period when cycle_budget_s is 0 (the default): publishing, and what
-the refinement still does after the budget stopped it (up to ~3.5 ms at p99 on the
-development machine: docs/eval/settings.md#cycle-budget)."""
+CYCLE_MARGIN_S = 0.002
+"""Kept from the period for publishing when cycle_budget_s is 0 (the default); what the
+refinement still does after its budget stopped it runs into the margin (up to ~3.5 ms
+at p99 on the development machine: docs/eval/settings.md#cycle-budget)."""
 MARKER_DIAMETER_M = 0.03
 MARKER_LIFETIME_S = 0.5
 MARKER_COLORS = ((0.9, 0.1, 0.1), (0.1, 0.3, 0.9))
@@ -205,11 +205,12 @@ PARAMS = check_unique((
     Param("period_s", LOOP_PERIOD_S, "Inference period (wall clock).", "s", 0.001, 1.0),
     Param("cycle_budget_s", 0.0, "Time a cycle may spend up to the refined estimate; the "
           "refinement stops iterating at it and the cycle counts as degraded "
-          "(degraded_cycles); 0 = period_s - CYCLE_MARGIN_S (4 ms, kept for publishing "
-          "and for what the refinement does after its budget).", "s", 0.0, 1.0),
+          "(degraded_cycles); 0 = period_s - CYCLE_MARGIN_S (2 ms, kept for publishing).",
+          "s", 0.0, 1.0),
     Param("refine_min_s", REFINE_MIN_S, "Least time the budget must leave after the "
           "inference for the refinement to start; with less the cycle publishes the raw "
-          "samples (degraded_cycles, unrefined_cycles).", "s", 0.0, 1.0),
+          "samples (degraded_cycles, unrefined_cycles). 0 = the refinement always runs: "
+          "a strict deadline costs dual contacts about twice their error.", "s", 0.0, 1.0),
     Param("refine", True, "Physics refinement of the samples (when the engine offers it)."),
     Param("force_prior_n_per_s", FORCE_PRIOR_N_PER_S, "Growth of a remembered contact "
           "force's standard deviation: the force prior of dual estimates after a single "
@@ -455,7 +456,8 @@ class CdmInferenceNode(BaseNode):
                                 f"{self.period_s * 1e3:.0f} ms")
 
     def diagnostic_values(self):
-        values = {**self.runtime.diagnostics(), **self.ticks.counts()}
+        values = {**self.runtime.diagnostics(), **self.ticks.counts(),
+                  "unrefined_cycles": getattr(self.runtime.engine, "unrefined", 0)}
         level, message, values = self.with_rejections(values, self.rejected)
         stall = self.watchdog.report(time.monotonic())
         values["stalls"] = stall.stalls
