@@ -3,7 +3,8 @@
 Packages, from the base up; each imports only its own modules and those below it
 (`test/test_package_layers.py` fails on an import that goes up or sideways):
 
-    constants, files, ros_env   settings defined once; atomic files; local-only DDS
+    constants, files, ros_env,  settings defined once; atomic files; local-only DDS;
+    speed                       the machine's speed (reference workload, CPU hogs)
     robot, sensor_noise,        the Gen3 (description, kinematics, surfaces); the noise
     clustering                  model the estimators assume; k-means
     observation                 the observation layout and normalisation

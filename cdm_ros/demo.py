@@ -1,7 +1,7 @@
 """``cdm demo``: run the whole CDM pipeline on the simulated Gen3, record it, score it.
 
     cdm demo [--duration S] [--bag DIR] [--seed S] [--real-time-factor R] [--model-dir D]
-             [--withhold-onsets]
+             [--withhold-onsets] [--cdm-param NAME:=VALUE ...] [--cpu-hogs N]
 
 1. Checks the checkout (each pipeline stage importable, the robot loads, models found).
 2. Starts, as separate processes on this machine's DDS (discovery on localhost unless
@@ -37,6 +37,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import ModuleType
+
+from cdm_ros.speed import reference_workload, start_cpu_hogs, stop_cpu_hogs
 
 EXIT_NOT_AVAILABLE = 3
 
@@ -410,6 +412,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--withhold-onsets", action="store_true",
                         help="cdm_node estimate_onsets:=false (report the windows in which "
                              "a contact began on /contact_state only, no samples)")
+    parser.add_argument("--cdm-param", action="append", default=[], metavar="NAME:=VALUE",
+                        help="a cdm_node parameter for this run (repeatable), e.g. "
+                             "refine_min_s:=0.003")
+    parser.add_argument("--cpu-hogs", type=int, default=0, metavar="N",
+                        help="run N busy processes beside the pipeline, as a slower machine "
+                             "(the reference workload's slow-down is printed)")
+
+
+def _slow_down(n_hogs: int) -> list:
+    """Start n_hogs CPU hogs (`cdm_ros.speed`) and print how much slower the reference
+    workload runs beside them (median of 3 runs each, before and with them)."""
+    if n_hogs <= 0:
+        return []
+    quiet = sorted(reference_workload() for _ in range(3))[1]
+    hogs = start_cpu_hogs(n_hogs, _terminate_with_parent)
+    time.sleep(0.5)
+    loaded = sorted(reference_workload() for _ in range(3))[1]
+    print(f"cdm demo: {n_hogs} CPU hogs beside the pipeline: the reference workload takes "
+          f"{loaded:.0f} ms instead of {quiet:.0f} ms ({loaded / quiet:.1f}x slower)",
+          flush=True)
+    return hogs
 
 
 def run(args: argparse.Namespace) -> int:
@@ -430,24 +453,33 @@ def run(args: argparse.Namespace) -> int:
         print(f"cdm demo: {bag} exists; rosbag2 needs a new folder", flush=True)
         return 2
     rtf = args.real_time_factor or DEFAULT_REAL_TIME_FACTOR
+    cdm_params: dict = {"estimate_onsets": not args.withhold_onsets}
+    for item in args.cdm_param:
+        name, sep, value = item.partition(":=")
+        if not sep or not name:
+            print(f"cdm demo: --cdm-param {item!r}: expected NAME:=VALUE", flush=True)
+            return 2
+        cdm_params[name] = value
     cfg = PipelineConfig(bag=bag, seed=args.seed, real_time_factor=rtf,
-                         model_dir=args.model_dir,
-                         extra={"cdm": {"estimate_onsets": not args.withhold_onsets}})
+                         model_dir=args.model_dir, extra={"cdm": cdm_params})
     pipeline = Pipeline(cfg)
     print(f"cdm demo: recording {args.duration:g} s at real-time factor {rtf:g} into {bag} "
           f"(ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}, logs in {cfg.aux})",
           flush=True)
+    hogs = _slow_down(args.cpu_hogs)
     try:
         pipeline.start()
         print("cdm demo: all nodes up; simulating", flush=True)
         pipeline.run_for(args.duration, progress=lambda s: print(f"cdm demo: {s}", flush=True))
     except RuntimeError as err:
         pipeline.kill_all()
+        stop_cpu_hogs(hogs)
         print(f"cdm demo: startup failed: {err}", flush=True)
         return 1
     except KeyboardInterrupt:
         print("cdm demo: interrupted; stopping", flush=True)
     status = pipeline.stop()
+    stop_cpu_hogs(hogs)  # before scoring: the slow-down is the live loop's
     print("cdm demo: exit status " + ", ".join(f"{k} {v}" for k, v in status.items()),
           flush=True)
     growth = {name: memory_growth(samples) for name, samples in pipeline.memory.items()}

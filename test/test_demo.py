@@ -22,6 +22,9 @@ def test_arguments_and_defaults() -> None:
     args = parser.parse_args(["--duration", "5", "--bag", "b", "--seed", "3",
                               "--real-time-factor", "0.25"])
     assert (args.duration, args.bag, args.seed, args.real_time_factor) == (5.0, "b", 3, 0.25)
+    args = parser.parse_args(["--cdm-param", "refine_min_s:=0.003", "--cdm-param",
+                              "pair_search:=0", "--cpu-hogs", "4"])
+    assert args.cdm_param == ["refine_min_s:=0.003", "pair_search:=0"] and args.cpu_hogs == 4
     cfg = demo.PipelineConfig(bag=demo.Path("/tmp/x/run1"))
     assert cfg.aux == demo.Path("/tmp/x/run1.logs")
     pipeline = demo.Pipeline(cfg)
@@ -54,3 +57,11 @@ def test_resident_memory_of_a_live_process_and_its_growth() -> None:
     samples = [(0.0, 50.0), (29.0, 80.0), (30.0, 100.0), (60.0, 101.0), (90.0, 102.0)]
     assert demo.memory_growth(samples, warmup_s=30.0) == (100.0, 102.0, 2.0)
     assert demo.memory_growth(samples[:2], warmup_s=30.0) is None
+
+
+def test_a_cdm_param_without_its_value_is_refused_before_anything_starts(tmp_path) -> None:
+    parser = argparse.ArgumentParser()
+    demo.add_arguments(parser)
+    args = parser.parse_args(["--bag", str(tmp_path / "b"), "--cdm-param", "refine_min_s"])
+    assert demo.run(args) == 2
+    assert not (tmp_path / "b").exists()

@@ -15,7 +15,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1] / "cdm_ros"
 
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("__init__", "constants", "files", "ros_env"),
+    ("__init__", "constants", "files", "ros_env", "speed"),
     ("robot", "sensor_noise", "clustering"),
     ("observation",),
     ("sim", "estimation"),

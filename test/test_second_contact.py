@@ -6,12 +6,12 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from test_refinement import _dual_case, _surface_samples
 
 import cdm_ros.inference.second_contact as second_contact
 from cdm_ros.inference.refinement import Refinement
 from cdm_ros.robot.contact_wrench import contact_wrench
 from cdm_ros.robot.kinematics import Kinematics
-from test_refinement import _dual_case, _surface_samples
 
 
 def _case(seed: int = 5):

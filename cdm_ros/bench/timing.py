@@ -14,6 +14,10 @@ from pathlib import Path
 from typing import Any
 
 from cdm_ros import __version__
+from cdm_ros.speed import reference_workload
+
+__all__ = ["cpu_steal_ticks", "machine_info", "percentiles", "reference_workload",
+           "steal_pct"]
 
 
 def percentiles(values: Any, digits: int = 3) -> dict[str, float]:
@@ -46,23 +50,6 @@ def steal_pct(before: tuple[int, int] | None, after: tuple[int, int] | None) -> 
     if before is None or after is None or after[1] <= before[1]:
         return None
     return round(100.0 * (after[0] - before[0]) / (after[1] - before[1]), 2)
-
-
-def reference_workload() -> float:
-    """Milliseconds of a fixed single-threaded workload like the package's hot loops
-    (Python over small numpy arrays): the machine's speed at that moment. Every `cdm
-    bench` records it per section (`meta.reference_ms`), so that figures from different
-    machines, or from one machine under different load, compare as ratios."""
-    import numpy as np
-
-    rng = np.random.default_rng(0)
-    a, b = rng.standard_normal((13, 13)), rng.standard_normal(13)
-    t0 = time.perf_counter()
-    acc = 0.0
-    for _ in range(20000):
-        acc += float((a @ b).sum())
-        b = np.tanh(b + 1e-3)
-    return (time.perf_counter() - t0) * 1e3
 
 
 def machine_info() -> dict[str, Any]:
