@@ -42,13 +42,13 @@ def test_past_the_deadline_one_chunk_of_starts_is_costed_the_largest_clusters_fi
     refinement, w, contacts = _case()
     search, kin = refinement.second, refinement.checker.kin
     costed: list[np.ndarray] = []
-    pair_costs = search.refiner.pair_costs
+    grid_costs = search.refiner.grid_costs
 
-    def counting(kin, w_hat, links, points, ia, ib):
-        costed.append(np.unique(ia))
-        return pair_costs(kin, w_hat, links, points, ia, ib)
+    def counting(kin, w_hat, links, points, firsts):
+        costed.append(np.asarray(firsts))
+        return grid_costs(kin, w_hat, links, points, firsts)
 
-    monkeypatch.setattr(search.refiner, "pair_costs", counting)
+    monkeypatch.setattr(search.refiner, "grid_costs", counting)
     _, rows = search.search_pairs(kin, w, contacts, 16, deadline_s=time.perf_counter())
     assert len(costed) == 1 and len(costed[0]) == second_contact.PAIR_SEARCH_CHUNK
     assert set(rows[:, 0]) <= set(costed[0]) and len(rows) == 16

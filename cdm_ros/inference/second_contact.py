@@ -55,7 +55,7 @@ class Pool:
 class SecondContactSearch:
     """The starts of a second contact and the least-squares searches over them.
 
-    refiner: its `solve_forces` / `pair_costs` and its surface (for the search points);
+    refiner: its `solve_forces` / `grid_costs` and its surface (for the search points);
     m: pairs returned; search_points: size of the fixed set (0: the samples only);
     pair_search, pair_search_points: see `search_pairs`.
     """
@@ -117,7 +117,7 @@ class SecondContactSearch:
         of the projected samples, contact 2 at every sample and the first
         pair_search_points search points at least ANCHOR_EXCLUSION_M away; returns the
         pool and the rows (n_pairs, 2) into it of the pairs of lowest least-squares cost
-        (`SurfaceRefiner.pair_costs`), best first.
+        (`SurfaceRefiner.grid_costs`), best first.
 
         Anytime: the contact-1 starts are costed PAIR_SEARCH_CHUNK at a time, those of
         the most populated clusters first; past `deadline_s` (a `time.perf_counter()`
@@ -134,19 +134,19 @@ class SecondContactSearch:
         pool = self.pool(kin, contacts)  # rows 0..n_p-1: the samples themselves
         n = len(contacts.points) + min(self.pair_search_points,
                                        len(pool.points) - len(contacts.points))
+        points = pool.points[:n]
         ias, ibs, costs = [], [], []
         for lo in range(0, len(first), PAIR_SEARCH_CHUNK):
             if costs and deadline_s is not None and time.perf_counter() >= deadline_s:
                 break
-            ia, ib = (g.ravel() for g in np.meshgrid(first[lo:lo + PAIR_SEARCH_CHUNK],
-                                                     np.arange(n), indexing="ij"))
-            keep = np.linalg.norm(pool.points[ia] - pool.points[ib],
-                                  axis=1) >= ANCHOR_EXCLUSION_M
-            ia, ib = ia[keep], ib[keep]
-            ias.append(ia)
-            ibs.append(ib)
-            costs.append(self.refiner.pair_costs(kin, w_hat, pool.links[:n],
-                                                 pool.points[:n], ia, ib))
+            chunk = first[lo:lo + PAIR_SEARCH_CHUNK]
+            grid = self.refiner.grid_costs(kin, w_hat, pool.links[:n], points, chunk)
+            keep = np.linalg.norm(points[chunk][:, None] - points[None],
+                                  axis=2) >= ANCHOR_EXCLUSION_M  # (chunk, n)
+            rows, cols = np.nonzero(keep)  # row-major: each start's partners in order
+            ias.append(chunk[rows])
+            ibs.append(cols)
+            costs.append(grid[rows, cols])
         ia, ib, cost = np.concatenate(ias), np.concatenate(ibs), np.concatenate(costs)
         best = np.argsort(cost, kind="stable")[:n_pairs]
         return pool, np.stack([ia[best], ib[best]], axis=1)

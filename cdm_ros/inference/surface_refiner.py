@@ -25,7 +25,7 @@ import numpy as np
 from cdm_ros.robot.contact_wrench import wrench_matrices, wrench_point_derivative
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.surface import RobotSurface, robot_surface
-from cdm_ros.robot.vec import tangent_basis
+from cdm_ros.robot.vec import solve3, tangent_basis
 from cdm_ros.sensor_noise import DEFAULT_NOISE, SensorNoise
 
 
@@ -114,32 +114,37 @@ class SurfaceRefiner:
         resid = b_w - np.einsum("mki,mi->mk", a_w, forces)
         return a_w, forces.reshape(m, n_c, 3), resid
 
-    def pair_costs(self, kin: Kinematics, w_hat: np.ndarray, links: np.ndarray,
-                   points: np.ndarray, first: np.ndarray, second: np.ndarray) -> np.ndarray:
-        """Noise-weighted squared LS residual (P,) of w_hat (13,) explained by pairs of
-        contacts (first[k], second[k]) among N points (N, 3) base_link on links (N,),
-        with unconstrained forces (as `solve_forces` with n_c = 2, to rounding).
+    def grid_costs(self, kin: Kinematics, w_hat: np.ndarray, links: np.ndarray,
+                   points: np.ndarray, firsts: np.ndarray) -> np.ndarray:
+        """Noise-weighted squared LS residual (F, N) of w_hat (13,) explained by the pair
+        of contacts (firsts[f], n), for every n of N points (N, 3) base_link on links
+        (N,), with unconstrained forces (as `solve_forces` with n_c = 2, to rounding).
 
-        Each point's A (13, 3) is built once; the second force comes from the 3 x 3
-        Schur complement of the first point's Gram block, the first force from it, and
-        the residual is computed from both (not from the normal equations, which lose
-        it to cancellation when it is small)."""
+        Each point's A (13, 3) is built once and the pairs are a grid, so every product
+        is one broadcast matmul over (F, N): the second force comes from the 3 x 3 Schur
+        complement of the first point's Gram block, the first force from it, and the
+        residual from both (not from the normal equations, which lose it to
+        cancellation when it is small)."""
         a_w = wrench_matrices(kin, links, points) / self.sigma[None, :, None]  # (N, 13, 3)
         b_w = w_hat / self.sigma
-        a_t = a_w.transpose(0, 2, 1)
+        a_t = a_w.transpose(0, 2, 1)  # (N, 3, 13)
         gram = a_t @ a_w  # (N, 3, 3)
         rhs = a_t @ b_w  # (N, 3)
-        firsts, inverse = np.unique(first, return_inverse=True)
-        g1_inv = np.linalg.inv(gram[firsts] + 1e-9 * np.eye(3))[inverse]  # (P, 3, 3)
-        cross = a_t[first] @ a_w[second]  # A1^T A2 (P, 3, 3)
+        a1, a1_t = a_w[firsts], a_t[firsts]  # (F, 13, 3), (F, 3, 13)
+        n_f, n = len(firsts), len(points)
+        # A1^T A2 for every pair: one (3F x 13) @ (13 x 3N) product
+        cross = (a1_t.reshape(3 * n_f, 13) @ a_w.transpose(1, 0, 2).reshape(13, 3 * n))
+        cross = cross.reshape(n_f, 3, n, 3).transpose(0, 2, 1, 3)  # (F, N, 3, 3)
+        g1_inv = np.linalg.inv(gram[firsts] + 1e-9 * np.eye(3))[:, None]  # (F, 1, 3, 3)
         x = g1_inv @ cross
-        schur = gram[second] - cross.transpose(0, 2, 1) @ x + 1e-9 * np.eye(3)
-        y = (g1_inv @ rhs[first][..., None])[..., 0]
-        f2 = np.linalg.solve(schur, (rhs[second] - (cross.transpose(0, 2, 1)
-                                                    @ y[..., None])[..., 0])[..., None])
-        f1 = y[..., None] - x @ f2
-        resid = b_w - (a_w[first] @ f1)[..., 0] - (a_w[second] @ f2)[..., 0]
-        return np.einsum("pk,pk->p", resid, resid)
+        cross_t = cross.transpose(0, 1, 3, 2)
+        schur = gram[None] - cross_t @ x + 1e-9 * np.eye(3)
+        y = (g1_inv[:, 0] @ rhs[firsts][..., None])[:, None]  # (F, 1, 3, 1)
+        f2 = solve3(schur, (rhs[None, :, :, None] - cross_t @ y)[..., 0])  # (F, N, 3)
+        f1 = (y - x @ f2[..., None])[..., 0]  # (F, N, 3)
+        resid = (b_w[None, :, None] - a1 @ f1.transpose(0, 2, 1)  # (F, 13, N)
+                 - (a_w @ f2.transpose(1, 2, 0)).transpose(2, 1, 0))
+        return np.einsum("fkn,fkn->fn", resid, resid)
 
     def refine(self, kin: Kinematics, w_hat: np.ndarray, link_ids: np.ndarray,
                points_base: np.ndarray, prior_m: float | np.ndarray | None = None,

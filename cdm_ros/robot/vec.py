@@ -50,3 +50,21 @@ def quat_wxyz(rot: np.ndarray) -> np.ndarray:
     z = np.copysign(z, m[:, 1, 0] - m[:, 0, 1])
     q = np.stack([w, x, y, z], axis=1)
     return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def solve3(m: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """x with m x = b for 3 x 3 systems m (..., 3, 3), b (..., 3), by cofactors (Cramer):
+    written out because np.linalg.solve's per-matrix LAPACK call is most of its cost for
+    thousands of 3 x 3 systems. For the symmetric positive definite systems of the
+    least-squares solves here (a ridge keeps them regular)."""
+    m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
+    m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
+    m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
+    c00, c01, c02 = m11 * m22 - m12 * m21, m02 * m21 - m01 * m22, m01 * m12 - m02 * m11
+    c10, c11, c12 = m12 * m20 - m10 * m22, m00 * m22 - m02 * m20, m02 * m10 - m00 * m12
+    c20, c21, c22 = m10 * m21 - m11 * m20, m01 * m20 - m00 * m21, m00 * m11 - m01 * m10
+    inv_det = 1.0 / (m00 * c00 + m01 * c10 + m02 * c20)
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([(c00 * b0 + c01 * b1 + c02 * b2) * inv_det,
+                     (c10 * b0 + c11 * b1 + c12 * b2) * inv_det,
+                     (c20 * b0 + c21 * b1 + c22 * b2) * inv_det], axis=-1)
