@@ -297,6 +297,20 @@ def test_switch_cost_keeps_the_tracked_contact_unless_another_explains_the_wrenc
     assert away_from_last(pairs).tolist() == [False, False, True, False]
 
 
+def blob_case(seed: int):
+    """Two contacts at least 4 links apart and their noise-free wrench; samples (64, 3):
+    a blob of 24 around contact 1 and 40 points scattered at least 10 cm from both, so
+    that no sample is near contact 2. Returns (scenario, links, points, w_hat, samples)."""
+    sc = _dual_case(4, seed=seed)
+    kin = Kinematics()
+    links, points, _, forces = sc.contacts_base(kin)
+    w = contact_wrench(kin, links, points, forces)
+    rng = np.random.default_rng(0)
+    samples = np.concatenate([points[0] + rng.normal(0, 0.01, (24, 3)),
+                              _surface_samples(kin, 40, rng, away_from=points)])
+    return sc, links, points, w, samples
+
+
 @pytest.mark.parametrize("seed", [3, 5, 11])
 def test_pair_search_finds_both_contacts_when_no_sample_is_near_the_second(seed):
     """No history; the samples are a blob around contact 1 and points scattered at least
@@ -307,13 +321,7 @@ def test_pair_search_finds_both_contacts_when_no_sample_is_near_the_second(seed)
     without it contact 2 is missed by more than 10 cm. (Not every case: where another
     pair explains the wrench as well, the search can rank it first; Table I measures
     how often.)"""
-    sc = _dual_case(4, seed=seed)
-    kin = Kinematics()
-    links, points, _, forces = sc.contacts_base(kin)
-    w = contact_wrench(kin, links, points, forces)
-    rng = np.random.default_rng(0)
-    samples = np.concatenate([points[0] + rng.normal(0, 0.01, (24, 3)),
-                              _surface_samples(kin, 40, rng, away_from=points)])
+    sc, links, points, w, samples = blob_case(seed)
     est = ContactEstimate(samples, 2, 0.9, points.copy(), False, 0.0)
     searched = Refinement()(est, sc.q0, w)
     assert np.all(searched.best_links == links)

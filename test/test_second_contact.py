@@ -6,22 +6,15 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from test_refinement import _dual_case, _surface_samples
+from test_refinement import blob_case
 
 import cdm_ros.inference.second_contact as second_contact
 from cdm_ros.inference.refinement import Refinement
-from cdm_ros.robot.contact_wrench import contact_wrench
-from cdm_ros.robot.kinematics import Kinematics
 
 
 def _case(seed: int = 5):
-    sc = _dual_case(4, seed=seed)
-    kin = Kinematics()
-    links, points, _, forces = sc.contacts_base(kin)
-    w = contact_wrench(kin, links, points, forces)
-    rng = np.random.default_rng(0)
-    samples = np.concatenate([points[0] + rng.normal(0, 0.01, (24, 3)),
-                              _surface_samples(kin, 40, rng, away_from=points)])
+    """test_refinement's blob case, its samples projected (the pair search's input)."""
+    sc, _, _, w, samples = blob_case(seed)
     refinement = Refinement()
     contacts = refinement.checker.project(sc.q0, samples)
     refinement.checker.kin.update(sc.q0)
