@@ -36,11 +36,18 @@ def _sq_dist(points: np.ndarray, centers: np.ndarray) -> np.ndarray:
     return np.sum(diff * diff, axis=2)
 
 
-def kmeans_plus_plus(points: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
-    """Indices (k,) of k-means++ initial centres among points (N, D)."""
+def kmeans_plus_plus(points: np.ndarray, k: int, rng: np.random.Generator,
+                     pairwise: np.ndarray | None = None) -> np.ndarray:
+    """Indices (k,) of k-means++ initial centres among points (N, D). pairwise: their
+    `_sq_dist(points, points)` (N, N), when the caller has it (the same numbers as
+    computing each column on its way: element by element the same operations)."""
     n = len(points)
+
+    def column(i: int) -> np.ndarray:
+        return _sq_dist(points, points[i:i + 1])[:, 0] if pairwise is None else pairwise[:, i]
+
     chosen = [int(rng.integers(n))]
-    d2 = _sq_dist(points, points[chosen])[:, 0]
+    d2 = column(chosen[0])
     for _ in range(1, k):
         total = d2.sum()
         if total > 0.0:  # next centre drawn with probability proportional to D^2
@@ -49,7 +56,7 @@ def kmeans_plus_plus(points: np.ndarray, k: int, rng: np.random.Generator) -> np
         else:  # every point sits on a centre already
             idx = int(rng.integers(n))
         chosen.append(idx)
-        d2 = np.minimum(d2, _sq_dist(points, points[idx:idx + 1])[:, 0])
+        d2 = np.minimum(d2, column(idx))
     return np.array(chosen)
 
 
@@ -91,8 +98,9 @@ def kmeans(points: np.ndarray, k: int, seed: int | np.random.Generator = 0,
         return KMeansResult(center, np.zeros(len(points), dtype=int), inertia, 1)
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     best: tuple[np.ndarray, np.ndarray, float, int] | None = None
+    pairwise = _sq_dist(points, points) if k > 2 else None  # shared by the n_init starts
     for _ in range(max(1, n_init)):
-        init = points[kmeans_plus_plus(points, k, rng)]
+        init = points[kmeans_plus_plus(points, k, rng, pairwise)]
         run = _lloyd(points, init.copy(), max_iter)
         if best is None or run[2] < best[2]:
             best = run
