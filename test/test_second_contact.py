@@ -52,3 +52,27 @@ def test_past_the_deadline_one_chunk_of_starts_is_costed_the_largest_clusters_fi
     # the blob around contact 1 holds 24 of the 64 samples: its starts come first
     blob = np.arange(24)
     assert np.isin(costed[0], blob).sum() > np.isin(costed[-1], blob).sum()
+
+
+def _pushing(search, kin, w, pool, rows):
+    from cdm_ros.qp.friction_cone import pyramid
+
+    links = pool.links[rows]
+    _, forces, resid = search.refiner.solve_forces(kin, w, links, pool.points[rows])
+    facets = pyramid(-pool.normals[rows].reshape(-1, 3), search.mu, search.edges)[1]
+    facets = facets.reshape(len(rows), 2, -1, 3)
+    inside = (np.einsum("pcjk,pck->pcj", facets, forces) >= -1e-6).all(axis=(1, 2))
+    return inside, (resid**2).sum(1)
+
+
+def test_pairs_whose_forces_push_rank_before_those_that_pull():
+    refinement, w, contacts = _case(seed=3)
+    search, kin = refinement.second, refinement.checker.kin
+    pool, rows = search.search_pairs(kin, w, contacts, 32)
+    pushing, _ = _pushing(search, kin, w, pool, rows)
+    assert pushing[0] and not np.any(pushing[1:] & ~pushing[:-1])  # pushing, then pulling
+    search.pushing_first = False
+    _, plain = search.search_pairs(kin, w, contacts, 32)
+    plain_pushing, plain_cost = _pushing(search, kin, w, pool, plain)
+    assert np.all(np.diff(plain_cost) >= -1e-9 * plain_cost.max())  # least squares only
+    assert not plain_pushing.all()  # this case has pulling pairs among the best

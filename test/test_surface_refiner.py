@@ -150,8 +150,9 @@ def test_a_past_deadline_stops_the_iterations_and_keeps_the_projected_start():
 
 
 def test_grid_costs_equal_the_two_contact_least_squares_of_every_pair():
-    """The pair search's costs (one broadcast grid over first x second) are the squared
-    noise-weighted residuals `solve_forces` leaves with n_c = 2, pair by pair."""
+    """The pair search's costs and forces (one broadcast grid over first x second) are
+    the squared noise-weighted residuals and forces of `solve_forces` with n_c = 2, pair
+    by pair."""
     kin, refiner = Kinematics(), SurfaceRefiner()
     rng = np.random.default_rng(7)
     sc = ScenarioSampler().sample(rng)
@@ -162,15 +163,21 @@ def test_grid_costs_equal_the_two_contact_least_squares_of_every_pair():
     w_hat = contact_wrench(kin, links[[3, 17]], points[[3, 17]], rng.normal(0, 8, (2, 3)))
     w_hat = w_hat + rng.normal(0, 0.05, w_hat.shape)
     firsts = np.array([3, 0, 11])
-    grid = refiner.grid_costs(kin, w_hat, links, points, firsts)
-    assert grid.shape == (3, 40)
+    fit = refiner.grid_costs(kin, w_hat, links, points, firsts)
+    grid = fit.cost
+    assert grid.shape == (3, 40) and fit.f1.shape == fit.f2.shape == (3, 40, 3)
     second = np.arange(40)
     for f, first in enumerate(firsts):
         other = second[second != first]
         pair_links = np.stack([np.full(len(other), links[first]), links[other]], axis=1)
         pair_points = np.stack([np.broadcast_to(points[first], (len(other), 3)),
                                 points[other]], axis=1)
-        _, _, resid = refiner.solve_forces(kin, w_hat, pair_links, pair_points)
+        a_w, _, resid = refiner.solve_forces(kin, w_hat, pair_links, pair_points)
         np.testing.assert_allclose(grid[f, other], (resid**2).sum(1), rtol=1e-6, atol=1e-9)
+        # the grid's forces are least-squares forces: they reach that minimal cost
+        both = np.concatenate([fit.f1[f, other], fit.f2[f, other]], axis=1)  # (K, 6)
+        explained = w_hat / refiner.sigma - (a_w @ both[..., None])[..., 0]
+        np.testing.assert_allclose((explained**2).sum(1), grid[f, other], rtol=1e-6,
+                                   atol=1e-9)
     row = np.where(second == 3, np.inf, grid[0])
     assert np.argmin(row) == 17 and row[17] < 0.1 * np.median(row)  # the true pair

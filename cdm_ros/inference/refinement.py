@@ -227,6 +227,8 @@ class Refinement:
     the first `pair_search_points` search points as contact 2; the m pairs that explain
     the wrench best (least squares) are refined instead of the k-means pairing (which
     pairs samples blindly, and the samples often miss contact 2's basin).
+    pushing_first: True (default): the pair search ranks the pairs whose least-squares
+    forces push into the surface before those that pull (`SecondContactSearch`).
     window_anchor: True (default): a dual estimate without an anchor from history takes
     contact 1 from the window's oldest sample when one contact explains it (`window`
     of __call__: a window in which the second contact begins).
@@ -242,7 +244,8 @@ class Refinement:
                  dual_residual_min: float | None = DUAL_RESIDUAL_MIN,
                  window_anchor: bool = True, switch_cost: float = SWITCH_COST,
                  dual_gain: float | None = DUAL_GAIN, pair_search: int = PAIR_SEARCH,
-                 pair_search_points: int = PAIR_SEARCH_POINTS) -> None:
+                 pair_search_points: int = PAIR_SEARCH_POINTS,
+                 pushing_first: bool = True) -> None:
         if force_prior_n_per_s is not None and not force_prior_n_per_s > 0:
             raise ValueError(f"force_prior_n_per_s must be positive, got {force_prior_n_per_s}")
         self.force_prior_n_per_s = force_prior_n_per_s
@@ -257,7 +260,8 @@ class Refinement:
         self.weights = noise_weights(noise.sigma_wrench())
         self.m, self.m_single = m, m_single
         self.second = SecondContactSearch(self.refiner, m, search_points, pair_search,
-                                          pair_search_points)
+                                          pair_search_points, pushing_first,
+                                          self.checker.mu, self.checker.edges)
         self.single_residual_max = single_residual_max
 
     def _project(self, est: ContactEstimate, q: np.ndarray) -> SurfaceContacts:

@@ -17,9 +17,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from cdm_ros.clustering import kmeans
-from cdm_ros.constants import PAIR_SEARCH
+from cdm_ros.constants import FRICTION_MU, PAIR_SEARCH
 from cdm_ros.inference.engine import ContactEstimate
 from cdm_ros.inference.surface_refiner import ForcePrior, SurfaceRefiner
+from cdm_ros.qp.friction_cone import DEFAULT_EDGES, pyramid
 from cdm_ros.qp.projection import SurfaceContacts
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.surface import to_base
@@ -35,6 +36,11 @@ search tries as contact 2 (docs/eval/settings.md#pair-search)."""
 PAIR_SEARCH_CHUNK = 8
 """Contact-1 starts the pair search costs between two looks at the deadline (8 starts x
 ~320 partners: ~2-3 ms on the development machine)."""
+PUSHING_POOL = 1024
+"""With `pushing_first`, the pairs of lowest least-squares cost among which the pushing
+ones rank first (`search_pairs`): wider, pushing pairs that fit the wrench badly would
+take the slots of pulling pairs that fit it well (validation seed 902:
+docs/eval/settings.md#pair-search)."""
 SEARCH_SEED = 0
 """Seed of the fixed set of surface search points (`Refinement(search_points=...)`)."""
 ANCHOR_EXCLUSION_M = 0.05
@@ -57,17 +63,22 @@ class SecondContactSearch:
 
     refiner: its `solve_forces` / `grid_costs` and its surface (for the search points);
     m: pairs returned; search_points: size of the fixed set (0: the samples only);
-    pair_search, pair_search_points: see `search_pairs`.
+    pair_search, pair_search_points, pushing_first: see `search_pairs`; mu, edges: the
+    friction pyramid it checks the pairs' forces against (the QP checker's).
     """
 
     def __init__(self, refiner: SurfaceRefiner, m: int, search_points: int = SEARCH_POINTS,
                  pair_search: int = PAIR_SEARCH,
-                 pair_search_points: int = PAIR_SEARCH_POINTS) -> None:
+                 pair_search_points: int = PAIR_SEARCH_POINTS,
+                 pushing_first: bool = True, mu: float = FRICTION_MU,
+                 edges: int = DEFAULT_EDGES) -> None:
         self.refiner = refiner
         self.m = m
         self.search_points = search_points
         self.pair_search = pair_search
         self.pair_search_points = pair_search_points
+        self.pushing_first = pushing_first
+        self.mu, self.edges = mu, edges  # the friction pyramid (the checker's)
         self._search: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def pool(self, kin: Kinematics, contacts: SurfaceContacts) -> Pool:
@@ -117,7 +128,13 @@ class SecondContactSearch:
         of the projected samples, contact 2 at every sample and the first
         pair_search_points search points at least ANCHOR_EXCLUSION_M away; returns the
         pool and the rows (n_pairs, 2) into it of the pairs of lowest least-squares cost
-        (`SurfaceRefiner.grid_costs`), best first.
+        (`SurfaceRefiner.grid_costs`), best first. With `pushing_first`, among the
+        PUSHING_POOL pairs of lowest cost those whose least-squares forces both lie in
+        their friction pyramids (they push into the surface) rank before the others,
+        each group by its cost: a pair that explains the wrench only by pulling
+        (a contact slid along its line of action to the far side of the link, most
+        often) is one the friction-cone ranking of the refined candidates would reject,
+        and it would take a slot from a physical pair (docs/eval/settings.md#pair-search).
 
         Anytime: the contact-1 starts are costed PAIR_SEARCH_CHUNK at a time, those of
         the most populated clusters first; past `deadline_s` (a `time.perf_counter()`
@@ -135,20 +152,28 @@ class SecondContactSearch:
         n = len(contacts.points) + min(self.pair_search_points,
                                        len(pool.points) - len(contacts.points))
         points = pool.points[:n]
-        ias, ibs, costs = [], [], []
+        facets = pyramid(-pool.normals[:n], self.mu, self.edges)[1]  # (n, m, 3)
+        ias, ibs, costs, pushes = [], [], [], []
         for lo in range(0, len(first), PAIR_SEARCH_CHUNK):
             if costs and deadline_s is not None and time.perf_counter() >= deadline_s:
                 break
             chunk = first[lo:lo + PAIR_SEARCH_CHUNK]
-            grid = self.refiner.grid_costs(kin, w_hat, pool.links[:n], points, chunk)
+            fit = self.refiner.grid_costs(kin, w_hat, pool.links[:n], points, chunk)
             keep = np.linalg.norm(points[chunk][:, None] - points[None],
                                   axis=2) >= ANCHOR_EXCLUSION_M  # (chunk, n)
             rows, cols = np.nonzero(keep)  # row-major: each start's partners in order
             ias.append(chunk[rows])
             ibs.append(cols)
-            costs.append(grid[rows, cols])
+            costs.append(fit.cost[rows, cols])
+            if self.pushing_first:
+                pushing = ((fit.f1 @ facets[chunk].transpose(0, 2, 1) >= 0).all(2)
+                           & ((facets[None] @ fit.f2[..., None])[..., 0] >= 0).all(2))
+                pushes.append(pushing[rows, cols])
         ia, ib, cost = np.concatenate(ias), np.concatenate(ibs), np.concatenate(costs)
-        best = np.argsort(cost, kind="stable")[:n_pairs]
+        best = np.argsort(cost, kind="stable")[:PUSHING_POOL if self.pushing_first else n_pairs]
+        if self.pushing_first:  # among the best by least squares, pushing pairs first
+            pulls = ~np.concatenate(pushes)[best]
+            best = best[np.argsort(pulls, kind="stable")[:n_pairs]]
         return pool, np.stack([ia[best], ib[best]], axis=1)
 
 

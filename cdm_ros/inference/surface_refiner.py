@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -69,6 +70,14 @@ class ForcePrior:
         return (((forces - self.mean_n) ** 2).sum(2) * self.inv_var).sum(1)
 
 
+class GridFit(NamedTuple):
+    """`SurfaceRefiner.grid_costs`: cost (F, N), forces f1, f2 (F, N, 3) N, base_link."""
+
+    cost: np.ndarray
+    f1: np.ndarray
+    f2: np.ndarray
+
+
 class SurfaceRefiner:
     """Levenberg-Marquardt along the link surfaces, vectorised over candidates.
 
@@ -115,10 +124,11 @@ class SurfaceRefiner:
         return a_w, forces.reshape(m, n_c, 3), resid
 
     def grid_costs(self, kin: Kinematics, w_hat: np.ndarray, links: np.ndarray,
-                   points: np.ndarray, firsts: np.ndarray) -> np.ndarray:
+                   points: np.ndarray, firsts: np.ndarray) -> GridFit:
         """Noise-weighted squared LS residual (F, N) of w_hat (13,) explained by the pair
         of contacts (firsts[f], n), for every n of N points (N, 3) base_link on links
-        (N,), with unconstrained forces (as `solve_forces` with n_c = 2, to rounding).
+        (N,), with unconstrained forces (as `solve_forces` with n_c = 2, to rounding),
+        and those forces (F, N, 3) N, base_link, of contact 1 and of contact 2.
 
         Each point's A (13, 3) is built once and the pairs are a grid, so every product
         is one broadcast matmul over (F, N): the second force comes from the 3 x 3 Schur
@@ -144,7 +154,7 @@ class SurfaceRefiner:
         f1 = (y - x @ f2[..., None])[..., 0]  # (F, N, 3)
         resid = (b_w[None, :, None] - a1 @ f1.transpose(0, 2, 1)  # (F, 13, N)
                  - (a_w @ f2.transpose(1, 2, 0)).transpose(2, 1, 0))
-        return np.einsum("fkn,fkn->fn", resid, resid)
+        return GridFit(np.einsum("fkn,fkn->fn", resid, resid), f1, f2)
 
     def refine(self, kin: Kinematics, w_hat: np.ndarray, link_ids: np.ndarray,
                points_base: np.ndarray, prior_m: float | np.ndarray | None = None,
