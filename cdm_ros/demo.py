@@ -467,19 +467,21 @@ def run(args: argparse.Namespace) -> int:
           f"(ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}, logs in {cfg.aux})",
           flush=True)
     hogs = _slow_down(args.cpu_hogs)
-    try:
-        pipeline.start()
-        print("cdm demo: all nodes up; simulating", flush=True)
-        pipeline.run_for(args.duration, progress=lambda s: print(f"cdm demo: {s}", flush=True))
-    except RuntimeError as err:
-        pipeline.kill_all()
+    try:  # the hogs stop with the live loop, before scoring, however the loop ends
+        try:
+            pipeline.start()
+            print("cdm demo: all nodes up; simulating", flush=True)
+            pipeline.run_for(args.duration,
+                             progress=lambda s: print(f"cdm demo: {s}", flush=True))
+        except RuntimeError as err:
+            pipeline.kill_all()
+            print(f"cdm demo: startup failed: {err}", flush=True)
+            return 1
+        except KeyboardInterrupt:
+            print("cdm demo: interrupted; stopping", flush=True)
+        status = pipeline.stop()
+    finally:
         stop_cpu_hogs(hogs)
-        print(f"cdm demo: startup failed: {err}", flush=True)
-        return 1
-    except KeyboardInterrupt:
-        print("cdm demo: interrupted; stopping", flush=True)
-    status = pipeline.stop()
-    stop_cpu_hogs(hogs)  # before scoring: the slow-down is the live loop's
     print("cdm demo: exit status " + ", ".join(f"{k} {v}" for k, v in status.items()),
           flush=True)
     growth = {name: memory_growth(samples) for name, samples in pipeline.memory.items()}

@@ -51,6 +51,7 @@ class DisturbanceObserver:
         if not np.array_equal(GRAVITY, [0.0, 0.0, -GRAVITY_NORM]):
             raise RuntimeError("_sample_signals assumes gravity along -z")
         arm_mass = self.data.mass[0]  # filled by _data_views' computeAllTerms
+        self._arm_weight_z = -arm_mass * GRAVITY_NORM  # the arm's weight (0, 0, w_z) N
         base_weight = self._base_mass * GRAVITY
         self._gravity_const = np.concatenate([arm_mass * GRAVITY + base_weight,
                                               cross(self._base_com, base_weight)])
@@ -156,7 +157,7 @@ class DisturbanceObserver:
         h[3] += cy * lz - cz * ly  # angular momentum about the base origin: + com x l
         h[4] += cz * lx - cx * lz
         h[5] += cx * ly - cy * lx
-        wz = -data.mass[0] * GRAVITY_NORM  # the arm's weight (0, 0, wz) at its CoM
+        wz = self._arm_weight_z  # at the arm's CoM
         gravity = self._gravity_const.copy()
         gravity[3] += cy * wz  # + com x weight
         gravity[4] -= cx * wz

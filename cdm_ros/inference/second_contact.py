@@ -152,7 +152,8 @@ class SecondContactSearch:
         n = len(contacts.points) + min(self.pair_search_points,
                                        len(pool.points) - len(contacts.points))
         points = pool.points[:n]
-        facets = pyramid(-pool.normals[:n], self.mu, self.edges)[1]  # (n, m, 3)
+        if self.pushing_first:
+            facets = pyramid(-pool.normals[:n], self.mu, self.edges)[1]  # (n, m, 3)
         ias, ibs, costs, pushes = [], [], [], []
         for lo in range(0, len(first), PAIR_SEARCH_CHUNK):
             if costs and deadline_s is not None and time.perf_counter() >= deadline_s:
