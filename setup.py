@@ -123,6 +123,7 @@ setup(
             'dob_node = cdm_ros.nodes.dob_node:main',
             'cdm_node = cdm_ros.nodes.cdm_node:main',
             'qp_checker_node = cdm_ros.nodes.qp_checker_node:main',
+            'composed_node = cdm_ros.nodes.composed_node:main',
             'cdm = cdm_ros.cli:main',
         ],
     },

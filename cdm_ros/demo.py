@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import faulthandler
 import importlib
+import json
 import os
 import pkgutil
 import signal
@@ -154,14 +155,32 @@ class NodeProcess:
     params: dict
     log: Path
     proc: subprocess.Popen | None = None
+    flags: tuple[str, ...] = ()
+    """Arguments before --ros-args (composed_node's --qp-checker)."""
+    node_params: dict | None = None
+    """Parameters per node name for a process of several nodes (composed_node): written
+    to LOG's folder as a parameter file, given with --params-file."""
 
     def command(self) -> list[str]:
-        cmd = [sys.executable, "-m", self.module, "--ros-args"]
+        cmd = [sys.executable, "-m", self.module, *self.flags, "--ros-args"]
+        if self.node_params:
+            cmd += ["--params-file", str(self._params_file())]
         for key, value in self.params.items():
             if isinstance(value, bool):
                 value = "true" if value else "false"
             cmd += ["-p", f"{key}:={value}"]
         return cmd
+
+    def _params_file(self) -> Path:
+        """The node_params as a ROS 2 parameter file (JSON values are YAML)."""
+        path = self.log.with_name(f"{self.name}_params.yaml")
+        lines = []
+        for node, params in (self.node_params or {}).items():
+            lines += [f"{node}:", "  ros__parameters:"]
+            lines += [f"    {k}: {json.dumps(_param_value(v))}" for k, v in params.items()]
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("\n".join(lines) + "\n")
+        return path
 
     def start(self, env: dict) -> None:
         self.log.parent.mkdir(parents=True, exist_ok=True)
@@ -195,6 +214,28 @@ class NodeProcess:
             return ""
 
 
+def _param_value(value):
+    """A parameter as the parameter file types it: "true"/"false" -> bool, a number
+    string -> int or float (what `-p NAME:=VALUE` would make of it)."""
+    if not isinstance(value, str):
+        return value
+    if value in ("true", "false"):
+        return value == "true"
+    for cast in (int, float):
+        try:
+            return cast(value)
+        except ValueError:
+            pass
+    return value
+
+
+COMPOSITIONS = ("separate", "dob_cdm", "dob_cdm_qp")
+"""How `cdm demo` runs the estimators: dob_node, cdm_node and qp_checker_node as three
+processes, or dob_node + cdm_node in one (`composed_node`, the DOB's estimates handed
+over without DDS), or all three in one (`composed_node --qp-checker`)."""
+DEFAULT_COMPOSITION = "separate"
+
+
 @dataclass
 class PipelineConfig:
     bag: Path
@@ -208,6 +249,8 @@ class PipelineConfig:
     startup_timeout_s: float = 120.0
     extra: dict = field(default_factory=dict)
     """Extra parameters per node name (e.g. {"cdm": {"threads": 2}})."""
+    composition: str = "separate"
+    """One of COMPOSITIONS."""
 
     @property
     def aux(self) -> Path:
@@ -223,6 +266,15 @@ READY_GRAPH = (("/joint_states", 3, 0), ("/base_ft", 2, 0), ("/contact_truth", 1
                ("/contact_state", 1, 1), ("/contact_inputs/joint_state", 2, 1),
                ("/contact_inputs/base_wrench", 2, 1), ("/contact_score", 1, 1),
                ("/diagnostics", 1, 3))
+LINKED_INPUTS = ("/joint_states", "/external_joint_torque", "/external_base_wrench")
+"""The topics a composed cdm_node does not subscribe to (one subscriber fewer)."""
+
+
+def ready_graph(composition: str) -> tuple[tuple[str, int, int], ...]:
+    """READY_GRAPH for a composition (COMPOSITIONS)."""
+    if composition == "separate":
+        return READY_GRAPH
+    return tuple((t, subs - (t in LINKED_INPUTS), pubs) for t, subs, pubs in READY_GRAPH)
 
 
 class Pipeline:
@@ -246,20 +298,45 @@ class Pipeline:
         self.recorder = node("recorder", "cdm_ros.nodes.recorder_node", {
             "bag": str(cfg.bag), "published_counts_dir": str(counts),
             "count_file": str(aux / "recorder.json")})
-        self.dob = node("dob", "cdm_ros.nodes.dob_node", {})
+        if cfg.composition not in COMPOSITIONS:
+            raise ValueError(f"composition must be one of {COMPOSITIONS}, got "
+                             f"{cfg.composition!r}")
         cdm = {"seed": cfg.seed, "period_s": cfg.period_s, "refine": cfg.refine}
         if cfg.model_dir:
             cdm["model_dir"] = cfg.model_dir
-        self.cdm = node("cdm", "cdm_ros.nodes.cdm_node", cdm)
-        self.qp = node("qp_checker", "cdm_ros.nodes.qp_checker_node", {})
+        estimators = {"dob": ("cdm_ros.nodes.dob_node", {}),
+                      "cdm": ("cdm_ros.nodes.cdm_node", cdm),
+                      "qp_checker": ("cdm_ros.nodes.qp_checker_node", {})}
+        if cfg.composition == "separate":
+            self.estimators = [node(name, module, params)
+                               for name, (module, params) in estimators.items()]
+        else:  # one process; each node's parameters (count file too) by its node name
+            with_qp = cfg.composition == "dob_cdm_qp"
+            inside = ("dob", "cdm", "qp_checker") if with_qp else ("dob", "cdm")
+            node_params = {name: {**estimators[name][1], **cfg.extra.get(name, {}),
+                                            "count_file": str(counts / f"{name}.json")}
+                           for name in inside}
+            self.estimators = [NodeProcess(
+                "composed", "cdm_ros.nodes.composed_node", {}, aux / "composed.log",
+                flags=("--qp-checker",) if with_qp else (), node_params=node_params)]
+            if not with_qp:
+                self.estimators.append(node("qp_checker", *estimators["qp_checker"]))
         self.sim = node("sim_driver", "cdm_ros.nodes.sim_driver_node", {
             "seed": cfg.seed, "scenarios": cfg.scenarios,
             "real_time_factor": cfg.real_time_factor, "pause_s": cfg.pause_s,
-            "wait_for_subscribers": 3})
-        self.nodes = [self.recorder, self.dob, self.cdm, self.qp, self.sim]
+            "wait_for_subscribers": 3 if cfg.composition == "separate" else 2})
+        self.nodes = [self.recorder, *self.estimators, self.sim]
         self.status: dict[str, int | None] = {}
         self.memory: dict[str, list[tuple[float, float]]] = {}
         """Per node: (seconds into run_for, resident MB) samples."""
+
+    def process(self, name: str) -> NodeProcess:
+        """The process named `name` (recorder, dob, cdm, qp_checker, composed,
+        sim_driver; KeyError for one this composition does not run)."""
+        for p in self.nodes:
+            if p.name == name:
+                return p
+        raise KeyError(f"no process {name!r} in composition {self.cfg.composition!r}")
 
     def _wait_graph(self, deadline: float) -> str | None:
         """None when READY_GRAPH holds; else what is missing (or which process died)."""
@@ -271,10 +348,10 @@ class Pipeline:
         node = rclpy.create_node("cdm_demo_probe", context=context)
         try:
             while time.monotonic() < deadline:
-                dead = [p.name for p in self.nodes[:4] if not p.alive()]
+                dead = [p.name for p in self.nodes if p is not self.sim and not p.alive()]
                 if dead:
                     return "exited during startup: " + ", ".join(dead)
-                missing = [t for t, subs, pubs in READY_GRAPH
+                missing = [t for t, subs, pubs in ready_graph(self.cfg.composition)
                            if node.count_subscribers(t) < subs or node.count_publishers(t) < pubs]
                 if not missing:
                     return None
@@ -287,7 +364,7 @@ class Pipeline:
     def start(self) -> None:
         """Start everything; raises RuntimeError with the logs when a node fails."""
         self.recorder.start(self.env)
-        for p in (self.dob, self.cdm, self.qp):
+        for p in self.estimators:
             p.start(self.env)
         problem = self._wait_graph(time.monotonic() + self.cfg.startup_timeout_s)
         if problem:
@@ -344,13 +421,13 @@ class Pipeline:
             time.sleep(0.2)
 
     def stop(self, drain_s: float = 1.0) -> dict[str, int | None]:
-        """Stop in data-flow order, the recorder last; exit status per node."""
+        """Stop in data-flow order, the recorder last; exit status per process."""
         self.status["sim_driver"] = self.sim.stop()
         time.sleep(drain_s)
-        self.status["dob"] = self.dob.stop()
-        time.sleep(drain_s)
-        self.status["cdm"] = self.cdm.stop()
-        self.status["qp_checker"] = self.qp.stop()
+        for i, p in enumerate(self.estimators):
+            self.status[p.name] = p.stop()
+            if i == 0 and p.name == "dob":  # its last estimates reach cdm_node
+                time.sleep(drain_s)
         time.sleep(drain_s)
         self.status["recorder"] = self.recorder.stop(timeout_s=60.0)
         return self.status
@@ -415,6 +492,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cdm-param", action="append", default=[], metavar="NAME:=VALUE",
                         help="a cdm_node parameter for this run (repeatable), e.g. "
                              "refine_min_s:=0.003")
+    parser.add_argument("--composition", choices=COMPOSITIONS, default=DEFAULT_COMPOSITION,
+                        help="the estimators as separate processes, or dob_node + cdm_node "
+                        "in one (composed_node), or all three in one (default "
+                        f"{DEFAULT_COMPOSITION})")
     parser.add_argument("--cpu-hogs", type=int, default=0, metavar="N",
                         help="run N busy processes beside the pipeline, as a slower machine "
                              "(the reference workload's slow-down is printed)")
@@ -461,9 +542,11 @@ def run(args: argparse.Namespace) -> int:
             return 2
         cdm_params[name] = value
     cfg = PipelineConfig(bag=bag, seed=args.seed, real_time_factor=rtf,
-                         model_dir=args.model_dir, extra={"cdm": cdm_params})
+                         model_dir=args.model_dir, extra={"cdm": cdm_params},
+                         composition=args.composition)
     pipeline = Pipeline(cfg)
-    print(f"cdm demo: recording {args.duration:g} s at real-time factor {rtf:g} into {bag} "
+    print(f"cdm demo: recording {args.duration:g} s at real-time factor {rtf:g} into {bag}, "
+          f"estimators {args.composition} "
           f"(ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}, logs in {cfg.aux})",
           flush=True)
     hogs = _slow_down(args.cpu_hogs)

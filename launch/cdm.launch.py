@@ -6,6 +6,7 @@
         [estimate_onsets:=]
         [real_time_factor:=] [scenarios:=] [pause_s:=] [model_dir:=] [variant:=]
         [period_s:=] [pair_tolerance_s:=] [input_reliability:=]
+        [composition:=separate|dob_cdm|dob_cdm_qp]
 
 Every node reads the parameter file (default: the installed config/cdm_ros.yaml, where
 every parameter is documented); a launch argument given a value overrides that
@@ -60,6 +61,10 @@ ARGUMENTS = (
     ('rviz', 'false', 'Start RViz with rviz/cdm.rviz (when installed).'),
     ('use_sim_time', 'false', 'Every node (and the recorder) on the /clock topic\'s time: '
                               'with use_sim:=false and `ros2 bag play --clock BAG`.'),
+    ('composition', 'separate', 'separate: dob_node, cdm_node, qp_checker_node as three '
+                                'processes; dob_cdm: dob_node and cdm_node in one '
+                                '(composed_node, the DOB\'s estimates handed over without '
+                                'DDS); dob_cdm_qp: all three in one.'),
 )
 """Launch-level arguments."""
 
@@ -185,10 +190,21 @@ def viewers(context) -> list:
     return actions
 
 
+COMPOSED = {'dob_cdm': ('dob', 'cdm'), 'dob_cdm_qp': ('dob', 'cdm', 'qp_checker')}
+"""The nodes composed_node runs in one process, per `composition`."""
+
+
 def nodes(context) -> list:
     params_file = LaunchConfiguration('params_file')
+    composition = LaunchConfiguration('composition').perform(context) or 'separate'
+    if composition not in ('separate', *COMPOSED):
+        raise ValueError(f"composition:={composition!r}: expected separate, "
+                         f"{', '.join(COMPOSED)}")
+    inside = COMPOSED.get(composition, ())
     actions = []
     for executable, name in NODES:
+        if name in inside:
+            continue
         actions.append(Node(
             package=PACKAGE, executable=executable, name=name, output='screen',
             parameters=[params_file, overrides(context, name)],
@@ -196,6 +212,17 @@ def nodes(context) -> list:
             condition=IfCondition(LaunchConfiguration('use_sim'))
             if name == 'sim_driver' else None,
         ))
+    if inside:
+        # No `name`: it would rename every node of the process. Each node finds its
+        # section of the parameter file by its own name; the overrides reach all of
+        # them (a node ignores a parameter it does not have).
+        given = {}
+        for name in inside:
+            given.update(overrides(context, name))
+        actions.append(Node(
+            package=PACKAGE, executable='composed_node', output='screen',
+            arguments=['--qp-checker'] if 'qp_checker' in inside else [],
+            parameters=[params_file, given], remappings=remappings()))
     return actions + viewers(context)
 
 

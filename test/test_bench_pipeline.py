@@ -28,3 +28,14 @@ def test_every_process_of_the_pipeline_is_measured() -> None:
     assert all(v > 0 for v in out["core_share"].values())  # each one worked
     assert out["core_share_at_1khz"]["dob"] == pytest.approx(  # both rounded to 1e-3
         out["core_share"]["dob"] / 0.25, abs=3e-3)
+
+
+def test_a_composed_pipeline_is_measured_as_one_process() -> None:
+    folder, why_not = find_models()
+    if folder is None:
+        pytest.skip(why_not)
+    out = measure(real_time_factor=0.25, window_s=1.0, model_dir=folder,
+                  composition="dob_cdm")
+    assert out["composition"] == "dob_cdm"
+    assert set(out["core_share"]) == {"recorder", "composed", "qp_checker", "sim_driver"}
+    assert all(v > 0 for v in out["core_share"].values())

@@ -143,6 +143,7 @@ def test_console_scripts_resolve() -> None:
         "dob_node",
         "cdm_node",
         "qp_checker_node",
+        "composed_node",
     }
     for ep in scripts.values():
         assert callable(ep.load()), ep

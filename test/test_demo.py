@@ -9,6 +9,8 @@ import argparse
 import subprocess
 import sys
 
+import pytest
+
 from cdm_ros import demo
 
 
@@ -65,3 +67,37 @@ def test_a_cdm_param_without_its_value_is_refused_before_anything_starts(tmp_pat
     args = parser.parse_args(["--bag", str(tmp_path / "b"), "--cdm-param", "refine_min_s"])
     assert demo.run(args) == 2
     assert not (tmp_path / "b").exists()
+
+
+def test_composed_pipelines_run_the_estimators_in_one_process(tmp_path) -> None:
+    """dob_cdm: composed_node (dob + cdm) and qp_checker_node; dob_cdm_qp: composed_node
+    --qp-checker alone. Each node inside gets its parameters (its count file among them)
+    in its own section of a parameter file; the simulator waits for one subscriber fewer
+    (cdm_node takes no /joint_states), and so does the startup graph."""
+    import yaml
+
+    for composition, processes, inside in (
+            ("dob_cdm", ["recorder", "composed", "qp_checker", "sim_driver"], ["dob", "cdm"]),
+            ("dob_cdm_qp", ["recorder", "composed", "sim_driver"],
+             ["dob", "cdm", "qp_checker"])):
+        cfg = demo.PipelineConfig(bag=tmp_path / composition, composition=composition,
+                                  extra={"cdm": {"refine_min_s": "0.003"}})
+        pipeline = demo.Pipeline(cfg)
+        assert [p.name for p in pipeline.nodes] == processes
+        composed = pipeline.process("composed")
+        cmd = composed.command()
+        assert cmd[:3] == [demo.sys.executable, "-m", "cdm_ros.nodes.composed_node"]
+        assert ("--qp-checker" in cmd) == ("qp_checker" in inside)
+        sections = yaml.safe_load(open(cmd[cmd.index("--params-file") + 1]))
+        assert sorted(sections) == sorted(inside)
+        for name in inside:
+            params = sections[name]["ros__parameters"]
+            assert params["count_file"] == str(cfg.aux / "counts" / f"{name}.json")
+        cdm = sections["cdm"]["ros__parameters"]
+        assert cdm["refine_min_s"] == 0.003 and cdm["refine"] is True
+        assert "wait_for_subscribers:=2" in " ".join(pipeline.sim.command())
+        graph = dict((t, subs) for t, subs, _ in demo.ready_graph(composition))
+        assert graph["/joint_states"] == 2 and graph["/external_joint_torque"] == 1
+        assert graph["/contact_samples"] == 2
+    with pytest.raises(ValueError, match="composition"):
+        demo.Pipeline(demo.PipelineConfig(bag=tmp_path / "x", composition="everything"))

@@ -48,11 +48,11 @@ def run(tmp_path_factory):
         pipeline.start()
         pipeline.wait_for_estimates()
         killed_ns = time.time_ns()
-        pipeline.dob.proc.send_signal(signal.SIGKILL)
-        pipeline.dob.proc.wait(timeout=10)
+        pipeline.process("dob").proc.send_signal(signal.SIGKILL)
+        pipeline.process("dob").proc.wait(timeout=10)
         time.sleep(KILLED_FOR_S)
         restarted_ns = time.time_ns()
-        pipeline.dob.start(pipeline.env)
+        pipeline.process("dob").start(pipeline.env)
         pipeline.run_for(4.0)
         status = pipeline.stop()
     except BaseException:
@@ -86,7 +86,7 @@ def test_cdm_reports_the_stall_naming_the_silent_input(run) -> None:
 def window_restart_stamps(pipeline) -> list[int]:
     """The stamps (ns) cdm_node says its window started again from after a gap (its log)."""
     return [int(m) for m in re.findall(r"before stamp (\d+) ns: the window starts again",
-                                       pipeline.cdm.log.read_text())]
+                                       pipeline.process("cdm").log.read_text())]
 
 
 def test_cdm_publishes_again_from_a_full_window_of_the_returned_data(run) -> None:

@@ -1,4 +1,7 @@
-"""The four real nodes (separate processes) and the recorder over DDS on localhost.
+"""The four real nodes and the recorder over DDS on localhost, in two compositions:
+the nodes as separate processes, and dob_node + cdm_node + qp_checker_node in one
+(`composed_node --qp-checker`: the DOB's estimates handed to cdm_node without DDS,
+qp_checker in a thread of its own). Every test runs on both.
 
 A few seconds of simulated contact (3 scenarios, real-time factor 0.25 so the run
 stays meaningful on a loaded 2-core machine), then:
@@ -47,16 +50,17 @@ def model_dir() -> str:
     return folder
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory):
+@pytest.fixture(scope="module", params=["separate", "dob_cdm_qp"])
+def run(request, tmp_path_factory):
     models = model_dir()
-    bag = tmp_path_factory.mktemp("integration") / "bag"
+    bag = tmp_path_factory.mktemp(f"integration_{request.param}") / "bag"
     # The paper's loop (refine off): on this 2-core machine the five processes share the
     # cores with the test itself, and the refinement's p99 does not fit 16 ms yet (it is
     # measured by `cdm bench`, inference_refined_ms); the refined node is exercised by
     # `cdm demo` (test_cli) and the refinement itself by test_refine.py.
     cfg = PipelineConfig(bag=bag, seed=2, real_time_factor=RTF, scenarios=3, pause_s=0.2,
-                         model_dir=models, startup_timeout_s=90.0, refine=False)
+                         model_dir=models, startup_timeout_s=90.0, refine=False,
+                         composition=request.param)
     pipeline = Pipeline(cfg)
     try:
         pipeline.start()
@@ -118,6 +122,39 @@ def test_every_cloud_comes_with_its_inputs_and_is_scored_or_counted(run) -> None
     final = json.loads((pipeline.cfg.aux / "counts" / "qp_checker.json").read_text())["final"]
     assert final["scored"] == len(scored)
     assert final["scored"] + final["dropped_clouds"] + final["pending_clouds"] == len(clouds)
+
+
+def test_each_cloud_is_estimated_from_the_published_dob_estimates(run) -> None:
+    """What cdm_node says a cloud was estimated from (/contact_inputs/*) is exactly what
+    dob_node published at that stamp (/external_*) and the joint positions of
+    /joint_states: in one process the DOB hands its estimates over without DDS, and
+    they must be the published ones."""
+    bag, _ = run
+    topics = [T.JOINT_STATES.name, T.EXTERNAL_JOINT_TORQUE.name,
+              T.EXTERNAL_BASE_WRENCH.name, T.CONTACT_INPUT_JOINTS.name,
+              T.CONTACT_INPUT_WRENCH.name]
+    by_topic: dict[str, dict[int, np.ndarray]] = {t: {} for t in topics}
+    with BagReader(bag) as reader:
+        for m in reader.messages(topics):
+            stamp = stamp_to_ns(m.msg.header.stamp)
+            if m.topic in (T.EXTERNAL_BASE_WRENCH.name, T.CONTACT_INPUT_WRENCH.name):
+                f, t = m.msg.wrench.force, m.msg.wrench.torque
+                value = np.array([f.x, f.y, f.z, t.x, t.y, t.z])
+            elif m.topic == T.JOINT_STATES.name:
+                value = np.array(m.msg.position)
+            elif m.topic == T.EXTERNAL_JOINT_TORQUE.name:
+                value = np.array(m.msg.effort)
+            else:
+                value = np.concatenate([m.msg.position, m.msg.effort])
+            by_topic[m.topic][stamp] = value
+    used = by_topic[T.CONTACT_INPUT_JOINTS.name]
+    assert len(used) >= MIN_ESTIMATES
+    for stamp, value in used.items():
+        np.testing.assert_array_equal(value[:7], by_topic[T.JOINT_STATES.name][stamp])
+        np.testing.assert_array_equal(value[7:],
+                                      by_topic[T.EXTERNAL_JOINT_TORQUE.name][stamp])
+        np.testing.assert_array_equal(by_topic[T.CONTACT_INPUT_WRENCH.name][stamp],
+                                      by_topic[T.EXTERNAL_BASE_WRENCH.name][stamp])
 
 
 def test_markers_land_near_the_true_contacts(run) -> None:

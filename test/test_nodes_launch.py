@@ -203,3 +203,33 @@ def test_use_sim_time_reaches_every_node_and_the_recorder(monkeypatch) -> None:
     cmd = recorder.kwargs["cmd"]
     values = [cmd[i + 1] for i, a in enumerate(cmd) if a == "-p"]
     assert any(v[0] == "use_sim_time:=" and v[1].args[0] == "use_sim_time" for v in values)
+
+
+def test_composition_runs_the_composed_nodes_in_one_process(monkeypatch) -> None:
+    """composition:=dob_cdm / dob_cdm_qp: composed_node instead of those nodes, without
+    a node name (it would rename every node of the process), with the parameter file
+    and the overrides of every node inside it, and --qp-checker when it runs that one."""
+    import pytest
+
+    launch_file = _launch(monkeypatch)
+    entities = launch_file.generate_launch_description().args[0]
+    declared = {e.args[0] for e in entities if type(e).__name__ == "DeclareLaunchArgument"}
+    assert "composition" in declared
+    every = {name: "1" for name, *_ in launch_file.OVERRIDES}
+    inside_names = {"dob_cdm": ("dob_node", "cdm_node"),
+                    "dob_cdm_qp": ("dob_node", "cdm_node", "qp_checker_node")}
+    for composition, inside in inside_names.items():
+        nodes = _nodes(entities, {**every, "composition": composition})
+        separate = {"sim_driver_node", "dob_node", "cdm_node", "qp_checker_node"}
+        assert set(nodes) == separate - set(inside) | {"composed_node"}, composition
+        composed = nodes["composed_node"]
+        assert "name" not in composed
+        assert composed["arguments"] == (["--qp-checker"] if "qp_checker_node" in inside
+                                         else [])
+        params_file, given = composed["parameters"]
+        assert params_file.args[0] == "params_file"
+        union = set().union(*(_declared(e) for e in inside))
+        assert given and set(given) <= union
+        assert {"seed", "refine", "period_s", "pair_tolerance_s"} <= set(given)
+    with pytest.raises(ValueError, match="composition"):
+        _nodes(entities, {"composition": "all_in_one"})

@@ -222,3 +222,22 @@ def test_without_a_budget_the_engine_is_called_as_before() -> None:
     rt = runtime(engine)
     feed(rt, 1, WINDOW_STEPS, force=5.0)
     assert rt.cycle().kind == "contact" and rt.diagnostics()["degraded_cycles"] == 0
+
+
+def test_joined_samples_fill_the_window_as_the_three_streams_do() -> None:
+    """`add_joined` (the DOB in the same process) builds the window that `add` of the
+    three streams at the same stamps builds, and refuses the same spacing."""
+    rng = np.random.default_rng(0)
+    streams, joined = runtime(), runtime()
+    for k in range(1, 71):
+        q, tau, wrench = rng.normal(size=7), rng.normal(size=7), rng.normal(size=6) * 20
+        for stream, value in ((TAU, tau), (WRENCH, wrench), (Q, q)):
+            assert streams.add(stream, k * MS, value) == []
+        assert joined.add_joined(k * MS, q, tau, wrench) == []
+    a, b = streams.window.snapshot(), joined.window.snapshot()
+    assert a.stamp_ns == b.stamp_ns == 70 * MS
+    np.testing.assert_array_equal(a.wrench, b.wrench)
+    np.testing.assert_array_equal(a.q, b.q)
+    assert [e.reason for e in joined.add_joined(72 * MS, *np.zeros((2, 7)), np.zeros(6))
+            ] == ["spacing_long"]
+    assert joined.window.count == 1 and joined.cycle().reason == "window_filling"

@@ -1,7 +1,8 @@
 """`cdm bench` section `pipeline`: what each process of the live loop costs per message.
 
-The four nodes and the recorder run as `cdm demo` runs them (separate processes, DDS on
-localhost, the simulator replaying MuJoCo physics at a real-time factor, refinement on);
+The four nodes and the recorder run as `cdm demo` runs them (by default separate
+processes, DDS on localhost, the simulator replaying MuJoCo physics at a real-time
+factor, refinement on);
 once cdm_node estimates, every process's CPU time (user + system, /proc/<pid>/stat) is
 read over a steady window. Reported per process:
 - `core_share`: CPU seconds per wall second (the share of one core it took);
@@ -11,6 +12,8 @@ read over a steady window. Reported per process:
   qp_checker_node's cost is mostly per 16 ms cycle, which a lower factor does not slow);
 beside `meta.reference_ms.pipeline`, the fixed workload `cdm bench` times before each
 section (`cdm_ros.bench.reference_workload`), so that figures compare across machines.
+The same is then measured for the other compositions of the estimators
+(`cdm_ros.demo.COMPOSITIONS`: dob_node + cdm_node, or all three, in one process).
 """
 
 from __future__ import annotations
@@ -33,13 +36,14 @@ def _cpu_s(pid: int) -> float:
 
 
 def measure(real_time_factor: float = DEFAULT_RTF, window_s: float = WINDOW_S,
-            model_dir: str = "") -> dict:
-    """Run the pipeline, read every process's CPU over `window_s`; see the module doc."""
+            model_dir: str = "", composition: str = "separate") -> dict:
+    """Run the pipeline, read every process's CPU over `window_s`; see the module doc.
+    composition: how the estimators run (`cdm_ros.demo.COMPOSITIONS`)."""
     from cdm_ros.demo import Pipeline, PipelineConfig
 
     with tempfile.TemporaryDirectory(prefix="cdm_bench_pipeline_") as tmp:
         cfg = PipelineConfig(bag=Path(tmp) / "bag", seed=0, real_time_factor=real_time_factor,
-                             scenarios=0, model_dir=model_dir)
+                             scenarios=0, model_dir=model_dir, composition=composition)
         pipeline = Pipeline(cfg)
         try:
             pipeline.start()
@@ -53,7 +57,8 @@ def measure(real_time_factor: float = DEFAULT_RTF, window_s: float = WINDOW_S,
         finally:
             pipeline.kill_all()
     share = {n: (after[n] - before[n]) / wall for n in procs}
-    return {"real_time_factor": real_time_factor, "window_s": round(wall, 2),
+    return {"real_time_factor": real_time_factor, "composition": composition,
+            "window_s": round(wall, 2),
             "core_share": {n: round(v, 3) for n, v in share.items()},
             "core_share_at_1khz": {n: round(v / real_time_factor, 3)
                                    for n, v in share.items()},
@@ -61,11 +66,21 @@ def measure(real_time_factor: float = DEFAULT_RTF, window_s: float = WINDOW_S,
 
 
 def run_bench(repeats: int | None = None) -> dict:
-    """The `pipeline` section: one measured run (repeats: runs, default 1, the last kept
-    with the spread of the totals)."""
-    runs = [measure() for _ in range(max(1, repeats or 1))]
+    """The `pipeline` section: one measured run of `cdm demo`'s composition (repeats:
+    runs, default 1, the last kept with the spread of the totals), then one of each
+    other composition (`compositions`: per-process shares and totals; the composed
+    process's share is that of the nodes inside it)."""
+    from cdm_ros.demo import COMPOSITIONS, DEFAULT_COMPOSITION
+
+    runs = [measure(composition=DEFAULT_COMPOSITION) for _ in range(max(1, repeats or 1))]
     out = runs[-1]
     if len(runs) > 1:
         totals = [r["total_core_share_at_1khz"] for r in runs]
         out["total_core_share_at_1khz_range"] = [min(totals), max(totals)]
+    out["compositions"] = {}
+    for composition in COMPOSITIONS:
+        if composition != DEFAULT_COMPOSITION:
+            other = measure(composition=composition)
+            out["compositions"][composition] = {
+                k: other[k] for k in ("core_share_at_1khz", "total_core_share_at_1khz")}
     return {"pipeline": out}

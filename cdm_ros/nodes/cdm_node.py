@@ -45,6 +45,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from geometry_msgs.msg import WrenchStamped
 from rclpy.duration import Duration
@@ -97,12 +98,18 @@ from cdm_ros.runtime.watchdog import (
 from cdm_ros.runtime.window import DEFAULT_PERIOD_TOLERANCE, DEFAULT_SAMPLE_PERIOD_S
 from cdm_ros.sensor_noise import DEFAULT_NOISE, SensorNoise
 
+if TYPE_CHECKING:
+    from cdm_ros.runtime.observer import ObserverOutput
+
 NODE_NAME = T.CDM_NODE
 MARKER_NS = "cdm_contacts"
 CYCLE_MARGIN_S = 0.002
 """Kept from the period for publishing when cycle_budget_s is 0 (the default); what the
 refinement still does after its budget stopped it runs into the margin (up to ~3.5 ms
 at p99 on the development machine: docs/eval/settings.md#cycle-budget)."""
+INPUT_TOPICS = (T.JOINT_STATES.name, T.EXTERNAL_JOINT_TORQUE.name,
+                 T.EXTERNAL_BASE_WRENCH.name)
+"""The 1 kHz inputs, watched for stalls (a linked node's `on_dob_output` feeds all three)."""
 MARKER_DIAMETER_M = 0.03
 MARKER_LIFETIME_S = 0.5
 MARKER_COLORS = ((0.9, 0.1, 0.1), (0.1, 0.3, 0.9))
@@ -281,7 +288,9 @@ PARAMS = check_unique((
 class CdmInferenceNode(BaseNode):
     PARAMS = PARAMS
 
-    def __init__(self) -> None:
+    def __init__(self, linked: bool = False) -> None:
+        """linked: the DOB runs in the same process and hands every estimate to
+        `on_dob_output` (`composed_node`): no subscriptions to the three 1 kHz topics."""
         super().__init__(NODE_NAME)
         from cdm_ros.robot.kinematics import Kinematics
         from cdm_ros.runtime.inference_runtime import TAU, WRENCH, InferenceRuntime, Q
@@ -315,8 +324,7 @@ class CdmInferenceNode(BaseNode):
         self.joints = JointStateReader()
         self.clocks = StreamClocks((Q, TAU, WRENCH))
         self.watchdog = InputWatchdog(
-            (T.JOINT_STATES.name, T.EXTERNAL_JOINT_TORQUE.name, T.EXTERNAL_BASE_WRENCH.name),
-            input_timeout, stale_timeout, time.monotonic())
+            INPUT_TOPICS, input_timeout, stale_timeout, time.monotonic())
         self.loss = GrowthCheck({"stream_gaps": "stream gap", "unpaired_inputs":
                                  "unpaired input", "source_restarts": "source restart"})
         self.pub_samples = self.publisher(PointCloud2, T.CONTACT_SAMPLES)
@@ -327,12 +335,13 @@ class CdmInferenceNode(BaseNode):
             self.inputs_joints, self.inputs_wrench = JointStateBuilder(), WrenchBuilder()
             self.pub_inputs = (self.publisher(JointState, T.CONTACT_INPUT_JOINTS),
                                self.publisher(WrenchStamped, T.CONTACT_INPUT_WRENCH))
-        # the 1 kHz inputs as CDR bytes (runtime.cdr): no rclpy message objects
-        self.read_q, self.read_tau = RawReader(JointState), RawReader(JointState)
-        self.read_wrench = RawReader(WrenchStamped)
-        self.subscribe(JointState, T.JOINT_STATES, self.on_joint_state, raw=True)
-        self.subscribe(JointState, T.EXTERNAL_JOINT_TORQUE, self.on_tau_ext, raw=True)
-        self.subscribe(WrenchStamped, T.EXTERNAL_BASE_WRENCH, self.on_base_wrench, raw=True)
+        if not linked:  # the 1 kHz inputs as CDR bytes (runtime.cdr): no message objects
+            self.read_q, self.read_tau = RawReader(JointState), RawReader(JointState)
+            self.read_wrench = RawReader(WrenchStamped)
+            self.subscribe(JointState, T.JOINT_STATES, self.on_joint_state, raw=True)
+            self.subscribe(JointState, T.EXTERNAL_JOINT_TORQUE, self.on_tau_ext, raw=True)
+            self.subscribe(WrenchStamped, T.EXTERNAL_BASE_WRENCH, self.on_base_wrench,
+                           raw=True)
         self.ticks = TickLatch()
         self._worker_stop = threading.Event()
         self._worker = threading.Thread(target=self._work, name="cdm_inference", daemon=True)
@@ -384,6 +393,9 @@ class CdmInferenceNode(BaseNode):
             self._reject(topic, err)
             return
         self.watchdog.feed(topic, time.monotonic())  # only valid input keeps it quiet
+        self._report_joined(refused)
+
+    def _report_joined(self, refused: list[InputRejected]) -> None:
         for err in refused:  # the joined sample this message completed, not the message
             self._reject("joined inputs", err)
         for stamp_ns, step_ns in self.runtime.pop_gaps():
@@ -402,6 +414,26 @@ class CdmInferenceNode(BaseNode):
     def on_base_wrench(self, data: bytes) -> None:
         self._add(T.EXTERNAL_BASE_WRENCH.name, self.WRENCH, data, self.read_wrench,
                   lambda m: self.bounds.check_wrench(read_wrench(m)))
+
+    def on_dob_output(self, out: ObserverOutput) -> None:
+        """One DOB estimate handed over in the same process (`composed_node`, in the
+        executor's thread): what the three 1 kHz subscriptions would deliver for its
+        stamp (q, tau_ext, the base wrench), checked the same way, without DDS."""
+        try:
+            tau = self.bounds.check_joint_torque(out.wrench[:7])
+            wrench = self.bounds.check_wrench(out.wrench[7:13])
+            if self.clocks.check(self.Q, out.stamp_ns):
+                self.get_logger().warning("DOB estimates: stamps jumped back: source "
+                                          "restarted")
+                self.runtime.restart()
+            refused = self.runtime.add_joined(out.stamp_ns, out.q, tau, wrench)
+        except InputRejected as err:
+            self._reject("DOB estimates", err)
+            return
+        now = time.monotonic()
+        for topic in INPUT_TOPICS:
+            self.watchdog.feed(topic, now)
+        self._report_joined(refused)
 
     # -- the 16 ms cycle
     def on_tick(self) -> None:

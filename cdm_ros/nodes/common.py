@@ -212,11 +212,12 @@ class BaseNode(Node):
                                  f"({' '.join(str(err).split())})") from None
         return spec.check(value)
 
-    def warn_unknown_parameters(self) -> None:
+    def warn_unknown_parameters(self, others: Sequence[str] = ()) -> None:
         """One warning naming values given for parameters this node does not have (a
-        typo would otherwise be ignored silently)."""
+        typo would otherwise be ignored silently); `others`: parameters of the other
+        nodes of the process (a global -p reaches every node of it)."""
         given = set(getattr(self, "_parameter_overrides", {}))
-        unknown = sorted(given - set(self._specs) - {"use_sim_time"})
+        unknown = sorted(given - set(self._specs) - set(others) - {"use_sim_time"})
         if unknown:
             self.get_logger().warning(
                 f"ignoring unknown parameters {unknown} (the node's --help lists its "
@@ -317,15 +318,7 @@ class BaseNode(Node):
         once per that period and then takes everything queued on every input
         (`take_inputs`): rclpy's cost per wake (building the wait set, ~0.1-0.2 ms of
         Python) is paid once per batch instead of once per message."""
-        period = self.input_batch_s
-        while not stop.is_set() and rclpy.ok(context=self.context):
-            executor.spin_once(timeout_sec=0.1)
-            if period > 0:
-                woke = time.monotonic()
-                self.take_inputs()
-                rest = woke + period - time.monotonic()
-                if rest > 0:
-                    stop.wait(rest)
+        spin_batched(executor, stop, self.context, self.input_batch_s, self.take_inputs)
 
     def take_inputs(self, limit: int = TAKE_LIMIT) -> int:
         """Take the messages already queued on every subscription (at most `limit` per
@@ -368,6 +361,31 @@ class BaseNode(Node):
                 "publish_failures": dict(self.publish_failures),
                 "unacknowledged_topics": unacked, "final": self.final_report(),
                 "uptime_s": time.monotonic() - self.started, "cpu_s": time.process_time()})
+
+
+def spin_batched(executor, stop: threading.Event, context, period_s: float,
+                 take: Callable[[], int]) -> None:
+    """Serve the executor's callbacks until `stop`; with period_s > 0 wake at most once
+    per period_s and then `take()` everything queued (`BaseNode.take_inputs`)."""
+    while not stop.is_set() and rclpy.ok(context=context):
+        executor.spin_once(timeout_sec=0.1)
+        if period_s > 0:
+            woke = time.monotonic()
+            take()
+            rest = woke + period_s - time.monotonic()
+            if rest > 0:
+                stop.wait(rest)
+
+
+def spin_group(nodes: Sequence[BaseNode], executor, stop: threading.Event) -> None:
+    """Spin nodes that share one executor (one thread): a single node by its own
+    `spin`; several batched together at the shortest `input_batch_s` among them."""
+    if len(nodes) == 1:
+        nodes[0].spin(executor, stop)
+        return
+    periods = [n.input_batch_s for n in nodes if n.input_batch_s > 0]
+    spin_batched(executor, stop, nodes[0].context, min(periods, default=0.0),
+                 lambda: sum(n.take_inputs() for n in nodes))
 
 
 def split_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
@@ -413,13 +431,24 @@ def run_node(factory: Callable[[], BaseNode], name: str, args: list[str] | None 
     command line rcl refuses, a parameter of the wrong type or out of range, and any
     StartupError: one line on stderr, status 1. A SIGINT or SIGTERM at any point of
     the startup stops the node as soon as it is constructed (status 0)."""
+    return run_nodes(lambda: [[factory()]], name, args,
+                     lambda executable: node_help(factory, name, executable))
+
+
+def run_nodes(build: Callable[[], list[list[BaseNode]]], name: str,
+              args: list[str] | None, help_text: Callable[[str], str]) -> int:
+    """`run_node` for several nodes in one process (`composed_node`): `build()` returns
+    groups of nodes; each group shares one executor and one thread (the first group
+    the main thread), so nodes that call each other directly go in one group. Every
+    node is finished in order at the end (acknowledgements, count file); the exit
+    status is the worst node's (1 if a group's thread raised)."""
     faulthandler.enable()  # a crash in native code (DDS, onnxruntime) prints the stacks
     argv = list(sys.argv[1:] if args is None else args)
     own, ros = split_args(argv)
     executable = os.path.basename(sys.argv[0]).removesuffix(".py") or name
     if any(a in HELP_FLAGS for a in own + ros):
         try:
-            print(node_help(factory, name, executable), flush=True)
+            print(help_text(executable), flush=True)
         except BrokenPipeError:  # `cdm_node --help | head`
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
@@ -440,24 +469,57 @@ def run_node(factory: Callable[[], BaseNode], name: str, args: list[str] | None 
                 else "ROS arguments")
         _error(name, f"{what}: {str(err).splitlines()[0] if str(err) else type(err).__name__}")
         return 1
-    node = None
+    groups: list[list[BaseNode]] = []
     try:
         try:
-            node = factory()
+            groups = build()
         except (StartupError, ParameterError) as err:
             _error(name, str(err))
             return 1
-        node.warn_unknown_parameters()
-        executor = (MultiThreadedExecutor(num_threads=2) if node.multithreaded
-                    else SingleThreadedExecutor())
-        executor.add_node(node)
-        try:
-            node.spin(executor, stop)
-        finally:
-            node.finish()
-            executor.shutdown(timeout_sec=1.0)
-        return node.exit_code
+        nodes = [n for group in groups for n in group]
+        for node in nodes:
+            node.warn_unknown_parameters([p for other in nodes if other is not node
+                                          for p in other._specs])
+        return _spin_groups(groups, stop)
     finally:
-        if node is not None:
+        for node in (n for group in groups for n in group):
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+def _spin_groups(groups: list[list[BaseNode]], stop: threading.Event) -> int:
+    """Spin every group (the first here, the others in threads) until `stop`, then
+    finish every node and shut the executors down; the exit status."""
+    executors = []
+    for group in groups:
+        executor = (MultiThreadedExecutor(num_threads=2)
+                    if any(n.multithreaded for n in group) else SingleThreadedExecutor())
+        for node in group:
+            executor.add_node(node)
+        executors.append(executor)
+    failed = threading.Event()
+
+    def spin(group: list[BaseNode], executor) -> None:
+        try:
+            spin_group(group, executor, stop)
+        except BaseException:
+            failed.set()
+            raise
+        finally:
+            stop.set()  # one group ending ends the process
+
+    threads = [threading.Thread(target=spin, args=(g, e), name=g[0].get_name(), daemon=True)
+               for g, e in zip(groups[1:], executors[1:])]
+    for thread in threads:
+        thread.start()
+    try:
+        spin(groups[0], executors[0])
+    finally:
+        for thread in threads:
+            thread.join(timeout=5.0)
+        for group in groups:
+            for node in group:
+                node.finish()
+        for executor in executors:
+            executor.shutdown(timeout_sec=1.0)
+    return max([1 if failed.is_set() else 0, *(n.exit_code for g in groups for n in g)])

@@ -21,6 +21,8 @@ config/cdm_ros.yaml and msg_conventions.md document them.
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 from geometry_msgs.msg import WrenchStamped
@@ -40,6 +42,9 @@ from cdm_ros.runtime.validation import (
     read_wrench,
 )
 from cdm_ros.runtime.window import DEFAULT_PERIOD_TOLERANCE
+
+if TYPE_CHECKING:
+    from cdm_ros.runtime.observer import ObserverOutput
 
 NODE_NAME = T.DOB_NODE
 
@@ -109,6 +114,9 @@ class DobNode(BaseNode):
         self.subscribe(JointState, T.JOINT_STATES, self.on_joint_state, raw=True)
         self.subscribe(WrenchStamped, T.BASE_FT, self.on_ft, raw=True)
         self._gaps_logged = 0
+        self.consumers: list[Callable[[ObserverOutput], None]] = []
+        """Called with every published estimate, in the executor's thread: a node in
+        the same process that takes it without DDS (`composed_node`)."""
 
     def _reject(self, topic: str, err: InputRejected) -> None:
         self.rejected[err.reason] += 1
@@ -151,6 +159,8 @@ class DobNode(BaseNode):
                                     "in the input stream: observer restarted")
             self.pub_tau.publish(self.out_tau.encode(out.stamp_ns, effort=out.wrench[:7]))
             self.pub_wrench.publish(self.out_wrench.encode(out.stamp_ns, out.wrench[7:13]))
+            for consume in self.consumers:
+                consume(out)
 
     def diagnostic_values(self):
         values = {"observer_restarts": self.runtime.resets, "stream_gaps": self.runtime.gaps,

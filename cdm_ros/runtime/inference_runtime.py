@@ -149,6 +149,15 @@ class InferenceRuntime:
                     refused.append(err)
         return refused
 
+    def add_joined(self, stamp_ns: int, q: np.ndarray, tau: np.ndarray, wrench: np.ndarray
+                   ) -> list[InputRejected]:
+        """One sample already joined (q (7,) rad, tau_ext (7,) N m, [F_ext, T_ext] (6,)
+        N, N m, one stamp), validated: what the DOB hands over in the same process
+        (`nodes.composed_node`). Returns the spacing refusal, if any, as `add`."""
+        with self._lock:
+            err = self._append(stamp_ns, q, tau, wrench)
+        return [] if err is None else [err]
+
     def _append(self, stamp_ns: int, q: np.ndarray, tau: np.ndarray, wrench: np.ndarray
                 ) -> InputRejected | None:
         """Put one joined sample in the window (lock held); the spacing refusal, if any."""

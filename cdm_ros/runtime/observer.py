@@ -41,11 +41,14 @@ JOINTS, FT = 0, 1
 class ObserverOutput:
     """stamp_ns: the input sample's stamp; wrench: (13,) W_ext_hat = [tau_ext (7) N m,
     F_ext (3) N, T_ext (3) N m about the base origin], base_link; restarted: the
-    observer was (re)started at this sample (after a gap, a restart or at the start)."""
+    observer was (re)started at this sample (after a gap, a restart or at the start);
+    q: (7,) rad, the joint positions of the sample (what cdm_node joins the estimate
+    with when it runs in the same process: `nodes.composed_node`)."""
 
     stamp_ns: int
     wrench: np.ndarray
     restarted: bool
+    q: np.ndarray
 
 
 class ObserverRuntime:
@@ -106,5 +109,5 @@ class ObserverRuntime:
                 self.observer.reset()
                 self.last_stamp_ns = None
                 continue
-            out.append(ObserverOutput(sample.stamp_ns, w, restarted))
+            out.append(ObserverOutput(sample.stamp_ns, w, restarted, q))
         return out
