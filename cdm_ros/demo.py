@@ -2,12 +2,15 @@
 
     cdm demo [--duration S] [--bag DIR] [--seed S] [--real-time-factor R] [--model-dir D]
              [--withhold-onsets] [--cdm-param NAME:=VALUE ...] [--cpu-hogs N]
+             [--composition separate|dob_cdm|dob_cdm_qp]
 
 1. Checks the checkout (each pipeline stage importable, the robot loads, models found).
 2. Starts, as separate processes on this machine's DDS (discovery on localhost unless
    the user set ROS_AUTOMATIC_DISCOVERY_RANGE): the recorder (every topic into the
-   rosbag2 DIR, default bags/demo_<time>), dob_node, cdm_node, qp_checker_node, then,
-   once they are all discovered, sim_driver_node (which also waits for its subscribers).
+   rosbag2 DIR, default bags/demo_<time>), dob_node, cdm_node, qp_checker_node (with
+   --composition dob_cdm / dob_cdm_qp: dob_node and cdm_node, or all three, in one
+   process, `cdm_ros.nodes.composed_node`), then, once they are all discovered,
+   sim_driver_node (which also waits for its subscribers).
 3. Runs S seconds (default 30, wall clock) of simulated contact scenarios at the
    real-time factor R (default 1.0: real time; on a 2-core machine the five processes
    then take both cores and cdm_node publishes fewer than 62.5 cycles per second, nothing

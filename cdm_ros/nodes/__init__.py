@@ -16,7 +16,8 @@ import os
 import signal
 import sys
 
-NODE_EXECUTABLES = frozenset({"sim_driver_node", "dob_node", "cdm_node", "qp_checker_node"})
+NODE_EXECUTABLES = frozenset({"sim_driver_node", "dob_node", "cdm_node", "qp_checker_node",
+                              "composed_node"})
 NODE_MODULES_PREFIX = "cdm_ros.nodes."
 RECORDER_MODULE = "cdm_ros.nodes.recorder_node"
 
