@@ -86,11 +86,29 @@ def _single_case_with_samples_elsewhere(seed: int):
     return sc, kin, links[0], points[0], normals[0], est, w
 
 
+@pytest.mark.parametrize("seed", [3, 5, 8, 13])
+def test_a_single_contact_every_sample_misses_is_found_by_the_surface_search(seed):
+    """The samples are all 10 cm or more from the contact: refined, they explain the
+    wrench so badly that the count check would call it dual; the surface search (its
+    fixed search points) finds the one contact instead, within 0.5 mm. Without it, two
+    contacts somewhere else."""
+    sc, _, link, point, _, est, w = _single_case_with_samples_elsewhere(seed)
+    searched = Refinement()(est, sc.q0, w)
+    assert searched.n_contacts == 1 and searched.best_links[0] == link
+    assert np.linalg.norm(searched.centers_base[0] - point) < 5e-4
+    assert searched.cloud_base.shape == est.samples_base.shape
+    assert searched.source_indices[0, 0] < 0  # it started from a search point
+    unsearched = Refinement(single_search=False)(est, sc.q0, w)
+    assert unsearched.n_contacts == 2
+    assert np.linalg.norm(unsearched.centers_base - point, axis=1).min() > 0.02
+
+
 @pytest.mark.parametrize("seed", [3, 5])
 def test_single_estimate_keeps_the_tracked_contact_when_every_sample_misses_it(seed):
     sc, kin, link, point, normal, est, w = _single_case_with_samples_elsewhere(seed)
-    untracked = Refinement()(est, sc.q0, w)
-    assert np.linalg.norm(untracked.centers_base[0] - point) > 0.01  # the case is hard
+    # the hard case: no sample in the basin, and no surface search to find it
+    untracked = Refinement(single_search=False)(est, sc.q0, w)
+    assert np.linalg.norm(untracked.centers_base[0] - point) > 0.01
     # remembered 5 mm off (the contact slid, or the last estimate was a little off)
     tangent = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1, 0])
     start = point + 0.005 * tangent / np.linalg.norm(tangent)
@@ -280,7 +298,9 @@ def test_switch_cost_keeps_the_tracked_contact_unless_another_explains_the_wrenc
     """The tracked contact (refined again) is preferred by switch_cost over candidates
     elsewhere: with the samples on the contact and the tracked point 12 cm away on the
     same link, the samples win at the default cost (they explain the wrench, the tracked
-    point cannot), and an absurd cost keeps the tracked point; pairs match either way."""
+    point cannot), and an absurd cost keeps the tracked point (without the surface
+    search: with it, a tracked point that cannot explain the wrench gives way to the one
+    contact the search finds); pairs match either way."""
     sc, kin, link, point, normal, _, w = _single_case_with_samples_elsewhere(3)
     rng = np.random.default_rng(4)
     near = point + rng.normal(0, 0.003, (16, 3))
@@ -289,9 +309,12 @@ def test_switch_cost_keeps_the_tracked_contact_unless_another_explains_the_wrenc
     wrong = Anchor.from_base(kin, int(link), point + 0.12 * tangent / np.linalg.norm(tangent))
     default = Refinement()(est, sc.q0, w, wrong)
     assert np.linalg.norm(default.centers_base[0] - point) < 1e-3
-    stubborn = Refinement(switch_cost=1e9)(est, sc.q0, w, wrong)
+    stubborn = Refinement(switch_cost=1e9, single_search=False)(est, sc.q0, w, wrong)
     assert stubborn.source_indices[0, 0] == -1  # the tracked candidate
     assert np.linalg.norm(stubborn.centers_base[0] - point) > 0.01
+    searched = Refinement(switch_cost=1e9)(est, sc.q0, w, wrong)
+    assert searched.n_contacts == 1
+    assert np.linalg.norm(searched.centers_base[0] - point) < 1e-3
     pairs = np.array([[[0, 0, 0], [1, 0, 0]], [[1, 0, 0.001], [0, 0.001, 0]],
                       [[0, 0, 0], [1, 0.05, 0]], [[0, 0, 0], [1, 0, 0]]], dtype=float)
     assert away_from_last(pairs).tolist() == [False, False, True, False]

@@ -58,6 +58,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pushing-first", choices=("on", "off"), default="on",
                         help="the pair search ranks pairs whose least-squares forces push "
                              "before those that pull (default on)")
+    parser.add_argument("--single-search", choices=("on", "off"), default="on",
+                        help="a single estimate the samples cannot explain searches the "
+                             "surface for one contact before it is taken to be dual "
+                             "(default on)")
     parser.add_argument("--cone-select", choices=("on", "off"), default="on",
                         help="rank refined candidates by the friction-cone QP (default on)")
     parser.add_argument("--switch-cost", type=float, default=SWITCH_COST,
@@ -111,6 +115,7 @@ def levers(args: argparse.Namespace) -> dict:
     """The dual-contact levers of a run, as the JSON's meta records them."""
     return {"force_prior_n_per_s": args.force_prior, "search_points": args.search_points,
             "pair_search": args.pair_search, "pushing_first": args.pushing_first == "on",
+            "single_search": args.single_search == "on",
             "cone_select": args.cone_select == "on",
             "count_check": args.count_check == "on",
             "window_anchor": args.window_anchor == "on", "switch_cost": args.switch_cost}
@@ -128,7 +133,8 @@ def lever_flags(args: argparse.Namespace) -> str:
         flags += f" --pair-search {args.pair_search}"
     if args.switch_cost != SWITCH_COST:
         flags += f" --switch-cost {args.switch_cost:g}"
-    for name in ("pushing_first", "cone_select", "count_check", "window_anchor"):
+    for name in ("pushing_first", "single_search", "cone_select", "count_check",
+                 "window_anchor"):
         if getattr(args, name) != "on":
             flags += f" --{name.replace('_', '-')} off"
     return flags
@@ -214,6 +220,7 @@ def run(args: argparse.Namespace) -> int:
                             search_points=args.search_points,
                             pair_search=args.pair_search,
                             pushing_first=args.pushing_first == "on",
+                            single_search=args.single_search == "on",
                             cone_select=args.cone_select == "on",
                             window_anchor=args.window_anchor == "on",
                             switch_cost=args.switch_cost,

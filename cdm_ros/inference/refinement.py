@@ -82,6 +82,11 @@ improves Table III without adding Table I single-contact failures (0.1 adds some
 figures: docs/eval/settings.md#dual-gain."""
 
 
+SINGLE_SEARCH_STARTS = 8
+"""With `single_search`, the surface points (of the projected samples and the search
+points) with the lowest single-contact least-squares residual that are refined."""
+
+
 def count_check_settings(on: bool) -> dict[str, float | None]:
     """Refinement's keyword arguments of the count check (`single_residual_max`,
     `dual_residual_min`, `dual_gain`): their defaults when on, None (off) otherwise."""
@@ -232,6 +237,12 @@ class Refinement:
     window_anchor: True (default): a dual estimate without an anchor from history takes
     contact 1 from the window's oldest sample when one contact explains it (`window`
     of __call__: a window in which the second contact begins).
+    single_search: True (default): before a single estimate is taken to be dual for
+    its residual (`single_residual_max`), the surface is searched for one contact (the
+    SINGLE_SEARCH_STARTS surface points, projected samples and `search_points`, that
+    explain the wrench best alone, refined); when one explains it below
+    `dual_residual_min` (the rule that makes a dual estimate single), the estimate
+    stays single with those candidates: the samples had all missed the contact's basin.
     """
 
     def __init__(self, checker: QPChecker | None = None, refiner: SurfaceRefiner | None = None,
@@ -245,7 +256,7 @@ class Refinement:
                  window_anchor: bool = True, switch_cost: float = SWITCH_COST,
                  dual_gain: float | None = DUAL_GAIN, pair_search: int = PAIR_SEARCH,
                  pair_search_points: int = PAIR_SEARCH_POINTS,
-                 pushing_first: bool = True) -> None:
+                 pushing_first: bool = True, single_search: bool = True) -> None:
         if force_prior_n_per_s is not None and not force_prior_n_per_s > 0:
             raise ValueError(f"force_prior_n_per_s must be positive, got {force_prior_n_per_s}")
         self.force_prior_n_per_s = force_prior_n_per_s
@@ -263,6 +274,7 @@ class Refinement:
                                           pair_search_points, pushing_first,
                                           self.checker.mu, self.checker.edges)
         self.single_residual_max = single_residual_max
+        self.single_search = single_search
 
     def _project(self, est: ContactEstimate, q: np.ndarray) -> SurfaceContacts:
         """Samples onto their links. With the engine's SDF distances the link is known
@@ -321,7 +333,12 @@ class Refinement:
                 n_c = 1 if residual < self.dual_residual_min else 2
             elif self.single_residual_max is not None \
                     and residual > self.single_residual_max:
-                n_c = 2
+                found = self._searched_single(kin, w_hat, contacts, deadline_s)
+                if found is None:
+                    n_c = 2
+                else:
+                    out, cand, objective = found
+                    single = out, cand
             elif self.dual_gain is not None and anchor is not None \
                     and objective[0] > DUAL_CHECK_ABOVE \
                     and (deadline_s is None or time.perf_counter() < deadline_s):
@@ -346,6 +363,25 @@ class Refinement:
                                cand.pick, out.link_ids[best], out.forces_base[best],
                                self._force_std(kin, w_hat, out, best), cloud,
                                out.iterations < self.refiner.iterations)
+
+    def _searched_single(self, kin: Kinematics, w_hat: np.ndarray,
+                         contacts: SurfaceContacts, deadline_s: float | None
+                         ) -> tuple[Refined, _Candidates, np.ndarray] | None:
+        """`single_search`: the refined single candidates from the surface points that
+        explain w_hat best alone, when the best of them leaves less than
+        `dual_residual_min` (else, or when off or past the deadline, None)."""
+        threshold = self.dual_residual_min
+        if not self.single_search or threshold is None or (
+                deadline_s is not None and time.perf_counter() >= deadline_s):
+            return None
+        pool = self.second.pool(kin, contacts)
+        links, points = pool.links[:, None], pool.points[:, None]
+        _, _, resid = self.refiner.solve_forces(kin, w_hat, links, points)
+        top = np.argsort((resid**2).sum(1), kind="stable")[:SINGLE_SEARCH_STARTS]
+        cand = _Candidates(pool.pick[top][:, None], links[top], points[top],
+                           pool.normals[top][:, None], None)
+        out, cand, objective = self._refine(kin, w_hat, cand, deadline_s)
+        return (out, cand, objective) if out.residual[0] < threshold else None
 
     def _anchor_from_window(self, kin: Kinematics, q: np.ndarray, window: np.ndarray,
                             contacts: SurfaceContacts) -> Anchor | None:
