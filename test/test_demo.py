@@ -74,7 +74,7 @@ def test_composed_pipelines_run_the_estimators_in_one_process(tmp_path) -> None:
     --qp-checker alone. Each node inside gets its parameters (its count file among them)
     in its own section of a parameter file; the simulator waits for one subscriber fewer
     (cdm_node takes no /joint_states), and so does the startup graph."""
-    import yaml
+    from ruamel.yaml import YAML
 
     for composition, processes, inside in (
             ("dob_cdm", ["recorder", "composed", "qp_checker", "sim_driver"], ["dob", "cdm"]),
@@ -88,7 +88,7 @@ def test_composed_pipelines_run_the_estimators_in_one_process(tmp_path) -> None:
         cmd = composed.command()
         assert cmd[:3] == [demo.sys.executable, "-m", "cdm_ros.nodes.composed_node"]
         assert ("--qp-checker" in cmd) == ("qp_checker" in inside)
-        sections = yaml.safe_load(open(cmd[cmd.index("--params-file") + 1]))
+        sections = YAML(typ="safe").load(demo.Path(cmd[cmd.index("--params-file") + 1]))
         assert sorted(sections) == sorted(inside)
         for name in inside:
             params = sections[name]["ros__parameters"]

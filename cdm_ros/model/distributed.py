@@ -172,8 +172,17 @@ def initialized(place: World, device: str) -> Iterator[World]:
                             world_size=place.size, timeout=TIMEOUT)
     try:
         yield World(place.rank, place.size, place.local_rank, place.local_size, backend)
-    finally:
+    except BaseException:
         dist.destroy_process_group()
+        raise
+    # Every rank done with its collectives before any tears the group down: a rank that
+    # destroys it while another still waits in one aborts that one (seen under load as
+    # "terminate called without an active exception", SIGABRT, in rank 1 at exit).
+    if backend == "nccl":
+        dist.barrier(device_ids=[cuda_index(place.local_rank)])
+    else:
+        dist.barrier()
+    dist.destroy_process_group()
 
 
 # --- --nproc: processes started by the command --------------------------------------------
