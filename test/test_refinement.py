@@ -270,6 +270,21 @@ def test_a_dual_estimate_that_one_contact_explains_is_published_as_single():
     assert Refinement(dual_residual_min=None)(as_dual, sc.q0, w).n_contacts == 2
 
 
+def test_a_dual_estimate_the_classifier_is_sure_of_is_not_checked_as_single():
+    """The same window with p_dual 0.99 (>= CONFIDENT_DUAL_P): it stays dual; with
+    keep_confident_duals off, the count check makes it single as at p_dual 0.9."""
+    sc = ScenarioSampler().sample(np.random.default_rng(3))
+    kin = Kinematics()
+    links, points, _, forces = sc.contacts_base(kin)
+    rng = np.random.default_rng(2)
+    samples = np.concatenate([points[0] + rng.normal(0, 0.01, (40, 3)),
+                              _surface_samples(kin, 24, rng)])
+    sure = ContactEstimate(samples, 2, 0.99, samples[:2].copy(), True, 0.0)
+    w = contact_wrench(kin, links[:1], points[:1], forces[:1])
+    assert Refinement()(sure, sc.q0, w).n_contacts == 2
+    assert Refinement(keep_confident_duals=False)(sure, sc.q0, w).n_contacts == 1
+
+
 @pytest.mark.parametrize("seed", [3, 4, 6])
 def test_a_second_onset_inside_the_window_anchors_contact_1_on_the_samples_before_it(seed):
     """No history, contacts on adjacent links, the second beginning mid-window: the

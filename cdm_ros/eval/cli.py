@@ -11,6 +11,7 @@ from cdm_ros.constants import DDIM_TAIL, FORCE_PRIOR_N_PER_S, N_SAMPLES, PAIR_SE
 from cdm_ros.eval.experiments import Evaluator, summary
 from cdm_ros.files import write_json_atomic
 from cdm_ros.inference.refinement import (
+    CONFIDENT_DUAL_P,
     DEFAULT_REFINED,
     DEFAULT_REFINED_SINGLE,
     DUAL_GAIN,
@@ -62,6 +63,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a single estimate the samples cannot explain searches the "
                              "surface for one contact before it is taken to be dual "
                              "(default on)")
+    parser.add_argument("--keep-confident-duals", choices=("on", "off"), default="on",
+                        help="a dual estimate the classifier is sure of (p_dual >= "
+                             f"{CONFIDENT_DUAL_P:g}) is not checked as single (default on)")
     parser.add_argument("--cone-select", choices=("on", "off"), default="on",
                         help="rank refined candidates by the friction-cone QP (default on)")
     parser.add_argument("--switch-cost", type=float, default=SWITCH_COST,
@@ -116,6 +120,7 @@ def levers(args: argparse.Namespace) -> dict:
     return {"force_prior_n_per_s": args.force_prior, "search_points": args.search_points,
             "pair_search": args.pair_search, "pushing_first": args.pushing_first == "on",
             "single_search": args.single_search == "on",
+            "keep_confident_duals": args.keep_confident_duals == "on",
             "cone_select": args.cone_select == "on",
             "count_check": args.count_check == "on",
             "window_anchor": args.window_anchor == "on", "switch_cost": args.switch_cost}
@@ -133,8 +138,8 @@ def lever_flags(args: argparse.Namespace) -> str:
         flags += f" --pair-search {args.pair_search}"
     if args.switch_cost != SWITCH_COST:
         flags += f" --switch-cost {args.switch_cost:g}"
-    for name in ("pushing_first", "single_search", "cone_select", "count_check",
-                 "window_anchor"):
+    for name in ("pushing_first", "single_search", "keep_confident_duals", "cone_select",
+                 "count_check", "window_anchor"):
         if getattr(args, name) != "on":
             flags += f" --{name.replace('_', '-')} off"
     return flags
@@ -221,6 +226,7 @@ def run(args: argparse.Namespace) -> int:
                             pair_search=args.pair_search,
                             pushing_first=args.pushing_first == "on",
                             single_search=args.single_search == "on",
+                            keep_confident_duals=args.keep_confident_duals == "on",
                             cone_select=args.cone_select == "on",
                             window_anchor=args.window_anchor == "on",
                             switch_cost=args.switch_cost,

@@ -82,6 +82,11 @@ improves Table III without adding Table I single-contact failures (0.1 adds some
 figures: docs/eval/settings.md#dual-gain."""
 
 
+CONFIDENT_DUAL_P = 0.95
+"""With `keep_confident_duals`, a dual estimate with at least this classifier probability
+is not checked as single. On validation seeds 901 / 902 the single-contact windows the
+classifier called dual had p_dual 0.54-0.86; steady-dual windows that the check made
+single had up to 1.00 (docs/eval/settings.md#confident-duals)."""
 SINGLE_SEARCH_STARTS = 8
 """With `single_search`, the surface points (of the projected samples and the search
 points) with the lowest single-contact least-squares residual that are refined."""
@@ -243,6 +248,10 @@ class Refinement:
     explain the wrench best alone, refined); when one explains it below
     `dual_residual_min` (the rule that makes a dual estimate single), the estimate
     stays single with those candidates: the samples had all missed the contact's basin.
+    keep_confident_duals: True (default): a dual estimate the classifier is sure of
+    (p_dual >= CONFIDENT_DUAL_P) is not checked as single (`dual_residual_min`): that
+    check is for the doubtful duals of a force that changes within a window, and two
+    contacts whose wrench one contact nearly explains are still two.
     """
 
     def __init__(self, checker: QPChecker | None = None, refiner: SurfaceRefiner | None = None,
@@ -256,7 +265,8 @@ class Refinement:
                  window_anchor: bool = True, switch_cost: float = SWITCH_COST,
                  dual_gain: float | None = DUAL_GAIN, pair_search: int = PAIR_SEARCH,
                  pair_search_points: int = PAIR_SEARCH_POINTS,
-                 pushing_first: bool = True, single_search: bool = True) -> None:
+                 pushing_first: bool = True, single_search: bool = True,
+                 keep_confident_duals: bool = True) -> None:
         if force_prior_n_per_s is not None and not force_prior_n_per_s > 0:
             raise ValueError(f"force_prior_n_per_s must be positive, got {force_prior_n_per_s}")
         self.force_prior_n_per_s = force_prior_n_per_s
@@ -275,6 +285,7 @@ class Refinement:
                                           self.checker.mu, self.checker.edges)
         self.single_residual_max = single_residual_max
         self.single_search = single_search
+        self.keep_confident_duals = keep_confident_duals
 
     def _project(self, est: ContactEstimate, q: np.ndarray) -> SurfaceContacts:
         """Samples onto their links. With the engine's SDF distances the link is known
@@ -319,7 +330,8 @@ class Refinement:
         kin.update(q)
         w_hat = np.asarray(w_hat, dtype=float)
         n_c = est.n_contacts
-        check_single = n_c == 2 and self.dual_residual_min is not None
+        check_single = n_c == 2 and self.dual_residual_min is not None and not (
+            self.keep_confident_duals and est.p_dual >= CONFIDENT_DUAL_P)
         try_dual = False
         if n_c == 1 or check_single:
             cand = self._single_candidates(q, w_hat, contacts,
