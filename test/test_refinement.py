@@ -252,35 +252,34 @@ def test_the_friction_cone_tells_the_contact_from_the_far_side_of_its_line_of_ac
     assert np.linalg.norm(by_residual.centers_base[0] - points[0]) > 0.02
 
 
-def test_a_dual_estimate_that_one_contact_explains_is_published_as_single():
-    """The classifier said dual (a force that changed within the window looks like a
-    second onset); one contact explains the wrench down to the noise: with the count
-    check (default) the estimate is single and on the contact."""
+def _single_contact_read_as_dual(p_dual: float):
+    """A single contact's noise-free wrench and a dual estimate of it with probability
+    p_dual: 40 samples around the contact, 24 scattered on the surface."""
     sc = ScenarioSampler().sample(np.random.default_rng(3))
     kin = Kinematics()
     links, points, _, forces = sc.contacts_base(kin)
     rng = np.random.default_rng(2)
     samples = np.concatenate([points[0] + rng.normal(0, 0.01, (40, 3)),
                               _surface_samples(kin, 24, rng)])
-    as_dual = ContactEstimate(samples, 2, 0.9, samples[:2].copy(), True, 0.0)
-    w = contact_wrench(kin, links[:1], points[:1], forces[:1])
+    as_dual = ContactEstimate(samples, 2, p_dual, samples[:2].copy(), True, 0.0)
+    return sc, points[0], as_dual, contact_wrench(kin, links[:1], points[:1], forces[:1])
+
+
+def test_a_dual_estimate_that_one_contact_explains_is_published_as_single():
+    """The classifier said dual (a force that changed within the window looks like a
+    second onset); one contact explains the wrench down to the noise: with the count
+    check (default) the estimate is single and on the contact."""
+    sc, point, as_dual, w = _single_contact_read_as_dual(0.9)
     out = Refinement()(as_dual, sc.q0, w)
     assert out.n_contacts == 1
-    assert np.linalg.norm(out.centers_base[0] - points[0]) < 2e-3
+    assert np.linalg.norm(out.centers_base[0] - point) < 2e-3
     assert Refinement(dual_residual_min=None)(as_dual, sc.q0, w).n_contacts == 2
 
 
 def test_a_dual_estimate_the_classifier_is_sure_of_is_not_checked_as_single():
     """The same window with p_dual 0.99 (>= CONFIDENT_DUAL_P): it stays dual; with
     keep_confident_duals off, the count check makes it single as at p_dual 0.9."""
-    sc = ScenarioSampler().sample(np.random.default_rng(3))
-    kin = Kinematics()
-    links, points, _, forces = sc.contacts_base(kin)
-    rng = np.random.default_rng(2)
-    samples = np.concatenate([points[0] + rng.normal(0, 0.01, (40, 3)),
-                              _surface_samples(kin, 24, rng)])
-    sure = ContactEstimate(samples, 2, 0.99, samples[:2].copy(), True, 0.0)
-    w = contact_wrench(kin, links[:1], points[:1], forces[:1])
+    sc, _, sure, w = _single_contact_read_as_dual(0.99)
     assert Refinement()(sure, sc.q0, w).n_contacts == 2
     assert Refinement(keep_confident_duals=False)(sure, sc.q0, w).n_contacts == 1
 
