@@ -276,12 +276,19 @@ def test_a_dual_estimate_that_one_contact_explains_is_published_as_single():
     assert Refinement(dual_residual_min=None)(as_dual, sc.q0, w).n_contacts == 2
 
 
-def test_a_dual_estimate_the_classifier_is_sure_of_is_not_checked_as_single():
-    """The same window with p_dual 0.99 (>= CONFIDENT_DUAL_P): it stays dual; with
-    keep_confident_duals off, the count check makes it single as at p_dual 0.9."""
+def test_a_dual_estimate_the_classifier_is_sure_of_in_a_steady_window_is_not_checked():
+    """The same wrench with p_dual 0.99 (>= CONFIDENT_DUAL_P) in a window whose force is
+    steady: it stays dual. Checked as single (and so single) as at p_dual 0.9: when the
+    window's force grew by 20 % (what the classifier reads as a second onset), without a
+    window, or with keep_confident_duals off."""
     sc, _, sure, w = _single_contact_read_as_dual(0.99)
-    assert Refinement()(sure, sc.q0, w).n_contacts == 2
-    assert Refinement(keep_confident_duals=False)(sure, sc.q0, w).n_contacts == 1
+    steady = np.tile(w, (WINDOW_STEPS, 1))
+    ramp = steady * np.linspace(0.8, 1.0, WINDOW_STEPS)[:, None]
+    assert Refinement()(sure, sc.q0, w, window=steady).n_contacts == 2
+    assert Refinement()(sure, sc.q0, w, window=ramp).n_contacts == 1
+    assert Refinement()(sure, sc.q0, w).n_contacts == 1
+    off = Refinement(keep_confident_duals=False)
+    assert off(sure, sc.q0, w, window=steady).n_contacts == 1
 
 
 @pytest.mark.parametrize("seed", [3, 4, 6])

@@ -87,6 +87,21 @@ CONFIDENT_DUAL_P = 0.95
 is not checked as single. On validation seeds 901 / 902 the single-contact windows the
 classifier called dual had p_dual 0.54-0.86; steady-dual windows that the check made
 single had up to 1.00 (docs/eval/settings.md#confident-duals)."""
+STEADY_FORCE_CHANGE = 0.05
+"""With `keep_confident_duals`, a window's base force is steady when its first and last
+samples differ by less than this fraction of the last one's magnitude (validation seed
+901: confident duals in steady dual contact median 1.1 %; single contacts whose force
+drifts, read as dual, 13 % or more in nine of ten)."""
+
+
+def steady_force(window: np.ndarray) -> bool:
+    """Whether the base force F_ext of a window (T, 13) of DOB estimates, oldest first,
+    changed by less than STEADY_FORCE_CHANGE between its first and last samples."""
+    first, last = window[0, 7:10], window[-1, 7:10]
+    return float(np.linalg.norm(last - first)) < STEADY_FORCE_CHANGE * float(
+        np.linalg.norm(last))
+
+
 SINGLE_SEARCH_STARTS = 8
 """With `single_search`, the surface points (of the projected samples and the search
 points) with the lowest single-contact least-squares residual that are refined."""
@@ -249,9 +264,11 @@ class Refinement:
     `dual_residual_min` (the rule that makes a dual estimate single), the estimate
     stays single with those candidates: the samples had all missed the contact's basin.
     keep_confident_duals: True (default): a dual estimate the classifier is sure of
-    (p_dual >= CONFIDENT_DUAL_P) is not checked as single (`dual_residual_min`): that
-    check is for the doubtful duals of a force that changes within a window, and two
-    contacts whose wrench one contact nearly explains are still two.
+    (p_dual >= CONFIDENT_DUAL_P) in a window whose base force is steady
+    (`steady_force`) is not checked as single (`dual_residual_min`): that check is for
+    the classifier's reading of a force that changes within the window as a second
+    onset, and two steady contacts whose wrench one contact nearly explains are still
+    two. Without `window` every dual estimate is checked.
     """
 
     def __init__(self, checker: QPChecker | None = None, refiner: SurfaceRefiner | None = None,
@@ -331,7 +348,8 @@ class Refinement:
         w_hat = np.asarray(w_hat, dtype=float)
         n_c = est.n_contacts
         check_single = n_c == 2 and self.dual_residual_min is not None and not (
-            self.keep_confident_duals and est.p_dual >= CONFIDENT_DUAL_P)
+            self.keep_confident_duals and est.p_dual >= CONFIDENT_DUAL_P
+            and window is not None and steady_force(np.asarray(window, float)))
         try_dual = False
         if n_c == 1 or check_single:
             cand = self._single_candidates(q, w_hat, contacts,
