@@ -86,7 +86,8 @@ CONFIDENT_DUAL_P = 0.95
 """With `keep_confident_duals`, a dual estimate with at least this classifier probability
 is not checked as single. On validation seeds 901 / 902 the single-contact windows the
 classifier called dual had p_dual 0.54-0.86; steady-dual windows that the check made
-single had up to 1.00 (docs/eval/settings.md#confident-duals)."""
+single had up to 1.00; only where the window's force is steady (`steady_force`):
+docs/eval/settings.md#confident-duals."""
 STEADY_FORCE_CHANGE = 0.05
 """With `keep_confident_duals`, a window's base force is steady when its first and last
 samples differ by less than this fraction of the last one's magnitude (validation seed
