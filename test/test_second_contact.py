@@ -76,3 +76,18 @@ def test_pairs_whose_forces_push_rank_before_those_that_pull():
     plain_pushing, plain_cost = _pushing(search, kin, w, pool, plain)
     assert np.all(np.diff(plain_cost) >= -1e-9 * plain_cost.max())  # least squares only
     assert not plain_pushing.all()  # this case has pulling pairs among the best
+
+
+def test_kmeans_pairs_recluster_labels_that_leave_a_cluster_empty():
+    """A dual estimate whose labels name one cluster only (a single estimate's, given two
+    centres) still gets pairs: the samples are clustered into two again."""
+    from cdm_ros.inference.engine import ContactEstimate
+    from cdm_ros.inference.second_contact import kmeans_pairs
+
+    rng = np.random.default_rng(0)
+    samples = np.concatenate([rng.normal(0, 0.01, (32, 3)), rng.normal(0.3, 0.01, (32, 3))])
+    est = ContactEstimate(samples, 2, 0.9, samples[[0, 40]], False, 0.0,
+                          labels=np.zeros(64, dtype=int))
+    pairs = kmeans_pairs(est, 8)
+    assert pairs.shape == (8, 2)
+    assert (samples[pairs[:, 0], 0] < 0.15).all() != (samples[pairs[:, 1], 0] < 0.15).all()

@@ -181,9 +181,10 @@ class SecondContactSearch:
 def kmeans_pairs(est: ContactEstimate, m: int) -> np.ndarray:
     """(n, 2) sample indices, n <= m: the i-th sample of one k-means cluster with the i-th
     of the other, each cluster ordered by distance to its centre (the engine's labels
-    when it clustered into two)."""
+    when it clustered into two; else, or when they leave a cluster empty, k-means')."""
     labels = est.labels
-    if labels is None or est.centers_base.shape[0] != 2:
+    if labels is None or est.centers_base.shape[0] != 2 \
+            or not all((labels == c).any() for c in (0, 1)):
         labels = kmeans(est.samples_base, 2, seed=0).labels
     groups = []
     for c in (0, 1):
