@@ -28,7 +28,7 @@ from cdm_ros.inference.second_contact import (
     SecondContactSearch,
     kmeans_pairs,
 )
-from cdm_ros.inference.surface_refiner import ForcePrior, Refined, SurfaceRefiner
+from cdm_ros.inference.surface_refiner import ForcePrior, Refined, SurfaceRefiner, past
 from cdm_ros.inference.tracked import NO_FORCE, Anchor, away_from_last
 from cdm_ros.qp.checker import QPChecker, QPResult, noise_weights
 from cdm_ros.qp.friction_cone import pyramid
@@ -371,11 +371,10 @@ class Refinement:
                     out, cand, objective = found
                     single = out, cand
             elif self.dual_gain is not None and anchor is not None \
-                    and objective[0] > DUAL_CHECK_ABOVE \
-                    and (deadline_s is None or time.perf_counter() < deadline_s):
+                    and objective[0] > DUAL_CHECK_ABOVE and not past(deadline_s):
                 n_c, try_dual = 2, True  # kept only if two contacts explain it far better
         if n_c == 2 and anchor is None and window is not None and self.window_anchor \
-                and (deadline_s is None or time.perf_counter() < deadline_s):
+                and not past(deadline_s):
             anchor = self._anchor_from_window(kin, q, np.asarray(window, float), contacts)
         if n_c == 2:
             cand = self._dual_candidates(kin, w_hat, est, contacts, anchor, deadline_s)
@@ -402,8 +401,7 @@ class Refinement:
         explain w_hat best alone, when the best of them leaves less than
         `dual_residual_min` (else, or when off or past the deadline, None)."""
         threshold = self.dual_residual_min
-        if not self.single_search or threshold is None or (
-                deadline_s is not None and time.perf_counter() >= deadline_s):
+        if not self.single_search or threshold is None or past(deadline_s):
             return None
         pool = self.second.pool(kin, contacts)
         links, points = pool.links[:, None], pool.points[:, None]
@@ -530,7 +528,7 @@ class Refinement:
             if ls[i] >= best:
                 objective[i] = ls[i]  # a lower bound above the best: it cannot win
                 continue
-            if deadline_s is not None and time.perf_counter() >= deadline_s:
+            if past(deadline_s):
                 continue  # not checked in time: ranked after every checked one (inf)
             qp = self.checker.solve(q, w_hat, out.points_base[i], out.link_ids[i],
                                     out.normals_base[i], self.weights)
@@ -564,8 +562,7 @@ class Refinement:
         of the samples or search points that best complete it."""
         if anchor is None:
             pick = kmeans_pairs(est, self.m)
-            if self.second.pair_search and (deadline_s is None
-                                            or time.perf_counter() < deadline_s):
+            if self.second.pair_search and not past(deadline_s):
                 pool, rows = self.second.search_pairs(kin, w_hat, contacts, len(pick),
                                                       deadline_s)
                 return _Candidates(pool.pick[rows], pool.links[rows], pool.points[rows],

@@ -11,7 +11,6 @@ force prior) or, without history, over spread-out samples as the first contact
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,7 +18,7 @@ import numpy as np
 from cdm_ros.clustering import kmeans
 from cdm_ros.constants import FRICTION_MU, PAIR_SEARCH
 from cdm_ros.inference.engine import ContactEstimate
-from cdm_ros.inference.surface_refiner import ForcePrior, SurfaceRefiner
+from cdm_ros.inference.surface_refiner import ForcePrior, SurfaceRefiner, past
 from cdm_ros.qp.friction_cone import DEFAULT_EDGES, pyramid
 from cdm_ros.qp.projection import SurfaceContacts
 from cdm_ros.robot.kinematics import Kinematics
@@ -156,7 +155,7 @@ class SecondContactSearch:
             facets = pyramid(-pool.normals[:n], self.mu, self.edges)[1]  # (n, m, 3)
         ias, ibs, costs, pushes = [], [], [], []
         for lo in range(0, len(first), PAIR_SEARCH_CHUNK):
-            if costs and deadline_s is not None and time.perf_counter() >= deadline_s:
+            if costs and past(deadline_s):
                 break
             chunk = first[lo:lo + PAIR_SEARCH_CHUNK]
             fit = self.refiner.grid_costs(kin, w_hat, pool.links[:n], points, chunk)

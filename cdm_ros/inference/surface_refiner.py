@@ -70,6 +70,11 @@ class ForcePrior:
         return (((forces - self.mean_n) ** 2).sum(2) * self.inv_var).sum(1)
 
 
+def past(deadline_s: float | None) -> bool:
+    """Whether a `time.perf_counter()` deadline (None: none) has passed."""
+    return deadline_s is not None and time.perf_counter() >= deadline_s
+
+
 class GridFit(NamedTuple):
     """`SurfaceRefiner.grid_costs`: cost (F, N), forces f1, f2 (F, N, 3) N, base_link."""
 
@@ -212,7 +217,7 @@ class SurfaceRefiner:
         damping = np.full(m, 1e-3)
         done = 0
         for _ in range(self.iterations):
-            if deadline_s is not None and time.perf_counter() >= deadline_s:
+            if past(deadline_s):
                 break
             done += 1
             tangents = tangent_basis(nrm)  # (m n_c, 2, 3)
