@@ -269,15 +269,17 @@ READY_GRAPH = (("/joint_states", 3, 0), ("/base_ft", 2, 0), ("/contact_truth", 1
                ("/contact_state", 1, 1), ("/contact_inputs/joint_state", 2, 1),
                ("/contact_inputs/base_wrench", 2, 1), ("/contact_score", 1, 1),
                ("/diagnostics", 1, 3))
-LINKED_INPUTS = ("/joint_states", "/external_joint_torque", "/external_base_wrench")
-"""The topics a composed cdm_node does not subscribe to (one subscriber fewer)."""
 
 
 def ready_graph(composition: str) -> tuple[tuple[str, int, int], ...]:
-    """READY_GRAPH for a composition (COMPOSITIONS)."""
+    """READY_GRAPH for a composition (COMPOSITIONS): composed, cdm_node does not
+    subscribe to its 1 kHz inputs (one subscriber fewer on each)."""
     if composition == "separate":
         return READY_GRAPH
-    return tuple((t, subs - (t in LINKED_INPUTS), pubs) for t, subs, pubs in READY_GRAPH)
+    from cdm_ros.runtime.topics import CDM_INPUTS
+
+    linked = {t.name for t in CDM_INPUTS}
+    return tuple((t, subs - (t in linked), pubs) for t, subs, pubs in READY_GRAPH)
 
 
 class Pipeline:
@@ -292,11 +294,15 @@ class Pipeline:
         aux = cfg.aux
         counts = aux / "counts"
 
-        def node(name, module, params):
+        def params_of(name: str, params: dict) -> dict:
+            """A node's parameters: its own, the config's extra ones, its count file."""
             params = {**params, **cfg.extra.get(name, {})}
             if name != "recorder":
                 params["count_file"] = str(counts / f"{name}.json")
-            return NodeProcess(name, module, params, aux / f"{name}.log")
+            return params
+
+        def node(name, module, params):
+            return NodeProcess(name, module, params_of(name, params), aux / f"{name}.log")
 
         self.recorder = node("recorder", "cdm_ros.nodes.recorder_node", {
             "bag": str(cfg.bag), "published_counts_dir": str(counts),
@@ -316,9 +322,7 @@ class Pipeline:
         else:  # one process; each node's parameters (count file too) by its node name
             with_qp = cfg.composition == "dob_cdm_qp"
             inside = ("dob", "cdm", "qp_checker") if with_qp else ("dob", "cdm")
-            node_params = {name: {**estimators[name][1], **cfg.extra.get(name, {}),
-                                            "count_file": str(counts / f"{name}.json")}
-                           for name in inside}
+            node_params = {name: params_of(name, estimators[name][1]) for name in inside}
             self.estimators = [NodeProcess(
                 "composed", "cdm_ros.nodes.composed_node", {}, aux / "composed.log",
                 flags=("--qp-checker",) if with_qp else (), node_params=node_params)]

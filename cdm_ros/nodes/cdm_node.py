@@ -107,8 +107,7 @@ CYCLE_MARGIN_S = 0.002
 """Kept from the period for publishing when cycle_budget_s is 0 (the default); what the
 refinement still does after its budget stopped it runs into the margin (up to ~3.5 ms
 at p99 on the development machine: docs/eval/settings.md#cycle-budget)."""
-INPUT_TOPICS = (T.JOINT_STATES.name, T.EXTERNAL_JOINT_TORQUE.name,
-                 T.EXTERNAL_BASE_WRENCH.name)
+INPUT_TOPICS = tuple(t.name for t in T.CDM_INPUTS)
 """The 1 kHz inputs, watched for stalls (a linked node's `on_dob_output` feeds all three)."""
 MARKER_DIAMETER_M = 0.03
 MARKER_LIFETIME_S = 0.5

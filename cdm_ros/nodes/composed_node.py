@@ -14,12 +14,12 @@ qp_checker_node, when composed, has an executor and a thread of its own and take
 inputs from DDS as the separate node does, so a cloud's scoring (~190 QPs) never
 delays the 1 kHz inputs. One Python process holds one GIL: the composition saves the
 per-message cost of the hop but puts the DOB's Python beside the inference's;
-`cdm demo --composed` and `cdm bench --only pipeline --composed` measure which wins on
-a machine (docs/eval/settings.md, "Composed pipeline").
+`cdm demo --composition dob_cdm` and `cdm bench --only pipeline` (its `compositions`)
+measure which wins on a machine (docs/eval/settings.md, "Composed pipeline").
 
 Parameters: each node's own (`--help` lists them), given per node name in a parameter
-file (config/cdm_ros.yaml: the launch file's `composed:=true` passes it) or with `-p`
-for every node of the process. Usage:
+file (config/cdm_ros.yaml: the launch file's `composition:=dob_cdm` passes it) or with
+`-p` for every node of the process. Usage:
   composed_node [--qp-checker] [--ros-args --params-file FILE ...]
 """
 

@@ -66,6 +66,10 @@ ALL_TOPICS: tuple[Topic, ...] = (
 
 TOPICS_BY_NAME: dict[str, Topic] = {t.name: t for t in ALL_TOPICS}
 
+CDM_INPUTS: tuple[Topic, ...] = (JOINT_STATES, EXTERNAL_JOINT_TORQUE, EXTERNAL_BASE_WRENCH)
+"""cdm_node's 1 kHz inputs (watched for stalls; not subscribed to when it runs linked to
+the DOB in one process, `nodes.composed_node`)."""
+
 # /contact_state codes (std_msgs/Int8).
 STATE_NONE, STATE_SINGLE_CONTACT, STATE_DUAL_CONTACT = 0, 1, 2
 """/contact_state: 0 no contact detected, 1 one contact, 2 two contacts (classifier); 1
