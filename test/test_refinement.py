@@ -7,7 +7,7 @@ import pytest
 
 from cdm_ros.constants import WINDOW_STEPS
 from cdm_ros.inference.engine import ContactEstimate
-from cdm_ros.inference.refinement import Refinement
+from cdm_ros.inference.refinement import LINE_PICK, Refinement
 from cdm_ros.inference.tracked import Anchor, away_from_last
 from cdm_ros.robot.contact_wrench import contact_wrench
 from cdm_ros.robot.kinematics import Kinematics
@@ -90,29 +90,44 @@ def _single_case_with_samples_elsewhere(seed: int):
 def test_a_single_contact_every_sample_misses_is_found_by_the_surface_search(seed):
     """The samples are all 10 cm or more from the contact: refined, they explain the
     wrench so badly that the count check would call it dual; the surface search (its
-    fixed search points) finds the one contact instead, within 0.5 mm. Without it, two
-    contacts somewhere else."""
+    fixed search points) finds the one contact instead, within 0.5 mm. Without it (and
+    without the line of action's entries, which would find it too), two contacts
+    somewhere else."""
     sc, _, link, point, _, est, w = _single_case_with_samples_elsewhere(seed)
-    searched = Refinement()(est, sc.q0, w)
+    searched = Refinement(line_search=False)(est, sc.q0, w)
     assert searched.n_contacts == 1 and searched.best_links[0] == link
     assert np.linalg.norm(searched.centers_base[0] - point) < 5e-4
     assert searched.cloud_base.shape == est.samples_base.shape
-    assert searched.source_indices[0, 0] < 0  # it started from a search point
-    unsearched = Refinement(single_search=False)(est, sc.q0, w)
+    assert searched.source_indices[0, 0] == -2  # it started from a search point
+    unsearched = Refinement(single_search=False, line_search=False)(est, sc.q0, w)
     assert unsearched.n_contacts == 2
     assert np.linalg.norm(unsearched.centers_base - point, axis=1).min() > 0.02
+
+
+@pytest.mark.parametrize("seed", [3, 5, 8, 13])
+def test_a_single_contact_every_sample_misses_is_found_on_the_line_of_action(seed):
+    """The same samples, all 10 cm or more from the contact, and no surface search: the
+    base wrench's line of action enters the surface at the contact, and that entry,
+    refined, is the estimate (single, within 0.5 mm), published in the cloud."""
+    sc, _, link, point, _, est, w = _single_case_with_samples_elsewhere(seed)
+    out = Refinement(single_search=False)(est, sc.q0, w)
+    assert out.n_contacts == 1 and out.best_links[0] == link
+    assert np.linalg.norm(out.centers_base[0] - point) < 5e-4
+    assert out.source_indices[0, 0] == LINE_PICK
+    assert np.linalg.norm(out.cloud_base - point, axis=1).min() < 5e-4
 
 
 @pytest.mark.parametrize("seed", [3, 5])
 def test_single_estimate_keeps_the_tracked_contact_when_every_sample_misses_it(seed):
     sc, kin, link, point, normal, est, w = _single_case_with_samples_elsewhere(seed)
-    # the hard case: no sample in the basin, and no surface search to find it
-    untracked = Refinement(single_search=False)(est, sc.q0, w)
+    # the hard case: no sample in the basin, and no surface or line search to find it
+    untracked = Refinement(single_search=False, line_search=False)(est, sc.q0, w)
     assert np.linalg.norm(untracked.centers_base[0] - point) > 0.01
     # remembered 5 mm off (the contact slid, or the last estimate was a little off)
     tangent = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1, 0])
     start = point + 0.005 * tangent / np.linalg.norm(tangent)
-    tracked = Refinement()(est, sc.q0, w, Anchor.from_base(kin, int(link), start))
+    tracked = Refinement(line_search=False)(est, sc.q0, w,
+                                            Anchor.from_base(kin, int(link), start))
     assert tracked.samples_base.shape == (65, 3)  # 64 samples and the tracked contact
     assert tracked.source_indices[0, 0] == -1  # the best candidate is the tracked one
     assert tracked.best_links[0] == link
@@ -175,7 +190,8 @@ def test_single_refines_m_single_candidates_and_finds_the_contact_among_scattere
         seed):
     """60 samples spread over the whole robot and 4 within ~1.5 cm of the one contact:
     the m_single best-scored samples are refined, each from its own sample, and the best
-    lands on the truth (noise-free wrench)."""
+    lands on the truth (noise-free wrench). The line of action's entries, which would
+    add candidates of their own, are left out."""
     sc = ScenarioSampler().sample(np.random.default_rng(seed))
     kin = Kinematics()
     links, points, _, forces = sc.contacts_base(kin)
@@ -184,7 +200,7 @@ def test_single_refines_m_single_candidates_and_finds_the_contact_among_scattere
     samples = np.concatenate([_surface_samples(kin, 60, rng),
                               points[0] + rng.normal(0, 0.009, (4, 3))])
     est = ContactEstimate(samples, 1, 0.1, samples.mean(0, keepdims=True), False, 0.0)
-    refinement = Refinement(m_single=16)
+    refinement = Refinement(m_single=16, line_search=False)
     out = refinement(est, sc.q0, contact_wrench(kin, links, points, forces))
     assert out.n_contacts == 1 and out.samples_base.shape == (16, 3)
     assert len(np.unique(out.source_indices)) == 16

@@ -63,6 +63,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a single estimate the samples cannot explain searches the "
                              "surface for one contact before it is taken to be dual "
                              "(default on)")
+    parser.add_argument("--line-search", choices=("on", "off"), default="on",
+                        help="the points where the base wrench's line of action enters "
+                             "the surface join the single-contact candidates, and those "
+                             "of the wrench left to contact 2 its starts (default on)")
     parser.add_argument("--keep-confident-duals", choices=("on", "off"), default="on",
                         help="a dual estimate the classifier is sure of (p_dual >= "
                              f"{CONFIDENT_DUAL_P:g}) is not checked as single (default on)")
@@ -120,6 +124,7 @@ def levers(args: argparse.Namespace) -> dict:
     return {"force_prior_n_per_s": args.force_prior, "search_points": args.search_points,
             "pair_search": args.pair_search, "pushing_first": args.pushing_first == "on",
             "single_search": args.single_search == "on",
+            "line_search": args.line_search == "on",
             "keep_confident_duals": args.keep_confident_duals == "on",
             "cone_select": args.cone_select == "on",
             "count_check": args.count_check == "on",
@@ -138,7 +143,8 @@ def lever_flags(args: argparse.Namespace) -> str:
         flags += f" --pair-search {args.pair_search}"
     if args.switch_cost != SWITCH_COST:
         flags += f" --switch-cost {args.switch_cost:g}"
-    for name in ("pushing_first", "single_search", "keep_confident_duals", "cone_select",
+    for name in ("pushing_first", "single_search", "line_search", "keep_confident_duals",
+                 "cone_select",
                  "count_check", "window_anchor"):
         if getattr(args, name) != "on":
             flags += f" --{name.replace('_', '-')} off"
@@ -226,6 +232,7 @@ def run(args: argparse.Namespace) -> int:
                             pair_search=args.pair_search,
                             pushing_first=args.pushing_first == "on",
                             single_search=args.single_search == "on",
+                            line_search=args.line_search == "on",
                             keep_confident_duals=args.keep_confident_duals == "on",
                             cone_select=args.cone_select == "on",
                             window_anchor=args.window_anchor == "on",

@@ -21,10 +21,12 @@ import numpy as np
 
 from cdm_ros.constants import FORCE_PRIOR_N_PER_S, N_SAMPLES, SIM_DT, WINDOW_STEPS
 from cdm_ros.inference.engine import ContactEstimate
+from cdm_ros.inference.line_of_action import base_line, pushing_entries
 from cdm_ros.inference.second_contact import (
     PAIR_SEARCH,
     PAIR_SEARCH_POINTS,
     SEARCH_POINTS,
+    Pool,
     SecondContactSearch,
     kmeans_pairs,
 )
@@ -33,6 +35,7 @@ from cdm_ros.inference.tracked import NO_FORCE, Anchor, away_from_last
 from cdm_ros.qp.checker import QPChecker, QPResult, noise_weights
 from cdm_ros.qp.friction_cone import pyramid
 from cdm_ros.qp.projection import SurfaceContacts
+from cdm_ros.robot.contact_wrench import wrench_matrices
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.sensor_noise import DEFAULT_NOISE, SensorNoise
 
@@ -81,6 +84,9 @@ DUAL_GAIN = 0.03
 improves Table III without adding Table I single-contact failures (0.1 adds some);
 figures: docs/eval/settings.md#dual-gain."""
 
+
+LINE_PICK = -3
+"""`RefinedEstimate.source_indices` of a candidate from the line of action."""
 
 CONFIDENT_DUAL_P = 0.95
 """With `keep_confident_duals`, a dual estimate with at least this classifier probability
@@ -148,8 +154,9 @@ class RefinedEstimate:
     latency_ms: float
     """Refinement time alone."""
     source_indices: np.ndarray
-    """(m, n_c) index of the CDM sample each refined point started from (-1: the anchor,
-    a point from history, not a sample)."""
+    """(m, n_c) index of the CDM sample each refined point started from, or where else
+    it did: -1 a point from history (the anchor, a tracked contact), -2 a fixed surface
+    search point, LINE_PICK (-3) an entry of the line of action."""
     best_links: np.ndarray
     """(n_c,) link of each point of the best candidate."""
     best_forces_base: np.ndarray
@@ -179,12 +186,20 @@ def _merged_cloud(samples_base: np.ndarray, source_indices: np.ndarray,
     src = source_indices.ravel()
     from_sample = src >= 0
     cloud[src[from_sample]] = refined_base[from_sample]
-    free = len(cloud) - len(np.unique(src[from_sample]))
-    extra = refined_base[~from_sample][:free]  # candidate-major: the best come first
-    if len(extra):
-        gap = np.linalg.norm(cloud[:, None] - refined_base[None], axis=2).min(1)
-        gap[src[from_sample]] = -np.inf  # keep the refined points
-        cloud[np.argsort(gap)[::-1][: len(extra)]] = extra
+    extra = refined_base[~from_sample]  # candidate-major: the best come first
+    if not len(extra):
+        return cloud
+    gap = np.linalg.norm(cloud[:, None] - refined_base[None], axis=2).min(1)
+    gap[src[from_sample]] = -np.inf  # refined points go last, the worst-ranked first
+    slots = list(np.argsort(gap)[::-1][: len(cloud) - len(np.unique(src[from_sample]))])
+    rank = np.flatnonzero(~from_sample)
+    for slot in dict.fromkeys(src[from_sample][::-1]):  # worst-ranked refined sample first
+        slots.append(slot)
+    for point, at_rank, slot in zip(extra, rank, slots):
+        worse = np.flatnonzero(from_sample & (src == slot))
+        if len(worse) and worse.min() < at_rank:
+            break  # that slot holds a better-ranked refined point: keep it
+        cloud[slot] = point
     return cloud
 
 
@@ -264,6 +279,14 @@ class Refinement:
     explain the wrench best alone, refined); when one explains it below
     `dual_residual_min` (the rule that makes a dual estimate single), the estimate
     stays single with those candidates: the samples had all missed the contact's basin.
+    line_search: True (default): the points where the base wrench's line of action
+    enters the touchable surface with its force pushing (`line_of_action`) join a
+    single estimate's candidates (pick LINE_PICK), and with an anchor whose force is
+    remembered, those of the wrench left once that force is taken out join the starts
+    of contact 2. One force explains the base wrench from anywhere on its line, so
+    CDM's samples may cover one of these points and miss the one it is (a shell that is
+    not convex, like the bracelet's, has two on one link, 6-8 cm apart, that no sensor
+    here tells apart: both are then in the published cloud).
     keep_confident_duals: True (default): a dual estimate the classifier is sure of
     (p_dual >= CONFIDENT_DUAL_P) in a window whose base force is steady
     (`steady_force`) is not checked as single (`dual_residual_min`): that check is for
@@ -284,7 +307,7 @@ class Refinement:
                  dual_gain: float | None = DUAL_GAIN, pair_search: int = PAIR_SEARCH,
                  pair_search_points: int = PAIR_SEARCH_POINTS,
                  pushing_first: bool = True, single_search: bool = True,
-                 keep_confident_duals: bool = True) -> None:
+                 keep_confident_duals: bool = True, line_search: bool = True) -> None:
         if force_prior_n_per_s is not None and not force_prior_n_per_s > 0:
             raise ValueError(f"force_prior_n_per_s must be positive, got {force_prior_n_per_s}")
         self.force_prior_n_per_s = force_prior_n_per_s
@@ -304,6 +327,7 @@ class Refinement:
         self.single_residual_max = single_residual_max
         self.single_search = single_search
         self.keep_confident_duals = keep_confident_duals
+        self.line_search = line_search
 
     def _project(self, est: ContactEstimate, q: np.ndarray) -> SurfaceContacts:
         """Samples onto their links. With the engine's SDF distances the link is known
@@ -355,6 +379,8 @@ class Refinement:
         if n_c == 1 or check_single:
             cand = self._single_candidates(q, w_hat, contacts,
                                            CHECK_SINGLE_CANDIDATES if check_single else None)
+            if self.line_search and not check_single:
+                cand = self._with_line_entries(cand, kin, w_hat)
             if anchor is not None:
                 cand = self._with_tracked(cand, [anchor], kin)
             out, cand, objective = self._refine(kin, w_hat, cand, deadline_s)
@@ -553,6 +579,37 @@ class Refinement:
         return _Candidates(pick, contacts.links[pick], contacts.points[pick],
                            contacts.normals[pick], None)
 
+    def _with_line_entries(self, cand: _Candidates, kin: Kinematics, w_hat: np.ndarray
+                           ) -> _Candidates:
+        """Single-contact candidates and, after them, the points where the base wrench's
+        line of action enters the touchable surface with its force pushing (pick -3,
+        `line_of_action`): every one of them explains the base wrench, and CDM's samples
+        may cover only one."""
+        line = base_line(w_hat)
+        if line is None:
+            return cand
+        pos, rot = kin.link_poses()
+        links, points, normals = pushing_entries(self.refiner.surface, pos, rot, *line)
+        if len(links) == 0:
+            return cand
+        return _Candidates(np.vstack([cand.pick, np.full((len(links), 1), LINE_PICK)]),
+                           np.vstack([cand.links, links[:, None]]),
+                           np.concatenate([cand.points, points[:, None]]),
+                           np.concatenate([cand.normals, normals[:, None]]), cand.prior_m)
+
+    def _pool_with_line(self, pool: Pool, kin: Kinematics, w_rest: np.ndarray) -> Pool:
+        """The pool and the line-of-action entries (pick -3) of w_rest (13,), the wrench
+        left to the second contact once the anchor's remembered force is taken out."""
+        line = base_line(w_rest)
+        if line is None:
+            return pool
+        pos, rot = kin.link_poses()
+        links, points, normals = pushing_entries(self.refiner.surface, pos, rot, *line)
+        return Pool(np.concatenate([pool.pick, np.full(len(links), LINE_PICK)]),
+                    np.concatenate([pool.links, links]),
+                    np.concatenate([pool.points, points]),
+                    np.concatenate([pool.normals, normals]))
+
     def _dual_candidates(self, kin: Kinematics, w_hat: np.ndarray, est: ContactEstimate,
                          contacts: SurfaceContacts, anchor: Anchor | None,
                          deadline_s: float | None = None) -> _Candidates:
@@ -572,6 +629,9 @@ class Refinement:
         point_a, normal_a = anchor.on_surface(kin, self.refiner)
         mean, inv_var = self._anchor_prior([anchor, NO_FORCE])
         pool = self.second.pool(kin, contacts)
+        if self.line_search and anchor.force_base is not None:
+            pool = self._pool_with_line(pool, kin, w_hat - wrench_matrices(
+                kin, np.array([anchor.link]), point_a[None])[0] @ anchor.force_base)
         second = self.second.complete(kin, w_hat, anchor.link, point_a, pool, mean, inv_var)
         n = len(second)
         prior = None if not inv_var.any() else ForcePrior(

@@ -49,6 +49,10 @@ class RobotSurface:
         self._box_hi = np.array([m.vertices.max(axis=0) for m in self.meshes])
         self._vertex_trees = [cKDTree(m.vertices) for m in self.meshes]
         self._centroid_trees = [cKDTree(m.vertices[m.faces].mean(axis=1)) for m in self.meshes]
+        # For `line_crossings`: each link's largest centroid-to-vertex distance.
+        self._face_reach = [float(np.linalg.norm(m.vertices[m.faces]
+                                                 - m.vertices[m.faces].mean(1, keepdims=True),
+                                                 axis=2).max()) for m in self.meshes]
         # Sampling runs per scenario: keep each link's face distribution ready.
         self._face_cdf = []
         for m, t in zip(self.meshes, self.touchable):
@@ -180,6 +184,46 @@ class RobotSurface:
         local = np.einsum("nji,nj->ni", r, np.asarray(points_base, float) - pos[links])
         closest, normal = self._near.closest_near(links, local, k)
         return to_base(links, closest, pos, rot), to_base(links, normal, pos, rot, points=False)
+
+    def line_crossings(self, link: int, origin_link: np.ndarray, direction_link: np.ndarray,
+                       half_length_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """Where the segment origin + t d, |t| <= half_length_m (d unit, link frame),
+        crosses link `link`'s shell: t (K,) m, ascending, and the face crossed (K,).
+        Exact (Moller-Trumbore) on the faces whose centroids lie near the segment, found
+        by k-d tree queries at points along it; an empty result when the segment misses
+        the link's bounding box."""
+        o, d = np.asarray(origin_link, float), np.asarray(direction_link, float)
+        with np.errstate(divide="ignore", invalid="ignore"):  # slab test, d may have zeros
+            t1, t2 = (self._box_lo[link] - o) / d, (self._box_hi[link] - o) / d
+        t_in = max(float(np.nanmax(np.minimum(t1, t2))), -half_length_m)
+        t_out = min(float(np.nanmin(np.maximum(t1, t2))), half_length_m)
+        none = np.zeros(0), np.zeros(0, dtype=int)
+        if not t_in <= t_out:
+            return none
+        reach = self._face_reach[link]
+        ts = np.arange(t_in, t_out + reach, reach)
+        near = self._centroid_trees[link].query_ball_point(o + ts[:, None] * d, 1.5 * reach)
+        faces = np.unique(np.concatenate([np.asarray(f, dtype=int) for f in near]))
+        if len(faces) == 0:
+            return none
+        tri = self.meshes[link].vertices[self.meshes[link].faces[faces]]  # (F, 3, 3)
+        e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+        p = np.cross(d, e2)
+        det = np.einsum("fi,fi->f", e1, p)
+        ok = np.abs(det) > 1e-12
+        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+        s = o - tri[:, 0]
+        u = np.einsum("fi,fi->f", s, p) * inv
+        qv = np.cross(s, e1)
+        v = (qv @ d) * inv
+        t = np.einsum("fi,fi->f", e2, qv) * inv
+        hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (np.abs(t) <= half_length_m)
+        order = np.argsort(t[hit])
+        return t[hit][order], faces[hit][order]
+
+    def face_normals_link(self, link: int, faces: np.ndarray) -> np.ndarray:
+        """Outward unit normals (K, 3) of faces (K,) of link `link`, its frame."""
+        return self._normals[link][faces]
 
     def outward_normal_link(self, link: int, points_link: np.ndarray) -> np.ndarray:
         """Outward unit normals (N, 3) of the faces closest to points on link `link`."""
