@@ -10,7 +10,12 @@ simulator, sensors and DOB as the dataset):
   refined output, samples projected onto their links), on the same windows.
 - Experiment #3 (Table III): the windows at the 16 ms rate (ends 59, 75, ..., 299)
   through Algorithm 2 (CDM-his), the last window alone with null-conditioning (CDM-null),
-  and the particle filter on the same windows; metrics at the last window.
+  and the particle filter on the same windows; metrics at the last window. Beside
+  C-RMSE-j, the same over the true contacts j that no other place explains as well
+  (`rival_contacts`: a second entry of its force's line of action, pushing, inside
+  its cone, whose wrench is within 3 noise sigmas of the DOB's: on one link it is
+  identical), and how many had such a rival: there no estimator can do better than
+  choosing between them.
 - Worlds (beyond the paper): the same experiments in a simulated world with a real
   robot's gaps (`cdm_ros.sim.world`: forces that vary, model error, sensor offsets),
   the estimators unchanged (`Evaluator(world=...)`, `cdm eval --worlds`).
@@ -40,8 +45,10 @@ from cdm_ros.constants import (
 )
 from cdm_ros.dataset.generate import trajectory_rng
 from cdm_ros.dataset.segments import TrajectoryGenerator, contact_state, window_ends
+from cdm_ros.dataset.validate import observer_noise_sigma
 from cdm_ros.eval.crlb import location_bound
 from cdm_ros.inference.engine import CDMEngine
+from cdm_ros.inference.line_of_action import rival_contacts
 from cdm_ros.inference.refinement import Refinement
 from cdm_ros.inference.refining_engine import RefiningEngine
 from cdm_ros.observation import Observation
@@ -117,6 +124,8 @@ class Evaluator:
         self.kin = Kinematics()
         self.surface = robot_surface()
         self.results = Results()
+        self.dob_sigma = observer_noise_sigma()
+        """(13,) the DOB output's noise, for Table III's identifiability flag."""
 
     def run_trajectory(self, seed: int, index: int) -> None:
         rng = trajectory_rng(seed, index)
@@ -227,9 +236,14 @@ class Evaluator:
             for win in windows:
                 pf_est = self.pf.update(win.q, win.w_hat)
             outputs["pf"] = (pf_est.points_base, None)
+        ambiguous = [float(len(rival_contacts(self.kin, self.surface, int(link), point,
+                                              force, self.dob_sigma)[0]) > 0)
+                     for link, point, force in zip(last.links, last.points, last.forces)]
         for name, (samples, centres) in outputs.items():
             for key, value in score_table3_output(samples, centres, last.points).items():
                 r.table3[name][key].append(value)
+            for j, flag in enumerate(ambiguous[:2]):
+                r.table3[name][f"ambiguous_{j + 1}"].append(flag)
         r.examples.setdefault("table3", (last, est, {k: v[0] for k, v in outputs.items()}))
 
 
@@ -295,6 +309,12 @@ def summary(results: Results) -> dict:
                     "c_rmse_2_cm": _mean(rows["c_rmse_2"], 100),
                     "failed": int(sum(rows["failed"])),
                     "wrong_count": int(sum(rows["wrong_count"]))}
+        for j in (1, 2):  # the contacts another place explains as well, and the others
+            flags = np.asarray(rows.get(f"ambiguous_{j}", []), dtype=bool)
+            errors = np.asarray(rows[f"c_rmse_{j}"], dtype=float)
+            t3[name][f"ambiguous_{j}"] = int(flags.sum())
+            t3[name][f"c_rmse_{j}_identifiable_cm"] = (
+                _mean(errors[~flags], 100) if len(flags) == len(errors) else None)
     bound = np.array(results.crlb["bound"])
     ratio = np.array(results.crlb["c_rmse"]) / bound if len(bound) else np.array([])
     ratio_ref = np.array(results.crlb["c_rmse_refined"]) / bound if len(bound) else np.array([])

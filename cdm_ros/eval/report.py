@@ -42,15 +42,26 @@ def _table1_md(t: dict, refined: dict) -> list[str]:
 
 
 def _table3_md(t: dict) -> list[str]:
-    lines = ["| method | n | M-RMSE (cm) | C-RMSE-1 (cm) | C-RMSE-2 (cm) | paper M / C1 / C2 |",
-             "|" + "---|" * 6]
+    lines = ["| method | n | M-RMSE (cm) | C-RMSE-1 (cm) | C-RMSE-2 (cm) | "
+             "C-RMSE-1 / -2, identifiable contacts (cm) | paper M / C1 / C2 |",
+             "|" + "---|" * 7]
     for name in ("cdm_his", "cdm_his_refined", "cdm_null", "pf"):
         if name not in t:
             continue
         row, paper = t[name], PAPER_TABLE3.get(name)
         paper_txt = " / ".join(_f(v) for v in paper) if paper else "–"
+        ident = (f"{_f(row.get('c_rmse_1_identifiable_cm'))} / "
+                 f"{_f(row.get('c_rmse_2_identifiable_cm'))}")
         lines.append(f"| {name} | {row['n']} | {_f(row['m_rmse_cm'])} | "
-                     f"{_f(row['c_rmse_1_cm'])} | {_f(row['c_rmse_2_cm'])} | {paper_txt} |")
+                     f"{_f(row['c_rmse_1_cm'])} | {_f(row['c_rmse_2_cm'])} | {ident} | "
+                     f"{paper_txt} |")
+    if t:
+        row = next(iter(t.values()))
+        lines += ["", f"Identifiable: the true contacts that no other place explains as "
+                  f"well (contact 1: {row.get('n', 0) - row.get('ambiguous_1', 0)} of "
+                  f"{row.get('n', 0)}, contact 2: "
+                  f"{row.get('n', 0) - row.get('ambiguous_2', 0)}; the others have a "
+                  f"rival on their force's line of action, `rival_contacts`)."]
     return lines
 
 
