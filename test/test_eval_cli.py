@@ -82,7 +82,8 @@ def test_meta_records_the_sampler_and_refinement_settings(report):
     assert result["meta"]["levers"] == {
         "force_prior_n_per_s": FORCE_PRIOR_N_PER_S, "search_points": SEARCH_POINTS,
         "pair_search": PAIR_SEARCH, "pushing_first": True, "single_search": True,
-        "line_search": True, "keep_confident_duals": True, "cone_select": True, "count_check": True,
+        "line_search": True, "edge_normals": True, "keep_confident_duals": True,
+        "cone_select": True, "count_check": True,
         "window_anchor": True, "switch_cost": SWITCH_COST}
 
 
@@ -94,6 +95,7 @@ def test_lever_flags_turn_each_lever_off_and_name_it_in_the_command():
     args = parser.parse_args(["--force-prior", "off", "--search-points", "0",
                               "--pair-search", "0", "--pushing-first", "off",
                               "--single-search", "off", "--line-search", "off",
+                              "--edge-normals", "off",
                               "--keep-confident-duals", "off",
                               "--cone-select", "off",
                               "--count-check", "off",
@@ -102,12 +104,14 @@ def test_lever_flags_turn_each_lever_off_and_name_it_in_the_command():
     assert levers(args) == {"force_prior_n_per_s": None, "search_points": 0,
                             "pair_search": 0, "pushing_first": False,
                             "single_search": False, "line_search": False,
+                            "edge_normals": False,
                             "keep_confident_duals": False,
                             "cone_select": False,
                             "count_check": False, "window_anchor": False, "switch_cost": 0.0}
     assert lever_flags(args) == (" --force-prior off --search-points 0 --pair-search 0"
                                  " --switch-cost 0 --pushing-first off --single-search off"
-                                 " --line-search off --keep-confident-duals off --cone-select off"
+                                 " --line-search off --edge-normals off"
+                                 " --keep-confident-duals off --cone-select off"
                                  " --count-check off --window-anchor off")
     assert lever_flags(parser.parse_args([])) == ""
     assert parse_rate("20") == 20.0 and parse_rate("off") is None

@@ -131,3 +131,17 @@ def test_refinement_publishes_both_places_a_force_cannot_tell_apart():
     assert (out.source_indices == LINE_PICK).any()
     without = Refinement(line_search=False)(est, sc.q0, w)
     assert np.linalg.norm(without.cloud_base - rivals[0], axis=1).min() > 0.03
+
+
+def test_nearby_normals_are_those_of_the_faces_around_a_point():
+    """At a point on the shell: k unit normals, the contact's own face's among them;
+    faces beyond the radius give the nearest face's normal instead."""
+    _, kin, link, point, normal, _ = _contact(1)
+    pos, rot = kin.link_poses()
+    surface = robot_surface()
+    around = surface.nearby_normals_base(np.array([link]), point[None], pos, rot, 8, 0.005)
+    assert around.shape == (1, 8, 3)
+    np.testing.assert_allclose(np.linalg.norm(around, axis=2), 1.0, atol=1e-9)
+    assert np.linalg.norm(around[0] - normal, axis=1).min() < 1e-9  # its own face's
+    alone = surface.nearby_normals_base(np.array([link]), point[None], pos, rot, 8, 0.0)
+    np.testing.assert_allclose(alone[0], np.broadcast_to(around[0, 0], (8, 3)), atol=1e-12)

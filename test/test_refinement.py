@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cdm_ros.constants import WINDOW_STEPS
+from cdm_ros.constants import FRICTION_MU, WINDOW_STEPS
 from cdm_ros.inference.engine import ContactEstimate
-from cdm_ros.inference.refinement import LINE_PICK, Refinement
+from cdm_ros.inference.refinement import LINE_PICK, Refinement, count_check_settings
+from cdm_ros.inference.surface_refiner import SurfaceRefiner
 from cdm_ros.inference.tracked import Anchor, away_from_last
 from cdm_ros.robot.contact_wrench import contact_wrench
 from cdm_ros.robot.kinematics import Kinematics
@@ -389,3 +390,39 @@ def test_pair_search_finds_both_contacts_when_no_sample_is_near_the_second(seed)
     assert (searched.source_indices[:, 1] == -2).any()  # contact 2 from a search point
     blind = Refinement(pair_search=0)(est, sc.q0, w)
     assert np.linalg.norm(blind.centers_base - points, axis=1).max() > 0.1
+
+
+def test_a_candidate_on_the_face_beside_an_edge_is_scored_with_the_contacts_cone():
+    """A contact at an edge of the faceted shell, its force inside its face's cone but
+    10 degrees or more outside the cone of a face 4 mm or less away; a candidate on that
+    face (left where it is: no iterations, no searches, no count check) explains the
+    wrench nearly as well by least squares. Scored with its own face's cone alone, it
+    pulls; with the cones of the faces around it (`edge_normals`), its objective is the
+    least-squares one, far lower."""
+    sampler, kin, surface = ScenarioSampler(), Kinematics(), robot_surface()
+    for seed in range(50):
+        sc = sampler.sample(np.random.default_rng(seed))
+        links, points, _, forces = sc.contacts_base(kin)
+        contact = sc.contacts[0]
+        mesh = surface.meshes[contact.link]
+        centres = mesh.vertices[mesh.faces].mean(1)
+        near = np.argsort(np.linalg.norm(centres - contact.point_link, axis=1))[:8]
+        near = near[np.linalg.norm(centres[near] - contact.point_link, axis=1) < 4e-3]
+        pos, rot = kin.link_poses()
+        normals = surface.face_normals_link(contact.link, near) @ rot[contact.link].T
+        angle = np.degrees(np.arccos(-normals @ forces[0] / np.linalg.norm(forces[0])))
+        outside = angle > np.degrees(np.arctan(FRICTION_MU)) + 10.0  # far out of its cone
+        if outside.any():
+            break
+    face = near[np.flatnonzero(outside)[0]]
+    point = to_base(np.array([contact.link]), centres[face][None], pos, rot)
+    samples = np.repeat(point, 64, axis=0)
+    est = ContactEstimate(samples, 1, 0.0, point.copy(), False, 0.0)
+    w = contact_wrench(kin, links[:1], points[:1], forces[:1])
+    fixed = {"refiner": SurfaceRefiner(iterations=0), "line_search": False,
+             "single_search": False, **count_check_settings(False)}
+    with_edges = Refinement(**fixed)(est, sc.q0, w)
+    without = Refinement(edge_normals=False, **fixed)(est, sc.q0, w)
+    ls = with_edges.residuals[0] ** 2
+    assert with_edges.best.objective == pytest.approx(ls, rel=1e-6, abs=1e-9)
+    assert without.best.objective > 10 * ls + 1.0

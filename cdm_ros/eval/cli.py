@@ -67,6 +67,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the points where the base wrench's line of action enters "
                              "the surface join the single-contact candidates, and those "
                              "of the wrench left to contact 2 its starts (default on)")
+    parser.add_argument("--edge-normals", choices=("on", "off"), default="on",
+                        help="a single candidate whose force the cone cuts is scored with "
+                             "the cones of the faces around it too (default on)")
     parser.add_argument("--keep-confident-duals", choices=("on", "off"), default="on",
                         help="a dual estimate the classifier is sure of (p_dual >= "
                              f"{CONFIDENT_DUAL_P:g}) is not checked as single (default on)")
@@ -125,6 +128,7 @@ def levers(args: argparse.Namespace) -> dict:
             "pair_search": args.pair_search, "pushing_first": args.pushing_first == "on",
             "single_search": args.single_search == "on",
             "line_search": args.line_search == "on",
+            "edge_normals": args.edge_normals == "on",
             "keep_confident_duals": args.keep_confident_duals == "on",
             "cone_select": args.cone_select == "on",
             "count_check": args.count_check == "on",
@@ -143,7 +147,8 @@ def lever_flags(args: argparse.Namespace) -> str:
         flags += f" --pair-search {args.pair_search}"
     if args.switch_cost != SWITCH_COST:
         flags += f" --switch-cost {args.switch_cost:g}"
-    for name in ("pushing_first", "single_search", "line_search", "keep_confident_duals",
+    for name in ("pushing_first", "single_search", "line_search", "edge_normals",
+                 "keep_confident_duals",
                  "cone_select",
                  "count_check", "window_anchor"):
         if getattr(args, name) != "on":
@@ -233,6 +238,7 @@ def run(args: argparse.Namespace) -> int:
                             pushing_first=args.pushing_first == "on",
                             single_search=args.single_search == "on",
                             line_search=args.line_search == "on",
+                            edge_normals=args.edge_normals == "on",
                             keep_confident_duals=args.keep_confident_duals == "on",
                             cone_select=args.cone_select == "on",
                             window_anchor=args.window_anchor == "on",

@@ -88,6 +88,13 @@ figures: docs/eval/settings.md#dual-gain."""
 LINE_PICK = -3
 """`RefinedEstimate.source_indices` of a candidate from the line of action."""
 
+EDGE_FACES = 8
+"""`edge_normals`: the faces (nearest centres) whose normals a single candidate's cone
+may take."""
+EDGE_RADIUS_M = 0.005
+"""`edge_normals`: only faces whose centres lie this near the point: about the refined
+point's error, so the true contact's face is among them."""
+
 CONFIDENT_DUAL_P = 0.95
 """With `keep_confident_duals`, a dual estimate with at least this classifier probability
 is not checked as single. On validation seeds 901 / 902 the single-contact windows the
@@ -287,6 +294,12 @@ class Refinement:
     CDM's samples may cover one of these points and miss the one it is (a shell that is
     not convex, like the bracelet's, has two on one link, 6-8 cm apart, that no sensor
     here tells apart: both are then in the published cloud).
+    edge_normals: True (default): a single candidate whose force the friction cone cuts
+    is scored again with the cone of each face around it (EDGE_FACES within
+    EDGE_RADIUS_M), the lowest kept (and its normal). The shells are faceted: near an
+    edge a refined point a few mm from the contact sits on a face whose normal differs
+    by tens of degrees from the contact's own, and a true force near its cone's rim is
+    then outside that face's cone: the true contact's basin scored as if it pulled.
     keep_confident_duals: True (default): a dual estimate the classifier is sure of
     (p_dual >= CONFIDENT_DUAL_P) in a window whose base force is steady
     (`steady_force`) is not checked as single (`dual_residual_min`): that check is for
@@ -307,7 +320,8 @@ class Refinement:
                  dual_gain: float | None = DUAL_GAIN, pair_search: int = PAIR_SEARCH,
                  pair_search_points: int = PAIR_SEARCH_POINTS,
                  pushing_first: bool = True, single_search: bool = True,
-                 keep_confident_duals: bool = True, line_search: bool = True) -> None:
+                 keep_confident_duals: bool = True, line_search: bool = True,
+                 edge_normals: bool = True) -> None:
         if force_prior_n_per_s is not None and not force_prior_n_per_s > 0:
             raise ValueError(f"force_prior_n_per_s must be positive, got {force_prior_n_per_s}")
         self.force_prior_n_per_s = force_prior_n_per_s
@@ -328,6 +342,7 @@ class Refinement:
         self.single_search = single_search
         self.keep_confident_duals = keep_confident_duals
         self.line_search = line_search
+        self.edge_normals = edge_normals
 
     def _project(self, est: ContactEstimate, q: np.ndarray) -> SurfaceContacts:
         """Samples onto their links. With the engine's SDF distances the link is known
@@ -541,6 +556,8 @@ class Refinement:
             objective = scores.objective + extra
             if force_prior is not None:
                 objective = objective + force_prior.cost(scores.forces[:, None])
+            if self.edge_normals:
+                self._edge_normals(kin, w_hat, out, force_prior, extra, ls, objective)
             return objective
         m, n_c = out.link_ids.shape
         facets = pyramid(-out.normals_base.reshape(-1, 3), self.checker.mu,
@@ -565,6 +582,35 @@ class Refinement:
         if not np.isfinite(objective).any():  # nothing checked in time: the bounds
             return ls
         return objective
+
+    def _edge_normals(self, kin: Kinematics, w_hat: np.ndarray, out: Refined,
+                      force_prior: ForcePrior | None, extra: np.ndarray, ls: np.ndarray,
+                      objective: np.ndarray) -> None:
+        """Single candidates whose force the cone cut and that could still win (their
+        least-squares objective ls below the best): the cone QP again with the normals
+        of the faces around the point (`RobotSurface.nearby_normals_base`), keeping the
+        lowest; objective (m,) and out.normals_base updated in place."""
+        cut = (objective > ls + 1e-9) & (ls < objective.min())
+        rows = np.flatnonzero(cut)
+        if len(rows) == 0:
+            return
+        pos, rot = kin.link_poses()
+        links, points = out.link_ids[rows, 0], out.points_base[rows, 0]
+        normals = self.refiner.surface.nearby_normals_base(links, points, pos, rot,
+                                                           EDGE_FACES, EDGE_RADIUS_M)
+        k = normals.shape[1]
+        contacts = SurfaceContacts(np.repeat(points, k, 0), np.repeat(links, k),
+                                   normals.reshape(-1, 3), np.zeros(len(rows) * k))
+        scores = self.checker.score_single(kin.q, w_hat, contacts, self.weights)
+        alt = scores.objective.reshape(len(rows), k) + extra[rows, None]
+        if force_prior is not None:
+            prior = ForcePrior(np.repeat(force_prior.mean_n[rows], k, 0),
+                               np.repeat(force_prior.inv_var[rows], k, 0))
+            alt = alt + prior.cost(scores.forces[:, None]).reshape(len(rows), k)
+        best = np.argmin(alt, axis=1)
+        better = alt[np.arange(len(rows)), best] < objective[rows]
+        objective[rows[better]] = alt[np.arange(len(rows)), best][better]
+        out.normals_base[rows[better], 0] = normals[np.arange(len(rows)), best][better]
 
     def _single_candidates(self, q: np.ndarray, w_hat: np.ndarray,
                            contacts: SurfaceContacts, m: int | None = None) -> _Candidates:

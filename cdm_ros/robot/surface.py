@@ -221,6 +221,24 @@ class RobotSurface:
         order = np.argsort(t[hit])
         return t[hit][order], faces[hit][order]
 
+    def nearby_normals_base(self, link_ids: np.ndarray, points_base: np.ndarray,
+                            pos: np.ndarray, rot: np.ndarray, k: int,
+                            radius_m: float) -> np.ndarray:
+        """(N, k, 3) outward unit normals, base_link, of the k faces whose centres are
+        nearest each point (N, 3) base_link on link link_ids (N,): the normals a contact
+        there may have (at an edge of the shell, the faces on both sides). A face whose
+        centre is farther than radius_m is replaced by the nearest face's normal."""
+        links = np.asarray(link_ids, dtype=int)
+        points = np.atleast_2d(np.asarray(points_base, dtype=float))
+        out = np.empty((len(points), k, 3))
+        for link in np.unique(links):
+            rows = np.flatnonzero(links == link)
+            local = (points[rows] - pos[link]) @ rot[link]
+            dist, faces = self._centroid_trees[link].query(local, k)
+            faces = np.where(dist <= radius_m, faces, faces[:, :1])
+            out[rows] = self._normals[link][faces] @ rot[link].T
+        return out
+
     def face_normals_link(self, link: int, faces: np.ndarray) -> np.ndarray:
         """Outward unit normals (K, 3) of faces (K,) of link `link`, its frame."""
         return self._normals[link][faces]
