@@ -64,10 +64,11 @@ def pushing_entries(surface: RobotSurface, pos: np.ndarray, rot: np.ndarray,
     unit normals (K, 3), base_link, on the surface; by link, then along the line. Link
     poses pos (7, 3), rot (7, 3, 3) from `Kinematics.link_poses()`."""
     links, points, normals = [], [], []
-    for link in range(surface.n_links):
-        r = rot[link]
-        d_link = r.T @ direction
-        t, faces = surface.line_crossings(link, r.T @ (point - pos[link]), d_link, reach_m)
+    origins = np.einsum("lji,lj->li", rot, point - pos)  # the line in each link's frame
+    directions = np.einsum("lji,j->li", rot, direction)
+    for link in np.flatnonzero(surface.boxes_on_segment(origins, directions, reach_m)):
+        r, d_link = rot[link], directions[link]
+        t, faces = surface.line_crossings(link, origins[link], d_link, reach_m)
         if len(t) == 0:
             continue
         n_link = surface.face_normals_link(link, faces)

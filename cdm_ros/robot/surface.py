@@ -185,6 +185,17 @@ class RobotSurface:
         closest, normal = self._near.closest_near(links, local, k)
         return to_base(links, closest, pos, rot), to_base(links, normal, pos, rot, points=False)
 
+    def boxes_on_segment(self, origins_link: np.ndarray, directions_link: np.ndarray,
+                         half_length_m: float) -> np.ndarray:
+        """(7,) bool: the segment origin + t d, |t| <= half_length_m, given in each link's
+        frame (origins, directions (7, 3)), meets that link's bounding box."""
+        with np.errstate(divide="ignore", invalid="ignore"):  # slab test, d may have zeros
+            t1 = (self._box_lo - origins_link) / directions_link
+            t2 = (self._box_hi - origins_link) / directions_link
+        t_in = np.maximum(np.nanmax(np.minimum(t1, t2), axis=1), -half_length_m)
+        t_out = np.minimum(np.nanmin(np.maximum(t1, t2), axis=1), half_length_m)
+        return t_in <= t_out
+
     def line_crossings(self, link: int, origin_link: np.ndarray, direction_link: np.ndarray,
                        half_length_m: float) -> tuple[np.ndarray, np.ndarray]:
         """Where the segment origin + t d, |t| <= half_length_m (d unit, link frame),
@@ -203,18 +214,18 @@ class RobotSurface:
         reach = self._face_reach[link]
         ts = np.arange(t_in, t_out + reach, reach)
         near = self._centroid_trees[link].query_ball_point(o + ts[:, None] * d, 1.5 * reach)
-        faces = np.unique(np.concatenate([np.asarray(f, dtype=int) for f in near]))
+        faces = np.unique(np.fromiter((f for row in near for f in row), dtype=int))
         if len(faces) == 0:
             return none
         tri = self.meshes[link].vertices[self.meshes[link].faces[faces]]  # (F, 3, 3)
         e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
-        p = np.cross(d, e2)
+        p = _cross_rows(d, e2)
         det = np.einsum("fi,fi->f", e1, p)
         ok = np.abs(det) > 1e-12
         inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
         s = o - tri[:, 0]
         u = np.einsum("fi,fi->f", s, p) * inv
-        qv = np.cross(s, e1)
+        qv = _cross_rows(s, e1)
         v = (qv @ d) * inv
         t = np.einsum("fi,fi->f", e2, qv) * inv
         hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (np.abs(t) <= half_length_m)
@@ -247,6 +258,14 @@ class RobotSurface:
         """Outward unit normals (N, 3) of the faces closest to points on link `link`."""
         face = self._distance[link].closest_face(np.asarray(points_link, dtype=float))
         return self._normals[link][face]
+
+
+def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b row-wise for (N, 3) or (3,) arrays (np.cross costs more at these sizes)."""
+    a, b = np.broadcast_arrays(a, b)
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
 
 
 @lru_cache(maxsize=1)
