@@ -40,17 +40,18 @@ def test_a_good_output_scores_its_own_centres() -> None:
 
 def test_table3_splits_c_rmse_by_whether_a_rival_explains_the_contact_as_well() -> None:
     """C-RMSE-j over all trajectories and over those whose true contact j no other place
-    explains as well (the ambiguous ones counted)."""
+    explains as well (the ambiguous ones counted); a single-contact trajectory has no
+    C-RMSE-2 and no second rival."""
     results = Results()
     rows = results.table3["cdm_his_refined"]
     for c1, c2, a1, a2 in ((0.001, 0.002, 0.0, 0.0), (0.07, 0.004, 1.0, 0.0),
-                           (0.003, 0.05, 0.0, 1.0)):
+                           (0.003, 0.05, 0.0, 1.0), (0.002, np.nan, 0.0, 0.0)):
         for key, value in (("m_rmse", 0.01), ("c_rmse_1", c1), ("c_rmse_2", c2),
                            ("failed", 0.0), ("wrong_count", 0.0), ("ambiguous_1", a1),
                            ("ambiguous_2", a2)):
             rows[key].append(value)
     t3 = summary(results)["table3"]["cdm_his_refined"]
     assert t3["ambiguous_1"] == 1 and t3["ambiguous_2"] == 1
-    assert t3["c_rmse_1_cm"] == pytest.approx((0.1 + 7.0 + 0.3) / 3)
-    assert t3["c_rmse_1_identifiable_cm"] == pytest.approx(0.2)
+    assert t3["c_rmse_1_cm"] == pytest.approx((0.1 + 7.0 + 0.3 + 0.2) / 4)
+    assert t3["c_rmse_1_identifiable_cm"] == pytest.approx(0.2)  # a single contact too
     assert t3["c_rmse_2_identifiable_cm"] == pytest.approx(0.3)

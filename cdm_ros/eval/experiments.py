@@ -242,8 +242,9 @@ class Evaluator:
         for name, (samples, centres) in outputs.items():
             for key, value in score_table3_output(samples, centres, last.points).items():
                 r.table3[name][key].append(value)
-            for j, flag in enumerate(ambiguous[:2]):
-                r.table3[name][f"ambiguous_{j + 1}"].append(flag)
+            for j in (0, 1):  # a contact that is not there has no rival
+                r.table3[name][f"ambiguous_{j + 1}"].append(
+                    ambiguous[j] if j < len(ambiguous) else 0.0)
         r.examples.setdefault("table3", (last, est, {k: v[0] for k, v in outputs.items()}))
 
 
