@@ -1,7 +1,7 @@
 """Where a single contact's force can act: the entry points of its line of action.
 
 One contact force F at r on the robot shows at the base F/T as the wrench (F, r x F)
-(`W_ext` channels 7..12): the base wrench alone fixes F's line of action, and every
+(`W_ext`'s channels BASE_F and BASE_T): the base wrench alone fixes F's line of action, and every
 point of that line explains it. The joint torques tell links apart, but on one link,
 or on links whose joints the line's moments cannot tell apart, each place where the
 line enters the robot's surface with F pushing inward is a contact that explains the
@@ -22,7 +22,7 @@ import numpy as np
 
 from cdm_ros.constants import FRICTION_MU
 from cdm_ros.qp.friction_cone import in_cone
-from cdm_ros.robot.contact_wrench import wrench_matrices
+from cdm_ros.robot.contact_wrench import BASE_F, BASE_T, wrench_matrices
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.surface import RobotSurface
 
@@ -47,7 +47,7 @@ def base_line(w_hat: np.ndarray, min_force_n: float = MIN_FORCE_N
     For a force F at r, the base moment is T = r x F, so F x T / |F|^2 is the foot of
     the perpendicular from the origin to the line."""
     w = np.asarray(w_hat, dtype=float)
-    force, moment = w[7:10], w[10:13]
+    force, moment = w[BASE_F], w[BASE_T]
     norm2 = float(force @ force)
     if norm2 < min_force_n**2:
         return None
