@@ -48,10 +48,10 @@ def test_table3_splits_c_rmse_by_whether_a_rival_explains_the_contact_as_well() 
                            (0.003, 0.05, 0.0, 1.0), (0.002, np.nan, 0.0, 0.0)):
         for key, value in (("m_rmse", 0.01), ("c_rmse_1", c1), ("c_rmse_2", c2),
                            ("failed", 0.0), ("wrong_count", 0.0), ("ambiguous_1", a1),
-                           ("ambiguous_2", a2)):
+                           ("ambiguous_2", a2), ("n_true", 1.0 if np.isnan(c2) else 2.0)):
             rows[key].append(value)
     t3 = summary(results)["table3"]["cdm_his_refined"]
-    assert t3["ambiguous_1"] == 1 and t3["ambiguous_2"] == 1
+    assert t3["ambiguous_1"] == 1 and t3["ambiguous_2"] == 1 and t3["dual"] == 3
     assert t3["c_rmse_1_cm"] == pytest.approx((0.1 + 7.0 + 0.3 + 0.2) / 4)
     assert t3["c_rmse_1_identifiable_cm"] == pytest.approx(0.2)  # a single contact too
     assert t3["c_rmse_2_identifiable_cm"] == pytest.approx(0.3)

@@ -245,6 +245,7 @@ class Evaluator:
             for j in (0, 1):  # a contact that is not there has no rival
                 r.table3[name][f"ambiguous_{j + 1}"].append(
                     ambiguous[j] if j < len(ambiguous) else 0.0)
+            r.table3[name]["n_true"].append(float(len(last.points)))
         r.examples.setdefault("table3", (last, est, {k: v[0] for k, v in outputs.items()}))
 
 
@@ -310,6 +311,7 @@ def summary(results: Results) -> dict:
                     "c_rmse_2_cm": _mean(rows["c_rmse_2"], 100),
                     "failed": int(sum(rows["failed"])),
                     "wrong_count": int(sum(rows["wrong_count"]))}
+        t3[name]["dual"] = int(np.sum(np.asarray(rows.get("n_true", []), float) == 2))
         for j in (1, 2):  # the contacts another place explains as well, and the others
             flags = np.asarray(rows.get(f"ambiguous_{j}", []), dtype=bool)
             errors = np.asarray(rows[f"c_rmse_{j}"], dtype=float)

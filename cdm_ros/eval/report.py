@@ -57,11 +57,12 @@ def _table3_md(t: dict) -> list[str]:
                      f"{paper_txt} |")
     if t:
         row = next(iter(t.values()))
+        n, dual = row.get("n", 0), row.get("dual", 0)
         lines += ["", f"Identifiable: the true contacts that no other place explains as "
-                  f"well (contact 1: {row.get('n', 0) - row.get('ambiguous_1', 0)} of "
-                  f"{row.get('n', 0)}, contact 2: "
-                  f"{row.get('n', 0) - row.get('ambiguous_2', 0)}; the others have a "
-                  f"rival on their force's line of action, `rival_contacts`)."]
+                  f"well (contact 1: {n - row.get('ambiguous_1', 0)} of {n}, contact 2: "
+                  f"{dual - row.get('ambiguous_2', 0)} of the {dual} dual trajectories; "
+                  f"the others have a rival on their force's line of action, "
+                  f"`rival_contacts`)."]
     return lines
 
 
