@@ -35,7 +35,7 @@ from cdm_ros.inference.tracked import NO_FORCE, Anchor, away_from_last
 from cdm_ros.qp.checker import QPChecker, QPResult, noise_weights
 from cdm_ros.qp.friction_cone import pyramid
 from cdm_ros.qp.projection import SurfaceContacts
-from cdm_ros.robot.contact_wrench import wrench_matrices
+from cdm_ros.robot.contact_wrench import BASE_F, wrench_matrices
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.sensor_noise import DEFAULT_NOISE, SensorNoise
 
@@ -111,7 +111,7 @@ drifts, read as dual, 13 % or more in nine of ten)."""
 def steady_force(window: np.ndarray) -> bool:
     """Whether the base force F_ext of a window (T, 13) of DOB estimates, oldest first,
     changed by less than STEADY_FORCE_CHANGE between its first and last samples."""
-    first, last = window[0, 7:10], window[-1, 7:10]
+    first, last = window[0, BASE_F], window[-1, BASE_F]
     return float(np.linalg.norm(last - first)) < STEADY_FORCE_CHANGE * float(
         np.linalg.norm(last))
 
@@ -197,11 +197,11 @@ def _merged_cloud(samples_base: np.ndarray, source_indices: np.ndarray,
     if not len(extra):
         return cloud
     gap = np.linalg.norm(cloud[:, None] - refined_base[None], axis=2).min(1)
-    gap[src[from_sample]] = -np.inf  # refined points go last, the worst-ranked first
-    slots = list(np.argsort(gap)[::-1][: len(cloud) - len(np.unique(src[from_sample]))])
+    gap[src[from_sample]] = -np.inf  # never taken as free slots
+    free = len(cloud) - len(np.unique(src[from_sample]))
+    slots = list(np.argsort(gap)[::-1][:free])  # the unrefined samples, farthest first
+    slots.extend(dict.fromkeys(src[from_sample][::-1]))  # then refined, worst-ranked first
     rank = np.flatnonzero(~from_sample)
-    for slot in dict.fromkeys(src[from_sample][::-1]):  # worst-ranked refined sample first
-        slots.append(slot)
     for point, at_rank, slot in zip(extra, rank, slots):
         worse = np.flatnonzero(from_sample & (src == slot))
         if len(worse) and worse.min() < at_rank:
@@ -608,9 +608,10 @@ class Refinement:
                                np.repeat(force_prior.inv_var[rows], k, 0))
             alt = alt + prior.cost(scores.forces[:, None]).reshape(len(rows), k)
         best = np.argmin(alt, axis=1)
-        better = alt[np.arange(len(rows)), best] < objective[rows]
-        objective[rows[better]] = alt[np.arange(len(rows)), best][better]
-        out.normals_base[rows[better], 0] = normals[np.arange(len(rows)), best][better]
+        lowest = alt.min(axis=1)
+        better = lowest < objective[rows]
+        objective[rows[better]] = lowest[better]
+        out.normals_base[rows[better], 0] = normals[better, best[better]]
 
     def _single_candidates(self, q: np.ndarray, w_hat: np.ndarray,
                            contacts: SurfaceContacts, m: int | None = None) -> _Candidates:
@@ -625,17 +626,23 @@ class Refinement:
         return _Candidates(pick, contacts.links[pick], contacts.points[pick],
                            contacts.normals[pick], None)
 
+    def _line_entries(self, kin: Kinematics, wrench: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Where the line of action of `wrench` (13,)'s base part enters the touchable
+        surface with its force pushing (`line_of_action`), at kin's q: links (K,),
+        points (K, 3), outward normals (K, 3), base_link; none under MIN_FORCE_N."""
+        line = base_line(wrench)
+        if line is None:
+            return np.zeros(0, dtype=int), np.zeros((0, 3)), np.zeros((0, 3))
+        pos, rot = kin.link_poses()
+        return pushing_entries(self.refiner.surface, pos, rot, *line)
+
     def _with_line_entries(self, cand: _Candidates, kin: Kinematics, w_hat: np.ndarray
                            ) -> _Candidates:
-        """Single-contact candidates and, after them, the points where the base wrench's
-        line of action enters the touchable surface with its force pushing (pick -3,
-        `line_of_action`): every one of them explains the base wrench, and CDM's samples
-        may cover only one."""
-        line = base_line(w_hat)
-        if line is None:
-            return cand
-        pos, rot = kin.link_poses()
-        links, points, normals = pushing_entries(self.refiner.surface, pos, rot, *line)
+        """Single-contact candidates and, after them, the entries of w_hat's line of
+        action (pick LINE_PICK): every one of them explains the base wrench, and CDM's
+        samples may cover only one."""
+        links, points, normals = self._line_entries(kin, w_hat)
         if len(links) == 0:
             return cand
         return _Candidates(np.vstack([cand.pick, np.full((len(links), 1), LINE_PICK)]),
@@ -644,13 +651,9 @@ class Refinement:
                            np.concatenate([cand.normals, normals[:, None]]), cand.prior_m)
 
     def _pool_with_line(self, pool: Pool, kin: Kinematics, w_rest: np.ndarray) -> Pool:
-        """The pool and the line-of-action entries (pick -3) of w_rest (13,), the wrench
-        left to the second contact once the anchor's remembered force is taken out."""
-        line = base_line(w_rest)
-        if line is None:
-            return pool
-        pos, rot = kin.link_poses()
-        links, points, normals = pushing_entries(self.refiner.surface, pos, rot, *line)
+        """The pool and the line-of-action entries (pick LINE_PICK) of w_rest (13,), the
+        wrench left to the second contact once the anchor's remembered force is out."""
+        links, points, normals = self._line_entries(kin, w_rest)
         return Pool(np.concatenate([pool.pick, np.full(len(links), LINE_PICK)]),
                     np.concatenate([pool.links, links]),
                     np.concatenate([pool.points, points]),

@@ -20,6 +20,7 @@ from scipy.spatial import cKDTree
 from cdm_ros.robot.loaders import DESCRIPTION_DIR, LINK_NAMES
 from cdm_ros.robot.mesh_distance import MeshDistance, NearSurfaces
 from cdm_ros.robot.mesh_geometry import face_areas, face_normals, load_obj, point_in_triangles
+from cdm_ros.robot.vec import cross
 
 TOUCHABLE_FILE = DESCRIPTION_DIR / "touchable.npz"
 
@@ -189,11 +190,8 @@ class RobotSurface:
                          half_length_m: float) -> np.ndarray:
         """(7,) bool: the segment origin + t d, |t| <= half_length_m, given in each link's
         frame (origins, directions (7, 3)), meets that link's bounding box."""
-        with np.errstate(divide="ignore", invalid="ignore"):  # slab test, d may have zeros
-            t1 = (self._box_lo - origins_link) / directions_link
-            t2 = (self._box_hi - origins_link) / directions_link
-        t_in = np.maximum(np.nanmax(np.minimum(t1, t2), axis=1), -half_length_m)
-        t_out = np.minimum(np.nanmin(np.maximum(t1, t2), axis=1), half_length_m)
+        t_in, t_out = _slab_interval(self._box_lo, self._box_hi, origins_link,
+                                     directions_link, half_length_m)
         return t_in <= t_out
 
     def line_crossings(self, link: int, origin_link: np.ndarray, direction_link: np.ndarray,
@@ -204,10 +202,9 @@ class RobotSurface:
         by k-d tree queries at points along it; an empty result when the segment misses
         the link's bounding box."""
         o, d = np.asarray(origin_link, float), np.asarray(direction_link, float)
-        with np.errstate(divide="ignore", invalid="ignore"):  # slab test, d may have zeros
-            t1, t2 = (self._box_lo[link] - o) / d, (self._box_hi[link] - o) / d
-        t_in = max(float(np.nanmax(np.minimum(t1, t2))), -half_length_m)
-        t_out = min(float(np.nanmin(np.maximum(t1, t2))), half_length_m)
+        t_in, t_out = (float(t) for t in _slab_interval(self._box_lo[link],
+                                                         self._box_hi[link], o, d,
+                                                         half_length_m))
         none = np.zeros(0), np.zeros(0, dtype=int)
         if not t_in <= t_out:
             return none
@@ -219,13 +216,13 @@ class RobotSurface:
             return none
         tri = self.meshes[link].vertices[self.meshes[link].faces[faces]]  # (F, 3, 3)
         e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
-        p = _cross_rows(d, e2)
+        p = cross(d, e2)
         det = np.einsum("fi,fi->f", e1, p)
         ok = np.abs(det) > 1e-12
         inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
         s = o - tri[:, 0]
         u = np.einsum("fi,fi->f", s, p) * inv
-        qv = _cross_rows(s, e1)
+        qv = cross(s, e1)
         v = (qv @ d) * inv
         t = np.einsum("fi,fi->f", e2, qv) * inv
         hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (np.abs(t) <= half_length_m)
@@ -260,12 +257,17 @@ class RobotSurface:
         return self._normals[link][face]
 
 
-def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b row-wise for (N, 3) or (3,) arrays (np.cross costs more at these sizes)."""
-    a, b = np.broadcast_arrays(a, b)
-    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+def _slab_interval(box_lo: np.ndarray, box_hi: np.ndarray, origin: np.ndarray,
+                   direction: np.ndarray, half_length_m: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """The t interval (t_in, t_out) in which origin + t direction, |t| <= half_length_m,
+    is inside the box [box_lo, box_hi] (over the last axis; empty when t_in > t_out):
+    the slab test, for boxes (..., 3) and segments (..., 3) that broadcast."""
+    with np.errstate(divide="ignore", invalid="ignore"):  # direction may have zeros
+        t1, t2 = (box_lo - origin) / direction, (box_hi - origin) / direction
+    t_in = np.maximum(np.nanmax(np.minimum(t1, t2), axis=-1), -half_length_m)
+    t_out = np.minimum(np.nanmin(np.maximum(t1, t2), axis=-1), half_length_m)
+    return t_in, t_out
 
 
 @lru_cache(maxsize=1)
