@@ -121,7 +121,8 @@ cdm:
     force_prior_n_per_s: 10.0
     # The residuals check the classifier's contact count (a single contact that cannot
     # explain the wrench is refined as two; two that one contact explains are published
-    # as one). Expects a bool (true or false).
+    # as one, unless its force jumped from the remembered one's; a tracked pair stays
+    # two while it explains the wrench better). Expects a bool (true or false).
     count_check: true
     # Samples tried as the first contact of a dual estimate without history (the pair
     # search of the refinement; 0 = off: the k-means pairing, cheaper). Expects an

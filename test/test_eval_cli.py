@@ -19,7 +19,8 @@ from cdm_ros.inference.second_contact import SEARCH_POINTS
 
 STATES = ("single", "trans_dual", "steady_dual")
 TABLE1_KEYS = ("n", "m_rmse_cm", "failure_rate_pct", "qp_error", "jts_error",
-               "base_f_error", "base_t_error")
+               "base_f_error", "base_t_error", "n_visible", "m_rmse_visible_cm",
+               "failure_rate_visible_pct")
 TABLE3_KEYS = ("n", "m_rmse_cm", "c_rmse_1_cm", "c_rmse_2_cm", "ambiguous_1", "ambiguous_2",
                "c_rmse_1_identifiable_cm", "c_rmse_2_identifiable_cm", "dual")
 

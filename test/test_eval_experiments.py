@@ -1,5 +1,6 @@
 """Table III scoring: an output too small to score is that method's failure, not a crash;
-C-RMSE beside itself over the contacts that no other place explains as well."""
+C-RMSE beside itself over the contacts that no other place explains as well; Table I
+beside itself over the windows whose contacts the DOB has seen."""
 
 from __future__ import annotations
 
@@ -55,3 +56,20 @@ def test_table3_splits_c_rmse_by_whether_a_rival_explains_the_contact_as_well() 
     assert t3["c_rmse_1_cm"] == pytest.approx((0.1 + 7.0 + 0.3 + 0.2) / 4)
     assert t3["c_rmse_1_identifiable_cm"] == pytest.approx(0.2)  # a single contact too
     assert t3["c_rmse_2_identifiable_cm"] == pytest.approx(0.3)
+
+
+def test_table1_figures_over_the_windows_whose_contacts_the_dob_has_seen() -> None:
+    """A window whose second contact the DOB has not seen yet counts in the table and is
+    left out of the visible-only figures."""
+    results = Results()
+    rows = results.table1_refined["trans_dual"]
+    for m, failed, seen in ((0.004, False, True), (0.10, True, False), (0.006, False, True)):
+        for key, value in (("m_rmse", m), ("failure", failed), ("visible", seen),
+                           ("qp_error", 0.1), ("jts_error", 0.1), ("base_f_error", 0.1),
+                           ("base_t_error", 0.1), ("coverage", seen)):
+            rows[key].append(value)
+    row = summary(results)["table1_refined"]["trans_dual"]
+    assert row["n"] == 3 and row["n_visible"] == 2
+    assert row["failure_rate_pct"] == pytest.approx(100 / 3)
+    assert row["failure_rate_visible_pct"] == 0.0
+    assert row["m_rmse_visible_cm"] == pytest.approx(0.5)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from cdm_ros.constants import FRICTION_MU, WINDOW_STEPS
+from cdm_ros.dataset.validate import observer_noise_sigma
 from cdm_ros.inference.engine import ContactEstimate
 from cdm_ros.inference.refinement import LINE_PICK, Refinement, count_check_settings
 from cdm_ros.inference.surface_refiner import SurfaceRefiner
@@ -101,8 +102,8 @@ def test_a_single_contact_every_sample_misses_is_found_by_the_surface_search(see
     assert searched.cloud_base.shape == est.samples_base.shape
     assert searched.source_indices[0, 0] == -2  # it started from a search point
     unsearched = Refinement(single_search=False, line_search=False)(est, sc.q0, w)
-    assert unsearched.n_contacts == 2
-    assert np.linalg.norm(unsearched.centers_base - point, axis=1).min() > 0.02
+    assert unsearched.n_contacts == 2  # neither of them on the contact:
+    assert np.linalg.norm(unsearched.centers_base - point, axis=1).min() > 0.01
 
 
 @pytest.mark.parametrize("seed", [3, 5, 8, 13])
@@ -231,6 +232,82 @@ def test_the_anchors_force_finds_a_second_contact_on_the_neighbouring_link(seed)
     assert np.linalg.norm(lost.centers_base - points, axis=1).max() > 1e-2  # the case is hard
 
 
+def test_an_anchored_second_contact_a_few_cm_across_the_joint_is_found():
+    """Two contacts on neighbouring links 2-5 cm apart (at a joint): the second is a
+    candidate though it lies nearer the anchor than ANCHOR_EXCLUSION_M, because it is
+    on another link; the anchored pair lands on both."""
+    sampler, kin, rng = ScenarioSampler(), Kinematics(), np.random.default_rng(7)
+    while True:
+        sc = sampler.sample(rng)
+        if len(sc.contacts) == 2 and abs(sc.contacts[0].link - sc.contacts[1].link) == 1:
+            links, points, _, forces = sc.contacts_base(kin)
+            if 0.02 < np.linalg.norm(points[0] - points[1]) < 0.05:
+                break
+    w = contact_wrench(kin, links, points, forces)
+    samples = np.concatenate([points[0] + rng.normal(0, 0.01, (40, 3)),
+                              _surface_samples(kin, 24, rng)])
+    est = ContactEstimate(samples, 2, 0.99, points.copy(), True, 0.0)
+    anchor = Anchor.from_base(kin, int(links[0]), points[0], forces[0], 0.1)
+    out = Refinement()(est, sc.q0, w, anchor, window=np.tile(w, (WINDOW_STEPS, 1)))
+    assert out.n_contacts == 2 and np.all(out.best_links == links)
+    assert np.linalg.norm(out.centers_base - points, axis=1).max() < 5e-3
+
+
+def test_a_dual_estimate_one_contact_explains_stays_dual_when_its_force_jumped():
+    """Premise (dual_residual_min raised so far that one contact "explains" any wrench):
+    the classifier says dual and the count check would say single. With the anchor's
+    remembered force, the single contact's force (both contacts' sum) jumped from it:
+    the estimate is refined as dual, and the anchored pair, far better, is published
+    (onset_gain); without onset_gain it is single. A true single contact stays single,
+    whether its force is the remembered one or twice it (no pair explains it better)."""
+    for seed in (3, 5):
+        sc = _dual_case(4, seed=seed)
+        kin = Kinematics()
+        links, points, _, forces = sc.contacts_base(kin)
+        rng = np.random.default_rng(0)
+        w = contact_wrench(kin, links, points, forces)
+        samples = np.concatenate([points[0] + rng.normal(0, 0.01, (40, 3)),
+                                  _surface_samples(kin, 24, rng)])
+        est = ContactEstimate(samples, 2, 0.9, points.copy(), True, 0.0)
+        anchor = Anchor.from_base(kin, int(links[0]), points[0], forces[0], 0.1)
+        out = Refinement(dual_residual_min=1e6)(est, sc.q0, w, anchor)
+        assert out.n_contacts == 2
+        assert np.linalg.norm(out.centers_base - points, axis=1).max() < 1e-3
+        assert Refinement(dual_residual_min=1e6, onset_gain=None)(
+            est, sc.q0, w, anchor).n_contacts == 1
+    sc, _, as_dual, w = _single_contact_read_as_dual(0.9)
+    kin = Kinematics()
+    links, points, _, forces = sc.contacts_base(kin)
+    for remembered in (forces[0], 0.5 * forces[0]):
+        anchor = Anchor.from_base(kin, int(links[0]), points[0], remembered, 0.1)
+        assert Refinement(dual_residual_min=1e6)(as_dual, sc.q0, w, anchor).n_contacts == 1
+
+
+def test_a_tracked_pair_stays_dual_through_a_window_the_classifier_reads_as_single():
+    """A weak second contact (0.7 N, DOB noise on the wrench) that one contact nearly
+    explains; the classifier says single. With the pair tracked from the last window,
+    two contacts that explain the wrench 3.3x better than one (TRACKED_DUAL_GAIN) are
+    kept; without the pair, or with tracked_dual_gain off (DUAL_GAIN's 33x), single."""
+    sc = _dual_case(4, seed=5)
+    kin = Kinematics()
+    links, points, _, forces = sc.contacts_base(kin)
+    rng = np.random.default_rng(0)
+    noise = rng.normal(0, 1, 13) * observer_noise_sigma()
+    samples = np.concatenate([points[0] + rng.normal(0, 0.01, (40, 3)),
+                              _surface_samples(kin, 24, rng)])
+    weak = np.stack([forces[0], 0.05 * forces[1]])
+    w = contact_wrench(kin, links, points, weak) + noise
+    est = ContactEstimate(samples, 1, 0.1, points[:1].copy(), True, 0.0)
+    anchor = Anchor.from_base(kin, int(links[0]), points[0], forces[0], 0.1)
+    pair = (anchor, Anchor.from_base(kin, int(links[1]), points[1], weak[1], 0.1))
+    kept = Refinement()(est, sc.q0, w, anchor, pair)
+    assert kept.n_contacts == 2  # 0.7 N in the noise: its point known to about a cm
+    error = np.linalg.norm(kept.centers_base - points, axis=1)
+    assert error[0] < 2e-3 and error[1] < 0.02
+    assert Refinement(tracked_dual_gain=None)(est, sc.q0, w, anchor, pair).n_contacts == 1
+    assert Refinement()(est, sc.q0, w, anchor).n_contacts == 1
+
+
 def _exit_point(kin: Kinematics, link: int, point: np.ndarray, force: np.ndarray
                 ) -> np.ndarray | None:
     """A point of the same link on the contact force's line of action, 2 cm or more from
@@ -330,6 +407,30 @@ def test_a_second_onset_inside_the_window_anchors_contact_1_on_the_samples_befor
     assert np.linalg.norm(blind.centers_base - points, axis=1).max() > 1e-2
     steady = Refinement()(est, sc.q0, both, window=np.tile(both, (WINDOW_STEPS, 1)))
     assert np.allclose(steady.centers_base, blind.centers_base)  # no onset: no anchor
+
+
+@pytest.mark.parametrize(("seed", "shares"), [(5, (0.1, 0.19)), (13, (0.1,))])
+def test_a_single_estimate_of_a_window_whose_second_contact_just_began_is_dual(seed, shares):
+    """No history; the second contact began one or two samples before the window's end
+    (the DOB has seen 10 / 19 % of it, `seen_share`), the classifier says single, and
+    one contact explains the last sample below the residual checks (without
+    onset_gain: single). With it, the window's settled oldest samples anchor contact 1
+    and the increment is contact 2's: the pair is published, on both contacts."""
+    sc = _dual_case(4, seed=seed)
+    kin = Kinematics()
+    links, points, _, forces = sc.contacts_base(kin)
+    first = contact_wrench(kin, links[:1], points[:1], forces[:1])
+    second = contact_wrench(kin, links[1:], points[1:], forces[1:])
+    window = np.tile(first, (WINDOW_STEPS, 1))
+    window[-len(shares):] += np.array(shares)[:, None] * second
+    rng = np.random.default_rng(0)
+    samples = np.concatenate([points[0] + rng.normal(0, 0.01, (40, 3)),
+                              _surface_samples(kin, 24, rng)])
+    est = ContactEstimate(samples, 1, 0.1, points[:1].copy(), True, 0.0)
+    assert Refinement(onset_gain=None)(est, sc.q0, window[-1], window=window).n_contacts == 1
+    out = Refinement()(est, sc.q0, window[-1], window=window)
+    assert out.n_contacts == 2 and np.all(out.best_links == links)
+    assert np.linalg.norm(out.centers_base - points, axis=1).max() < 5e-3
 
 
 def test_switch_cost_keeps_the_tracked_contact_unless_another_explains_the_wrench_better():

@@ -91,3 +91,13 @@ def test_kmeans_pairs_recluster_labels_that_leave_a_cluster_empty():
     pairs = kmeans_pairs(est, 8)
     assert pairs.shape == (8, 2)
     assert (samples[pairs[:, 0], 0] < 0.15).all() != (samples[pairs[:, 1], 0] < 0.15).all()
+
+
+def test_contacts_are_apart_on_different_links_or_five_cm_apart_on_one():
+    point = np.zeros(3)
+    near, far = np.array([0.02, 0.0, 0.0]), np.array([0.06, 0.0, 0.0])
+    assert not second_contact.apart(3, point, 3, near)  # contact 1 again
+    assert second_contact.apart(3, point, 3, far)
+    assert second_contact.apart(3, point, 4, near)  # across the joint: two contacts
+    rows = second_contact.apart(3, point, np.array([3, 3, 4]), np.stack([near, far, near]))
+    assert rows.tolist() == [False, True, True]

@@ -18,6 +18,7 @@ from cdm_ros.inference.refinement import (
     DUAL_RESIDUAL_MIN,
     SINGLE_RESIDUAL_MAX,
     SWITCH_COST,
+    TRACKED_DUAL_GAIN,
     Refinement,
     count_check_settings,
 )
@@ -86,6 +87,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"on: single above {SINGLE_RESIDUAL_MAX:g}, or two contacts "
                              f"explaining it {1 / DUAL_GAIN:g}x better -> dual; dual explained "
                              f"by one contact below {DUAL_RESIDUAL_MIN:g} -> single)")
+    parser.add_argument("--count-from-history", choices=("on", "off"), default="on",
+                        help="the count check uses the tracked contacts: a tracked pair "
+                             f"stays dual unless two explain it no {1 / TRACKED_DUAL_GAIN:g}x "
+                             "better than one; a dual window that one contact explains "
+                             "with a force jumped from the anchor's is refined as dual "
+                             "(default on; off without --count-check)")
     parser.add_argument("--onset-trajectories", type=int, default=0,
                         help="also this many trajectories whose contact begins after step "
                              "0, scored on the windows in which it begins (key `onset`)")
@@ -132,6 +139,7 @@ def levers(args: argparse.Namespace) -> dict:
             "keep_confident_duals": args.keep_confident_duals == "on",
             "cone_select": args.cone_select == "on",
             "count_check": args.count_check == "on",
+            "count_from_history": args.count_from_history == "on",
             "window_anchor": args.window_anchor == "on", "switch_cost": args.switch_cost}
 
 
@@ -150,7 +158,7 @@ def lever_flags(args: argparse.Namespace) -> str:
     for name in ("pushing_first", "single_search", "line_search", "edge_normals",
                  "keep_confident_duals",
                  "cone_select",
-                 "count_check", "window_anchor"):
+                 "count_check", "count_from_history", "window_anchor"):
         if getattr(args, name) != "on":
             flags += f" --{name.replace('_', '-')} off"
     return flags
@@ -173,7 +181,9 @@ WORLD_KEYS = ("table1", "table1_refined", "table3", "crlb", "surface_distance_cm
 def card_entry(result: dict, command: str) -> dict:
     """The model card's `evaluation` section: the headline figures of a `cdm eval`."""
     def rows(table: dict) -> dict:
-        return {state: {k: row.get(k) for k in ("n", "m_rmse_cm", "failure_rate_pct")}
+        return {state: {k: row.get(k) for k in ("n", "m_rmse_cm", "failure_rate_pct",
+                                                "n_visible", "m_rmse_visible_cm",
+                                                "failure_rate_visible_pct")}
                 for state, row in table.items()}
 
     return {"command": command, "seed": result["meta"]["seed"],
@@ -243,7 +253,8 @@ def run(args: argparse.Namespace) -> int:
                             cone_select=args.cone_select == "on",
                             window_anchor=args.window_anchor == "on",
                             switch_cost=args.switch_cost,
-                            **count_check_settings(args.count_check == "on"))
+                            **count_check_settings(args.count_check == "on",
+                                                   args.count_from_history == "on"))
     evaluator = Evaluator(engine, nosdf, particle_filter(), refinement)
     t0 = time.time()
     for j in tqdm(range(args.trajectories), desc=f"cdm eval (seed {args.seed})",

@@ -47,6 +47,7 @@ from cdm_ros.dataset.generate import trajectory_rng
 from cdm_ros.dataset.segments import TrajectoryGenerator, contact_state, window_ends
 from cdm_ros.dataset.validate import observer_noise_sigma
 from cdm_ros.eval.crlb import location_bound
+from cdm_ros.eval.visibility import all_visible, contact_snr
 from cdm_ros.inference.engine import CDMEngine
 from cdm_ros.inference.line_of_action import rival_contacts
 from cdm_ros.inference.refinement import Refinement
@@ -81,6 +82,8 @@ class Window:
     points: np.ndarray
     normals: np.ndarray
     forces: np.ndarray
+    ages: np.ndarray
+    """(n,) samples since each contact began (0: at the window's last sample)."""
 
 
 def make_window(rec, w_hat: np.ndarray, end: int, second_start: int | None,
@@ -88,8 +91,10 @@ def make_window(rec, w_hat: np.ndarray, end: int, second_start: int | None,
     links, points, normals, forces = contact_truth(rec, end, kin)
     pos, rot = kin.link_poses()  # contact_truth updated kin to q[end]
     obs = Observation(w_hat[end - WINDOW_STEPS + 1: end + 1], rec.q[end], pos, quat_wxyz(rot))
+    ages = np.array([end - c.start_step for c in rec.scenario.contacts
+                     if c.start_step <= end], dtype=int)
     return Window(obs, w_hat[end], rec.q[end], contact_state(end, second_start), links,
-                  points, normals, forces)
+                  points, normals, forces, ages)
 
 
 @dataclass
@@ -167,13 +172,14 @@ class Evaluator:
         name = CONTACT_STATES[win.state]
         est = self.engine.infer(win.obs)  # null-conditioning
         r.latency.append(est.latency_ms)
-        self._score(r.table1[name], est.samples_base, est.n_contacts, win)
+        visible = self._visible(win)
+        self._score(r.table1[name], est.samples_base, est.n_contacts, win, visible)
         refined = self.refinement(est, win.q, win.w_hat, window=win.obs.wrench)
         r.latency_refined.append(est.latency_ms + refined.latency_ms)
         # The refined output is what cdm_node publishes: the 64 samples projected onto
         # their links, the refined points in place of the samples they started from.
         self._score(r.table1_refined[name], refined.cloud_base, refined.n_contacts, win,
-                    published=refined.centers_base)
+                    visible, published=refined.centers_base)
         r.surface["with_sdf"].append(self._surface_distance(est.samples_base, win.q))
         r.surface["published"].append(self._surface_distance(refined.cloud_base, win.q))
         if self.engine_nosdf is not None:
@@ -191,12 +197,20 @@ class Evaluator:
                                             if refined.n_contacts == 1 else np.nan)
         r.examples.setdefault(name, (win, est, refined))
 
+    def _visible(self, win: Window) -> bool:
+        """Whether the DOB has seen every contact of the window (`all_visible`)."""
+        self.kin.update(win.q)
+        return all_visible(contact_snr(self.kin, win.links, win.points, win.forces,
+                                       win.ages, self.dob_sigma))
+
     def _score(self, table: dict, samples: np.ndarray, n_pred: int, win: Window,
-               published: np.ndarray | None = None) -> None:
+               visible: bool, published: np.ndarray | None = None) -> None:
         """Paper's Table I columns (the QP scores the k-means centres of the samples);
-        coverage: every true contact has a sample within COVERAGE_M; with `published`
+        coverage: every true contact has a sample within COVERAGE_M; visible: whether
+        the DOB has seen every contact (`cdm_ros.eval.visibility`); with `published`
         (n_c, 3), the centres cdm_node publishes (its markers), their QP error too."""
         qp = self.checker.check(win.q, win.w_hat, _centres(samples, n_pred))
+        table["visible"].append(visible)
         table["m_rmse"].append(m_rmse(samples, win.points))
         table["failure"].append(n_pred != len(win.links))
         table["qp_error"].append(qp.error)
@@ -299,6 +313,12 @@ def summary(results: Results) -> dict:
                 "qp_error_median": _median(t["qp_error"]),
                 "coverage_1cm_pct": _mean(t["coverage"], 100),
             }
+            if t.get("visible"):  # the windows whose every contact the DOB has seen
+                seen = np.asarray(t["visible"], dtype=bool)
+                out[name]["n_visible"] = int(seen.sum())
+                out[name]["m_rmse_visible_cm"] = _mean(np.asarray(t["m_rmse"])[seen], 100)
+                out[name]["failure_rate_visible_pct"] = _mean(
+                    np.asarray(t["failure"], dtype=float)[seen], 100)
             if t.get("qp_error_published"):
                 out[name]["qp_error_published"] = _mean(t["qp_error_published"])
                 out[name]["qp_error_published_median"] = _median(t["qp_error_published"])

@@ -38,6 +38,18 @@ def _table1_md(t: dict, refined: dict) -> list[str]:
             f"{_f(row.get('base_f_error'))} | {_f(row.get('base_t_error'))} | "
             f"{_f(ref.get('qp_error_published'))} / {_f(ref.get('qp_error_published_median'))} | "
             f"{_f(row.get('coverage_1cm_pct'), 1)} / {_f(ref.get('coverage_1cm_pct'), 1)} |")
+    lines += ["", "The windows whose every contact the DOB has seen (`cdm_ros.eval.visibility`: "
+              "a contact begun a sample or two before the window's end is not in the "
+              "observation yet):", "",
+              "| state | visible / n | M-RMSE raw / refined (cm) | "
+              "failure raw / refined (%) |", "|" + "---|" * 4]
+    for s in CONTACT_STATES:
+        row, ref = t.get(s, {}), refined.get(s, {})
+        lines.append(
+            f"| {s} | {row.get('n_visible', '–')} / {row.get('n', 0)} | "
+            f"{_f(row.get('m_rmse_visible_cm'))} / {_f(ref.get('m_rmse_visible_cm'))} | "
+            f"{_f(row.get('failure_rate_visible_pct'))} / "
+            f"{_f(ref.get('failure_rate_visible_pct'))} |")
     return lines
 
 

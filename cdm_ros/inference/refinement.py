@@ -31,7 +31,7 @@ from cdm_ros.inference.second_contact import (
     kmeans_pairs,
 )
 from cdm_ros.inference.surface_refiner import ForcePrior, Refined, SurfaceRefiner, past
-from cdm_ros.inference.tracked import NO_FORCE, Anchor, away_from_last
+from cdm_ros.inference.tracked import NO_FORCE, Anchor, away_from_last, force_jump
 from cdm_ros.qp.checker import QPChecker, QPResult, noise_weights
 from cdm_ros.qp.friction_cone import pyramid
 from cdm_ros.qp.projection import SurfaceContacts
@@ -84,6 +84,14 @@ DUAL_GAIN = 0.03
 improves Table III without adding Table I single-contact failures (0.1 adds some);
 figures: docs/eval/settings.md#dual-gain."""
 
+TRACKED_DUAL_GAIN = 0.3
+"""Default `tracked_dual_gain`: with a pair tracked, two contacts are kept when they
+lower the objective of one by this factor (DUAL_GAIN without a pair); validation seeds
+900-904: docs/eval/settings.md#count-from-history."""
+ONSET_GAIN = 0.3
+"""Default `onset_gain`: the anchored pair is kept when it lowers the single contact's
+objective by this factor; same validation."""
+
 
 LINE_PICK = -3
 """`RefinedEstimate.source_indices` of a candidate from the line of action."""
@@ -121,12 +129,17 @@ SINGLE_SEARCH_STARTS = 8
 points) with the lowest single-contact least-squares residual that are refined."""
 
 
-def count_check_settings(on: bool) -> dict[str, float | None]:
+def count_check_settings(on: bool, history: bool = True) -> dict[str, float | None]:
     """Refinement's keyword arguments of the count check (`single_residual_max`,
-    `dual_residual_min`, `dual_gain`): their defaults when on, None (off) otherwise."""
+    `dual_residual_min`, `dual_gain`, and with `history` its use of the tracked
+    contacts, `tracked_dual_gain` and `onset_gain`): their defaults when on, None (off)
+    otherwise."""
+    from_history = on and history
     return {"single_residual_max": SINGLE_RESIDUAL_MAX if on else None,
             "dual_residual_min": DUAL_RESIDUAL_MIN if on else None,
-            "dual_gain": DUAL_GAIN if on else None}
+            "dual_gain": DUAL_GAIN if on else None,
+            "tracked_dual_gain": TRACKED_DUAL_GAIN if from_history else None,
+            "onset_gain": ONSET_GAIN if from_history else None}
 
 
 SWITCH_COST = 2.0
@@ -265,6 +278,21 @@ class Refinement:
     DUAL_CHECK_ABOVE, with forces that push) for the estimate to become dual: a
     likelihood-ratio check, for the second contacts whose wrench one contact fits
     only by pulling.
+    tracked_dual_gain: None (`dual_gain` always), or (default TRACKED_DUAL_GAIN) the
+    `dual_gain` of a single estimate while a pair is tracked (the latest estimate was
+    dual): two contacts that history holds are not dropped for one window that the
+    classifier reads as single, unless they explain it no better than one.
+    onset_gain: None (off), or (default ONSET_GAIN): with an anchor whose force is
+    remembered, a dual estimate that one contact explains (`dual_residual_min`) is
+    refined as dual too when that contact's force jumped from the anchor's
+    (`force_jump`), and stays dual when the anchored pair lowers its objective by this
+    factor: the first milliseconds of a second contact, or two contacts a few cm apart
+    across a joint, read as one contact whose force jumped, and the remembered force
+    tells them apart. Without history, a single estimate whose window shows a second
+    onset (`_anchor_from_window` finds contact 1 in its settled oldest samples) is
+    refined as dual from that anchor too, under the same gain: a contact begun 1-2 ms
+    before the window's end is 10-19 % seen by the DOB, which one contact absorbs
+    below the residual checks, but the increment is the new contact's alone.
     switch_cost: the objective a single-contact candidate pays for not being the
     tracked contact (the point remembered from history, refined again): the same
     wrench is often explained about as well elsewhere (a force's line of action crosses the robot at
@@ -296,7 +324,9 @@ class Refinement:
     here tells apart: both are then in the published cloud).
     edge_normals: True (default): a single candidate whose force the friction cone cuts
     is scored again with the cone of each face around it (EDGE_FACES within
-    EDGE_RADIUS_M), the lowest kept (and its normal). The shells are faceted: near an
+    EDGE_RADIUS_M), the lowest kept (and its normal); a pair that could win, with each
+    contact's normal the one of those faces its force pushes most squarely into
+    (`_aligned_normals`). The shells are faceted: near an
     edge a refined point a few mm from the contact sits on a face whose normal differs
     by tens of degrees from the contact's own, and a true force near its cone's rim is
     then outside that face's cone: the true contact's basin scored as if it pulled.
@@ -321,7 +351,9 @@ class Refinement:
                  pair_search_points: int = PAIR_SEARCH_POINTS,
                  pushing_first: bool = True, single_search: bool = True,
                  keep_confident_duals: bool = True, line_search: bool = True,
-                 edge_normals: bool = True) -> None:
+                 edge_normals: bool = True,
+                 tracked_dual_gain: float | None = TRACKED_DUAL_GAIN,
+                 onset_gain: float | None = ONSET_GAIN) -> None:
         if force_prior_n_per_s is not None and not force_prior_n_per_s > 0:
             raise ValueError(f"force_prior_n_per_s must be positive, got {force_prior_n_per_s}")
         self.force_prior_n_per_s = force_prior_n_per_s
@@ -343,6 +375,8 @@ class Refinement:
         self.keep_confident_duals = keep_confident_duals
         self.line_search = line_search
         self.edge_normals = edge_normals
+        self.tracked_dual_gain = tracked_dual_gain
+        self.onset_gain = onset_gain
 
     def _project(self, est: ContactEstimate, q: np.ndarray) -> SurfaceContacts:
         """Samples onto their links. With the engine's SDF distances the link is known
@@ -390,7 +424,7 @@ class Refinement:
         check_single = n_c == 2 and self.dual_residual_min is not None and not (
             self.keep_confident_duals and est.p_dual >= CONFIDENT_DUAL_P
             and window is not None and steady_force(np.asarray(window, float)))
-        try_dual = False
+        try_dual, gain = False, self.dual_gain
         if n_c == 1 or check_single:
             cand = self._single_candidates(q, w_hat, contacts,
                                            CHECK_SINGLE_CANDIDATES if check_single else None)
@@ -403,6 +437,9 @@ class Refinement:
             residual = out.residual[0]
             if check_single:  # one contact explains it down to the noise: one contact
                 n_c = 1 if residual < self.dual_residual_min else 2
+                if n_c == 1 and self.onset_gain is not None and anchor is not None \
+                        and not past(deadline_s) and self._jumped(kin, anchor, w_hat, out):
+                    n_c, try_dual, gain = 2, True, self.onset_gain
             elif self.single_residual_max is not None \
                     and residual > self.single_residual_max:
                 found = self._searched_single(kin, w_hat, contacts, deadline_s)
@@ -414,6 +451,14 @@ class Refinement:
             elif self.dual_gain is not None and anchor is not None \
                     and objective[0] > DUAL_CHECK_ABOVE and not past(deadline_s):
                 n_c, try_dual = 2, True  # kept only if two contacts explain it far better
+                gain = self.dual_gain if pair is None or self.tracked_dual_gain is None \
+                    else self.tracked_dual_gain
+            elif self.onset_gain is not None and anchor is None \
+                    and window is not None and self.window_anchor and not past(deadline_s):
+                anchor = self._anchor_from_window(kin, q, np.asarray(window, float),
+                                                  contacts)
+                if anchor is not None:  # a second contact began inside the window
+                    n_c, try_dual, gain = 2, True, self.onset_gain
         if n_c == 2 and anchor is None and window is not None and self.window_anchor \
                 and not past(deadline_s):
             anchor = self._anchor_from_window(kin, q, np.asarray(window, float), contacts)
@@ -422,7 +467,7 @@ class Refinement:
             if pair is not None:
                 cand = self._with_tracked(cand, list(pair), kin)
             out, cand, dual_objective = self._refine(kin, w_hat, cand, deadline_s)
-            if try_dual and not dual_objective[0] < self.dual_gain * objective[0]:
+            if try_dual and not dual_objective[0] < gain * objective[0]:
                 (out, cand), n_c = single, 1
         best = 0  # candidates come best first
         qp = self.checker.solve(q, w_hat, out.points_base[best], out.link_ids[best],
@@ -434,6 +479,15 @@ class Refinement:
                                cand.pick, out.link_ids[best], out.forces_base[best],
                                self._force_std(kin, w_hat, out, best), cloud,
                                out.iterations < self.refiner.iterations)
+
+    def _jumped(self, kin: Kinematics, anchor: Anchor, w_hat: np.ndarray, out: Refined
+                ) -> bool:
+        """Whether the best refined single candidate's force jumped from the anchor's
+        (`force_jump`, at the force prior's rate)."""
+        std = self._force_std(kin, w_hat, out, 0)
+        new = Anchor.from_base(kin, int(out.link_ids[0, 0]), out.points_base[0, 0],
+                               out.forces_base[0, 0], float(std[0]))
+        return force_jump(anchor, new, self.force_prior_n_per_s)
 
     def _searched_single(self, kin: Kinematics, w_hat: np.ndarray,
                          contacts: SurfaceContacts, deadline_s: float | None
@@ -559,10 +613,12 @@ class Refinement:
             if self.edge_normals:
                 self._edge_normals(kin, w_hat, out, force_prior, extra, ls, objective)
             return objective
-        m, n_c = out.link_ids.shape
-        facets = pyramid(-out.normals_base.reshape(-1, 3), self.checker.mu,
-                         self.checker.edges)[1].reshape(m, n_c, -1, 3)
-        inside = (np.einsum("mcjk,mck->mcj", facets, out.forces_base) >= 0).all(axis=(1, 2))
+        inside = self._inside_cones(out)
+        if self.edge_normals and not inside.all():
+            may_win = ~inside & (ls < np.where(inside, ls, np.inf).min())
+            if may_win.any():
+                self._aligned_normals(kin, out, np.flatnonzero(may_win))
+                inside = self._inside_cones(out)
         objective = np.where(inside, ls, np.inf)
         best = objective.min()
         for i in np.argsort(ls):
@@ -582,6 +638,29 @@ class Refinement:
         if not np.isfinite(objective).any():  # nothing checked in time: the bounds
             return ls
         return objective
+
+    def _inside_cones(self, out: Refined) -> np.ndarray:
+        """(m,) whether every contact's least-squares force of each candidate lies in
+        its friction pyramid."""
+        m, n_c = out.link_ids.shape
+        facets = pyramid(-out.normals_base.reshape(-1, 3), self.checker.mu,
+                         self.checker.edges)[1].reshape(m, n_c, -1, 3)
+        return (np.einsum("mcjk,mck->mcj", facets, out.forces_base) >= 0).all(axis=(1, 2))
+
+    def _aligned_normals(self, kin: Kinematics, out: Refined, rows: np.ndarray) -> None:
+        """`edge_normals` for pairs: each contact of candidates `rows` takes, of the
+        normals of the faces around its point (`RobotSurface.nearby_normals_base`), the
+        one its least-squares force pushes most squarely into (out.normals_base updated
+        in place; one QP per pair instead of one per combination of normals)."""
+        pos, rot = kin.link_poses()
+        links = out.link_ids[rows].reshape(-1)
+        points = out.points_base[rows].reshape(-1, 3)
+        forces = out.forces_base[rows].reshape(-1, 3)
+        normals = self.refiner.surface.nearby_normals_base(links, points, pos, rot,
+                                                           EDGE_FACES, EDGE_RADIUS_M)
+        push = -np.einsum("nkj,nj->nk", normals, forces)  # |F| cos(angle to -normal)
+        best = normals[np.arange(len(points)), np.argmax(push, axis=1)]
+        out.normals_base[rows] = best.reshape(len(rows), -1, 3)
 
     def _edge_normals(self, kin: Kinematics, w_hat: np.ndarray, out: Refined,
                       force_prior: ForcePrior | None, extra: np.ndarray, ls: np.ndarray,

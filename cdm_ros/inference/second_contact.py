@@ -43,7 +43,17 @@ docs/eval/settings.md#pair-search)."""
 SEARCH_SEED = 0
 """Seed of the fixed set of surface search points (`Refinement(search_points=...)`)."""
 ANCHOR_EXCLUSION_M = 0.05
-"""Samples nearer than this to the anchor are not candidates for the second contact."""
+"""Points of contact 1's link nearer than this to it are not candidates for the second
+contact (they are contact 1 again)."""
+
+
+def apart(links_a: np.ndarray, points_a: np.ndarray, links_b: np.ndarray,
+          points_b: np.ndarray) -> np.ndarray:
+    """Whether contacts a and b (broadcast: links (...), points (..., 3) m, base_link) can
+    be two contacts: on different links, or ANCHOR_EXCLUSION_M or more apart on one.
+    Two links meet at a joint, where contacts on both can be a few cm apart."""
+    far = np.linalg.norm(points_a - points_b, axis=-1) >= ANCHOR_EXCLUSION_M
+    return far | (links_a != links_b)
 
 
 @dataclass
@@ -104,10 +114,8 @@ class SecondContactSearch:
         """Indices (<= m,) into the pool of the points that best explain w_hat together
         with the anchor (least-squares residual of the pair, plus the anchor's force
         prior when it has one: prior_mean (2, 3) N, prior_inv_var (2,)), among those
-        ANCHOR_EXCLUSION_M or more from it (nearer ones are the anchor's own contact
-        again)."""
-        far = np.flatnonzero(np.linalg.norm(pool.points - point_a, axis=1)
-                             >= ANCHOR_EXCLUSION_M)
+        `apart` from it (nearer ones on its link are the anchor's own contact again)."""
+        far = np.flatnonzero(apart(link_a, point_a, pool.links, pool.points))
         if len(far) == 0:
             far = np.arange(len(pool.points))
         links = np.stack([np.full(len(far), link_a), pool.links[far]], axis=1)
@@ -125,7 +133,7 @@ class SecondContactSearch:
                      ) -> tuple[Pool, np.ndarray]:
         """Without history: contact 1 at the samples nearest pair_search k-means centres
         of the projected samples, contact 2 at every sample and the first
-        pair_search_points search points at least ANCHOR_EXCLUSION_M away; returns the
+        pair_search_points search points `apart` from it; returns the
         pool and the rows (n_pairs, 2) into it of the pairs of lowest least-squares cost
         (`SurfaceRefiner.grid_costs`), best first. With `pushing_first`, among the
         PUSHING_POOL pairs of lowest cost those whose least-squares forces both lie in
@@ -159,8 +167,8 @@ class SecondContactSearch:
                 break
             chunk = first[lo:lo + PAIR_SEARCH_CHUNK]
             fit = self.refiner.grid_costs(kin, w_hat, pool.links[:n], points, chunk)
-            keep = np.linalg.norm(points[chunk][:, None] - points[None],
-                                  axis=2) >= ANCHOR_EXCLUSION_M  # (chunk, n)
+            keep = apart(pool.links[chunk][:, None], points[chunk][:, None],
+                         pool.links[None, :n], points[None])  # (chunk, n)
             rows, cols = np.nonzero(keep)  # row-major: each start's partners in order
             ias.append(chunk[rows])
             ibs.append(cols)

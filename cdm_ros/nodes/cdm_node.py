@@ -229,7 +229,9 @@ PARAMS = check_unique((
           "qp_checker_node inputs:=cdm scores without 1 kHz subscriptions."),
     Param("count_check", True, "The residuals check the classifier's contact count (a "
           "single contact that cannot explain the wrench is refined as two; two that one "
-          "contact explains are published as one)."),
+          "contact explains are published as one, unless its force jumped from the "
+          "remembered one's; a tracked pair stays two while it explains the wrench "
+          "better)."),
     Param("estimate_onsets", True, "Estimate the windows in which a contact began too "
           "(false: report them on /contact_state only, for models not trained on them)."),
     Param("n_samples", N_SAMPLES, "Samples per inference (n_p).", low=2, high=1024),
