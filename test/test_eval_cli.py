@@ -84,7 +84,7 @@ def test_meta_records_the_sampler_and_refinement_settings(report):
         "force_prior_n_per_s": FORCE_PRIOR_N_PER_S, "search_points": SEARCH_POINTS,
         "pair_search": PAIR_SEARCH, "pushing_first": True, "single_search": True,
         "line_search": True, "edge_normals": True, "keep_confident_duals": True,
-        "cone_select": True, "count_check": True,
+        "cone_select": True, "count_check": True, "count_from_history": True,
         "window_anchor": True, "switch_cost": SWITCH_COST}
 
 
@@ -100,6 +100,7 @@ def test_lever_flags_turn_each_lever_off_and_name_it_in_the_command():
                               "--keep-confident-duals", "off",
                               "--cone-select", "off",
                               "--count-check", "off",
+                              "--count-from-history", "off",
                               "--window-anchor", "off",
                               "--switch-cost", "0"])
     assert levers(args) == {"force_prior_n_per_s": None, "search_points": 0,
@@ -108,12 +109,14 @@ def test_lever_flags_turn_each_lever_off_and_name_it_in_the_command():
                             "edge_normals": False,
                             "keep_confident_duals": False,
                             "cone_select": False,
-                            "count_check": False, "window_anchor": False, "switch_cost": 0.0}
+                            "count_check": False, "count_from_history": False,
+                            "window_anchor": False, "switch_cost": 0.0}
     assert lever_flags(args) == (" --force-prior off --search-points 0 --pair-search 0"
                                  " --switch-cost 0 --pushing-first off --single-search off"
                                  " --line-search off --edge-normals off"
                                  " --keep-confident-duals off --cone-select off"
-                                 " --count-check off --window-anchor off")
+                                 " --count-check off --count-from-history off"
+                                 " --window-anchor off")
     assert lever_flags(parser.parse_args([])) == ""
     assert parse_rate("20") == 20.0 and parse_rate("off") is None
     for bad in ("0", "-1", "fast"):
