@@ -22,8 +22,10 @@ def test_loop_reports_wall_and_cpu_latency_with_refinement_on_top() -> None:
                            "inference_refined_cpu_ms"}
     for key, stats in result.items():
         assert stats["n"] == 6 and 0.0 < stats["p50"] <= stats["p99"], key
-    # refinement comes on top of the same inference; CPU time cannot exceed wall time
-    assert result["inference_refined_ms"]["mean"] > result["inference_ms"]["mean"]
+    # refinement comes on top of the same inference: in the thread's CPU time, which a
+    # busy machine's preemption does not stretch (wall times of 6 runs it can reorder);
+    # CPU time cannot exceed wall time
+    assert result["inference_refined_cpu_ms"]["mean"] > result["inference_cpu_ms"]["mean"]
     for wall, cpu in (("inference_ms", "inference_cpu_ms"),
                       ("inference_refined_ms", "inference_refined_cpu_ms")):
         assert result[cpu]["mean"] <= result[wall]["mean"] * 1.02 + 0.05
