@@ -283,6 +283,30 @@ def test_a_dual_estimate_one_contact_explains_stays_dual_when_its_force_jumped()
         assert Refinement(dual_residual_min=1e6)(as_dual, sc.q0, w, anchor).n_contacts == 1
 
 
+@pytest.mark.parametrize("seed", [3, 4])
+def test_a_dual_estimate_one_contact_explains_stays_dual_when_its_window_shows_the_onset(seed):
+    """Premise (dual_residual_min raised so far that one contact "explains" any wrench):
+    no history, the classifier says dual, contacts on neighbouring links, the second
+    begun mid-window. The window's settled oldest samples anchor contact 1 and the pair
+    from there is far better than one contact: dual, on both (onset_gain); without
+    onset_gain, single."""
+    sc = _dual_case(1, seed=seed, max_gap=1)
+    kin = Kinematics()
+    links, points, _, forces = sc.contacts_base(kin)
+    first = contact_wrench(kin, links[:1], points[:1], forces[:1])
+    both = contact_wrench(kin, links, points, forces)
+    window = np.vstack([np.tile(first, (30, 1)), np.tile(both, (WINDOW_STEPS - 30, 1))])
+    rng = np.random.default_rng(0)
+    samples = np.concatenate([points[0] + rng.normal(0, 0.01, (24, 3)),
+                              _surface_samples(kin, 40, rng)])
+    est = ContactEstimate(samples, 2, 0.9, points.copy(), True, 0.0)
+    out = Refinement(dual_residual_min=1e6)(est, sc.q0, both, window=window)
+    assert out.n_contacts == 2
+    assert np.linalg.norm(out.centers_base - points, axis=1).max() < 5e-3
+    off = Refinement(dual_residual_min=1e6, onset_gain=None)
+    assert off(est, sc.q0, both, window=window).n_contacts == 1
+
+
 def test_a_tracked_pair_stays_dual_through_a_window_the_classifier_reads_as_single():
     """A weak second contact (0.7 N, DOB noise on the wrench) that one contact nearly
     explains; the classifier says single. With the pair tracked from the last window,

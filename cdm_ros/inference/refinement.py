@@ -288,11 +288,12 @@ class Refinement:
     (`force_jump`), and stays dual when the anchored pair lowers its objective by this
     factor: the first milliseconds of a second contact, or two contacts a few cm apart
     across a joint, read as one contact whose force jumped, and the remembered force
-    tells them apart. Without history, a single estimate whose window shows a second
-    onset (`_anchor_from_window` finds contact 1 in its settled oldest samples) is
-    refined as dual from that anchor too, under the same gain: a contact begun 1-2 ms
-    before the window's end is 10-19 % seen by the DOB, which one contact absorbs
-    below the residual checks, but the increment is the new contact's alone.
+    tells them apart. Without history, a single estimate, or a dual one that one
+    contact explains, whose window shows a second onset (`_anchor_from_window` finds
+    contact 1 in its settled oldest samples) is refined as dual from that anchor too,
+    under the same gain: a contact begun 1-2 ms before the window's end is 10-19 % seen
+    by the DOB, and two contacts on neighbouring links often sum to what one contact
+    between them explains, but the increment is the new contact's alone.
     switch_cost: the objective a single-contact candidate pays for not being the
     tracked contact (the point remembered from history, refined again): the same
     wrench is often explained about as well elsewhere (a force's line of action crosses the robot at
@@ -440,6 +441,12 @@ class Refinement:
                 if n_c == 1 and self.onset_gain is not None and anchor is not None \
                         and not past(deadline_s) and self._jumped(kin, anchor, w_hat, out):
                     n_c, try_dual, gain = 2, True, self.onset_gain
+                elif n_c == 1 and self.onset_gain is not None and anchor is None \
+                        and window is not None and self.window_anchor and not past(deadline_s):
+                    anchor = self._anchor_from_window(kin, q, np.asarray(window, float),
+                                                      contacts)
+                    if anchor is not None:
+                        n_c, try_dual, gain = 2, True, self.onset_gain
             elif self.single_residual_max is not None \
                     and residual > self.single_residual_max:
                 found = self._searched_single(kin, w_hat, contacts, deadline_s)
