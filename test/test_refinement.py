@@ -283,13 +283,11 @@ def test_a_dual_estimate_one_contact_explains_stays_dual_when_its_force_jumped()
         assert Refinement(dual_residual_min=1e6)(as_dual, sc.q0, w, anchor).n_contacts == 1
 
 
-@pytest.mark.parametrize("seed", [3, 4])
-def test_a_dual_estimate_one_contact_explains_stays_dual_when_its_window_shows_the_onset(seed):
-    """Premise (dual_residual_min raised so far that one contact "explains" any wrench):
-    no history, the classifier says dual, contacts on neighbouring links, the second
-    begun mid-window. The window's settled oldest samples anchor contact 1 and the pair
-    from there is far better than one contact: dual, on both (onset_gain); without
-    onset_gain, single."""
+def _onset_in_window_case(seed: int):
+    """No history, contacts on neighbouring links, the second begun mid-window (samples
+    30-59 see both, noise-free), and a dual estimate: 24 samples around contact 1, 40
+    scattered. Returns the scenario, the true points (2, 3), the estimate, the last
+    wrench and the window (T, 13)."""
     sc = _dual_case(1, seed=seed, max_gap=1)
     kin = Kinematics()
     links, points, _, forces = sc.contacts_base(kin)
@@ -300,6 +298,17 @@ def test_a_dual_estimate_one_contact_explains_stays_dual_when_its_window_shows_t
     samples = np.concatenate([points[0] + rng.normal(0, 0.01, (24, 3)),
                               _surface_samples(kin, 40, rng)])
     est = ContactEstimate(samples, 2, 0.9, points.copy(), True, 0.0)
+    return sc, points, est, both, window
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_a_dual_estimate_one_contact_explains_stays_dual_when_its_window_shows_the_onset(seed):
+    """Premise (dual_residual_min raised so far that one contact "explains" any wrench):
+    no history, the classifier says dual, contacts on neighbouring links, the second
+    begun mid-window. The window's settled oldest samples anchor contact 1 and the pair
+    from there is far better than one contact: dual, on both (onset_gain); without
+    onset_gain, single."""
+    sc, points, est, both, window = _onset_in_window_case(seed)
     out = Refinement(dual_residual_min=1e6)(est, sc.q0, both, window=window)
     assert out.n_contacts == 2
     assert np.linalg.norm(out.centers_base - points, axis=1).max() < 5e-3
@@ -415,16 +424,7 @@ def test_a_second_onset_inside_the_window_anchors_contact_1_on_the_samples_befor
     window's oldest samples see contact 1 alone, which one contact explains; anchored on
     that point and force, the pair lands on the truth. The last sample alone does not
     tell the pair (`window_anchor=False`)."""
-    sc = _dual_case(1, seed=seed, max_gap=1)
-    kin = Kinematics()
-    links, points, _, forces = sc.contacts_base(kin)
-    first = contact_wrench(kin, links[:1], points[:1], forces[:1])
-    both = contact_wrench(kin, links, points, forces)
-    window = np.vstack([np.tile(first, (30, 1)), np.tile(both, (WINDOW_STEPS - 30, 1))])
-    rng = np.random.default_rng(0)
-    samples = np.concatenate([points[0] + rng.normal(0, 0.01, (24, 3)),
-                              _surface_samples(kin, 40, rng)])
-    est = ContactEstimate(samples, 2, 0.9, points.copy(), True, 0.0)
+    sc, points, est, both, window = _onset_in_window_case(seed)
     out = Refinement()(est, sc.q0, both, window=window)
     assert np.linalg.norm(out.centers_base - points, axis=1).max() < 5e-3
     blind = Refinement(window_anchor=False)(est, sc.q0, both, window=window)
