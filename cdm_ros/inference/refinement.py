@@ -441,11 +441,9 @@ class Refinement:
                 if n_c == 1 and self.onset_gain is not None and anchor is not None \
                         and not past(deadline_s) and self._jumped(kin, anchor, w_hat, out):
                     n_c, try_dual, gain = 2, True, self.onset_gain
-                elif n_c == 1 and self.onset_gain is not None and anchor is None \
-                        and window is not None and self.window_anchor and not past(deadline_s):
-                    anchor = self._anchor_from_window(kin, q, np.asarray(window, float),
-                                                      contacts)
-                    if anchor is not None:
+                elif n_c == 1 and anchor is None:
+                    anchor = self._onset_anchor(kin, q, window, contacts, deadline_s)
+                    if anchor is not None:  # a second contact began inside the window
                         n_c, try_dual, gain = 2, True, self.onset_gain
             elif self.single_residual_max is not None \
                     and residual > self.single_residual_max:
@@ -460,10 +458,8 @@ class Refinement:
                 n_c, try_dual = 2, True  # kept only if two contacts explain it far better
                 gain = self.dual_gain if pair is None or self.tracked_dual_gain is None \
                     else self.tracked_dual_gain
-            elif self.onset_gain is not None and anchor is None \
-                    and window is not None and self.window_anchor and not past(deadline_s):
-                anchor = self._anchor_from_window(kin, q, np.asarray(window, float),
-                                                  contacts)
+            elif anchor is None:
+                anchor = self._onset_anchor(kin, q, window, contacts, deadline_s)
                 if anchor is not None:  # a second contact began inside the window
                     n_c, try_dual, gain = 2, True, self.onset_gain
         if n_c == 2 and anchor is None and window is not None and self.window_anchor \
@@ -486,6 +482,17 @@ class Refinement:
                                cand.pick, out.link_ids[best], out.forces_base[best],
                                self._force_std(kin, w_hat, out, best), cloud,
                                out.iterations < self.refiner.iterations)
+
+    def _onset_anchor(self, kin: Kinematics, q: np.ndarray, window: np.ndarray | None,
+                      contacts: SurfaceContacts, deadline_s: float | None
+                      ) -> Anchor | None:
+        """`onset_gain` without history: contact 1 from the window's settled oldest
+        samples when a second contact began inside it (`_anchor_from_window`); None when
+        off (onset_gain or window_anchor), without a window, or past the deadline."""
+        if self.onset_gain is None or not self.window_anchor or window is None \
+                or past(deadline_s):
+            return None
+        return self._anchor_from_window(kin, q, np.asarray(window, float), contacts)
 
     def _jumped(self, kin: Kinematics, anchor: Anchor, w_hat: np.ndarray, out: Refined
                 ) -> bool:
