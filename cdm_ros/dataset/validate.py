@@ -21,7 +21,7 @@ from cdm_ros.constants import (
     WINDOW_STEPS,
 )
 from cdm_ros.dataset.shards import SAMPLE_FIELDS, list_shards, read_shard
-from cdm_ros.estimation.dob import DEFAULT_GAIN_BASE, DEFAULT_GAIN_JOINT
+from cdm_ros.estimation.dob import observer_gains
 from cdm_ros.robot.contact_wrench import contact_wrench
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.surface import robot_surface
@@ -58,7 +58,7 @@ def observer_noise_sigma(noise: SensorNoise = DEFAULT_NOISE) -> np.ndarray:
     A discrete first-order observer with gain K passes white noise of std s as
     s * sqrt(K dt / (2 - K dt)).
     """
-    k = np.repeat([DEFAULT_GAIN_JOINT, DEFAULT_GAIN_BASE], [7, 6])
+    k = observer_gains()
     return noise.sigma_wrench() * np.sqrt(k * SIM_DT / (2 - k * SIM_DT))
 
 

@@ -31,6 +31,12 @@ DEFAULT_GAIN_BASE = 100.0
 GRAVITY_NORM = float(-GRAVITY[2])
 
 
+def observer_gains(gain_joint: float = DEFAULT_GAIN_JOINT,
+                   gain_base: float = DEFAULT_GAIN_BASE) -> np.ndarray:
+    """(13,) 1/s: the observers' gain per W_ext channel (7 joint torques, 6 base)."""
+    return np.repeat([gain_joint, gain_base], [7, 6]).astype(float)
+
+
 class DisturbanceObserver:
     """Estimates W_ext (13,) = [tau_ext (7) N m, F_ext (3) N, T_ext (3) N m].
 
@@ -41,7 +47,7 @@ class DisturbanceObserver:
     def __init__(self, gain_joint: float = DEFAULT_GAIN_JOINT,
                  gain_base: float = DEFAULT_GAIN_BASE, dt: float = SIM_DT) -> None:
         self.model, self.data = load_pinocchio()
-        self.gains = np.repeat([gain_joint, gain_base], [7, 6]).astype(float)
+        self.gains = observer_gains(gain_joint, gain_base)
         self.dt = dt
         base = self.model.inertias[0]  # base_link is static: its weight is always on the FT
         self._base_mass, self._base_com = base.mass, np.array(base.lever)

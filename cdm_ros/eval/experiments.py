@@ -91,8 +91,8 @@ def make_window(rec, w_hat: np.ndarray, end: int, second_start: int | None,
     links, points, normals, forces = contact_truth(rec, end, kin)
     pos, rot = kin.link_poses()  # contact_truth updated kin to q[end]
     obs = Observation(w_hat[end - WINDOW_STEPS + 1: end + 1], rec.q[end], pos, quat_wxyz(rot))
-    ages = np.array([end - c.start_step for c in rec.scenario.contacts
-                     if c.start_step <= end], dtype=int)
+    starts = np.array([c.start_step for c in rec.scenario.contacts], dtype=int)
+    ages = end - starts[rec.active[end]]  # the contacts contact_truth returned, in order
     return Window(obs, w_hat[end], rec.q[end], contact_state(end, second_start), links,
                   points, normals, forces, ages)
 

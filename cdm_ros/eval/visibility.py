@@ -17,21 +17,19 @@ from __future__ import annotations
 import numpy as np
 
 from cdm_ros.constants import SIM_DT
-from cdm_ros.estimation.dob import DEFAULT_GAIN_BASE, DEFAULT_GAIN_JOINT
+from cdm_ros.estimation.dob import observer_gains
 from cdm_ros.robot.contact_wrench import wrench_matrices
 from cdm_ros.robot.kinematics import Kinematics
 
 VISIBLE_SNR = 3.0
 """A contact is visible when the DOB's share of its wrench is at least this many noise
 sigmas (noise-weighted norm): the rule `rival_contacts` uses for "explains as well"."""
-GAINS = np.repeat([DEFAULT_GAIN_JOINT, DEFAULT_GAIN_BASE], [7, 6])
-"""(13,) 1/s: the observers' gains, channel by channel."""
 
 
 def seen_share(age_steps: np.ndarray) -> np.ndarray:
     """(n, 13) phi(k) per channel of contacts that began age_steps (n,) samples ago."""
     age = np.asarray(age_steps, dtype=float).reshape(-1, 1)
-    return 1.0 - (1.0 - GAINS * SIM_DT) ** np.maximum(age, 0.0)
+    return 1.0 - (1.0 - observer_gains() * SIM_DT) ** np.maximum(age, 0.0)
 
 
 def contact_snr(kin: Kinematics, links: np.ndarray, points_base: np.ndarray,

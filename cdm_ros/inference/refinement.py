@@ -462,9 +462,8 @@ class Refinement:
                 anchor = self._onset_anchor(kin, q, window, contacts, deadline_s)
                 if anchor is not None:  # a second contact began inside the window
                     n_c, try_dual, gain = 2, True, self.onset_gain
-        if n_c == 2 and anchor is None and window is not None and self.window_anchor \
-                and not past(deadline_s):
-            anchor = self._anchor_from_window(kin, q, np.asarray(window, float), contacts)
+        if n_c == 2 and anchor is None:
+            anchor = self._window_anchor(kin, q, window, contacts, deadline_s)
         if n_c == 2:
             cand = self._dual_candidates(kin, w_hat, est, contacts, anchor, deadline_s)
             if pair is not None:
@@ -483,16 +482,23 @@ class Refinement:
                                self._force_std(kin, w_hat, out, best), cloud,
                                out.iterations < self.refiner.iterations)
 
+    def _window_anchor(self, kin: Kinematics, q: np.ndarray, window: np.ndarray | None,
+                       contacts: SurfaceContacts, deadline_s: float | None
+                       ) -> Anchor | None:
+        """Contact 1 from the window's settled oldest samples when a second contact
+        began inside it (`_anchor_from_window`); None when `window_anchor` is off,
+        without a window, or past the deadline."""
+        if not self.window_anchor or window is None or past(deadline_s):
+            return None
+        return self._anchor_from_window(kin, q, np.asarray(window, float), contacts)
+
     def _onset_anchor(self, kin: Kinematics, q: np.ndarray, window: np.ndarray | None,
                       contacts: SurfaceContacts, deadline_s: float | None
                       ) -> Anchor | None:
-        """`onset_gain` without history: contact 1 from the window's settled oldest
-        samples when a second contact began inside it (`_anchor_from_window`); None when
-        off (onset_gain or window_anchor), without a window, or past the deadline."""
-        if self.onset_gain is None or not self.window_anchor or window is None \
-                or past(deadline_s):
+        """`onset_gain` without history: the `_window_anchor`, None when it is off."""
+        if self.onset_gain is None:
             return None
-        return self._anchor_from_window(kin, q, np.asarray(window, float), contacts)
+        return self._window_anchor(kin, q, window, contacts, deadline_s)
 
     def _jumped(self, kin: Kinematics, anchor: Anchor, w_hat: np.ndarray, out: Refined
                 ) -> bool:
