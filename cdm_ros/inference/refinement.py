@@ -49,14 +49,14 @@ DEFAULT_REFINED_SINGLE = N_SAMPLES
 score, leave the true contact's basin unvisited when the best-scored samples sit on a
 neighbouring link, and refining all costs little more (vectorised over candidates);
 figures: docs/eval/settings.md#refined-single-contact-candidates."""
-DUAL_PRIOR_M = 0.01
-"""Pairs are refined with a 1 cm prior around CDM's points (see SurfaceRefiner.refine)."""
 ANCHOR_PRIOR_M = 0.003
 """Prior (m) of an anchored contact 1: about the error of a refined single contact."""
 ANCHORED_SECOND_PRIOR_M = 0.03
-"""Prior (m) of the second contact when contact 1 is anchored: looser than
-DUAL_PRIOR_M, the anchor already pins much of the pair; chosen as the best Table III
-M-RMSE against DUAL_PRIOR_M and no prior (docs/eval/settings.md#anchored-second-prior)."""
+"""Prior (m) of the second contact when contact 1 is anchored; chosen as the best Table
+III M-RMSE against 1 cm and no prior (docs/eval/settings.md#anchored-second-prior).
+Pairs without an anchor have no point prior: in dual windows one contact's wrench is
+often explained as well along a family of pairs, and a prior around the starts holds
+the refined pairs off the truth (docs/eval/settings.md#unanchored-pairs)."""
 # The dual-contact levers below (and FORCE_PRIOR_N_PER_S, cdm_ros.constants) were chosen
 # on validation seeds 900 and 901, clean and varying-force worlds (`cdm_ros.sim.world`),
 # each lever off with the others on, never on the evaluation seeds (`cdm eval` refuses
@@ -761,19 +761,20 @@ class Refinement:
     def _dual_candidates(self, kin: Kinematics, w_hat: np.ndarray, est: ContactEstimate,
                          contacts: SurfaceContacts, anchor: Anchor | None,
                          deadline_s: float | None = None) -> _Candidates:
-        """Pairs: without an anchor, those the pair search finds (`pair_search`; else, or
-        past the deadline, the i-th sample of one k-means cluster with the i-th of the
-        other, ordered by distance to their centres); with an anchor, the anchor with each
-        of the samples or search points that best complete it."""
+        """Pairs: without an anchor, the m that the pair search finds (`pair_search`;
+        else, or past the deadline, the i-th sample of one k-means cluster with the i-th
+        of the other, ordered by distance to their centres: as many as the smaller
+        cluster holds), refined without a point prior; with an anchor, the anchor with
+        each of the samples or search points that best complete it."""
         if anchor is None:
-            pick = kmeans_pairs(est, self.m)
             if self.second.pair_search and not past(deadline_s):
-                pool, rows = self.second.search_pairs(kin, w_hat, contacts, len(pick),
+                pool, rows = self.second.search_pairs(kin, w_hat, contacts, self.m,
                                                       deadline_s)
                 return _Candidates(pool.pick[rows], pool.links[rows], pool.points[rows],
-                                   pool.normals[rows], np.full(2, DUAL_PRIOR_M))
+                                   pool.normals[rows], None)
+            pick = kmeans_pairs(est, self.m)
             return _Candidates(pick, contacts.links[pick], contacts.points[pick],
-                               contacts.normals[pick], np.full(2, DUAL_PRIOR_M))
+                               contacts.normals[pick], None)
         point_a, normal_a = anchor.on_surface(kin, self.refiner)
         mean, inv_var = self._anchor_prior([anchor, NO_FORCE])
         pool = self.second.pool(kin, contacts)
