@@ -571,3 +571,23 @@ def test_the_pair_search_refines_m_pairs_however_unevenly_the_samples_split():
         out = Refinement(m=m)(est, sc.q0, w)
         assert out.n_contacts == 2 and len(out.residuals) == m
     assert len(Refinement(pair_search=0)(est, sc.q0, w).residuals) == 4
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_the_windows_onset_anchors_contact_1_on_its_line_of_action_when_no_sample_is_near(
+        seed):
+    """The onset case of the test above, but every sample 10 cm or more from both
+    contacts (CDM draws for the whole window): the oldest sample's line of action enters
+    the robot at contact 1, which anchors the pair, and the pair lands on the truth;
+    without the line's entries (`line_search=False`) the anchor starts from the samples
+    and the pair misses by more than 1 cm."""
+    sc, points, _, both, window = _onset_in_window_case(seed)
+    kin = Kinematics()
+    sc.contacts_base(kin)  # kin at the scenario's q
+    far = _surface_samples(kin, 64, np.random.default_rng(0), away_from=points)
+    est = ContactEstimate(far, 2, 0.9, points.copy(), True, 0.0)
+    out = Refinement()(est, sc.q0, both, window=window)
+    assert out.n_contacts == 2
+    assert np.linalg.norm(out.centers_base - points, axis=1).max() < 5e-3
+    off = Refinement(line_search=False)(est, sc.q0, both, window=window)
+    assert np.linalg.norm(off.centers_base - points, axis=1).max() > 1e-2

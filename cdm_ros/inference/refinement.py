@@ -539,7 +539,9 @@ class Refinement:
         (they change by less than WINDOW_ANCHOR_FLAT: not a DOB still rising to a
         contact that began just before), the wrench then changes within the window by
         more than WINDOW_ANCHOR_NULL (an onset in it), and one contact explains the
-        oldest sample."""
+        oldest sample. Its candidates: the CHECK_SINGLE_CANDIDATES samples that best
+        explain that sample alone and, with `line_search`, the entries of its line of
+        action (CDM drew the samples for the whole window, often none near contact 1)."""
         sigma = self.refiner.sigma
         w_first = window[0]
         if np.linalg.norm(w_first / sigma) < WINDOW_ANCHOR_NULL \
@@ -548,6 +550,8 @@ class Refinement:
                 or np.linalg.norm((window[-1] - w_first) / sigma) < WINDOW_ANCHOR_NULL:
             return None
         cand = self._single_candidates(q, w_first, contacts, CHECK_SINGLE_CANDIDATES)
+        if self.line_search:  # the samples are the whole window's: often none near it
+            cand = self._with_line_entries(cand, kin, w_first)
         out, _, _ = self._refine(kin, w_first, cand)
         if out.residual[0] > SINGLE_RESIDUAL_MAX:
             return None
