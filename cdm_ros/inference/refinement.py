@@ -40,7 +40,8 @@ from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.sensor_noise import DEFAULT_NOISE, SensorNoise
 
 DEFAULT_REFINED = 32
-"""Pairs refined per dual-contact inference (at most the smaller k-means cluster's size).
+"""Pairs refined per dual-contact inference (the k-means pairing, used only without the
+pair search, pairs at most the smaller cluster's size).
 Why 32: more pairs than 8 improve Table I, and more than 32 crowd the published cloud
 out (with an anchor every pair carries a copy of it) for a worse Table III; figures:
 docs/eval/settings.md#refined-pairs."""
