@@ -5,15 +5,22 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cdm_ros.constants import FRICTION_MU, WINDOW_STEPS
+from cdm_ros.constants import FRICTION_MU, SIM_DT, WINDOW_STEPS
 from cdm_ros.dataset.validate import observer_noise_sigma
+from cdm_ros.estimation.dob import observer_gains
 from cdm_ros.inference.engine import ContactEstimate
-from cdm_ros.inference.refinement import LINE_PICK, Refinement, count_check_settings
+from cdm_ros.inference.refinement import (
+    LINE_PICK,
+    Refinement,
+    count_check_settings,
+    settled_onset,
+)
 from cdm_ros.inference.surface_refiner import SurfaceRefiner
 from cdm_ros.inference.tracked import Anchor, away_from_last
 from cdm_ros.robot.contact_wrench import contact_wrench
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.robot.surface import robot_surface, to_base
+from cdm_ros.sensor_noise import DEFAULT_NOISE
 from cdm_ros.sim.scenario import ScenarioSampler
 
 
@@ -282,17 +289,28 @@ def test_a_dual_estimate_one_contact_explains_stays_dual_when_its_force_jumped()
         assert Refinement(dual_residual_min=1e6)(as_dual, sc.q0, w, anchor).n_contacts == 1
 
 
-def _onset_in_window_case(seed: int):
+def _dob_rise(steps: int, onset: int) -> np.ndarray:
+    """(steps,) the share of a step the DOB has closed at each sample, for a step at
+    sample `onset` (negative: before the first): its first-order response."""
+    k = np.arange(steps) - onset
+    return np.where(k >= 0, 1.0 - (1.0 - observer_gains().min() * SIM_DT) ** (k + 1), 0.0)
+
+
+def _onset_in_window_case(seed: int, onset: int | None = None):
     """No history, contacts on neighbouring links, the second begun mid-window (samples
     30-59 see both, noise-free), and a dual estimate: 24 samples around contact 1, 40
-    scattered. Returns the scenario, the true points (2, 3), the estimate, the last
-    wrench and the window (T, 13)."""
+    scattered. With `onset`, the second begins at that sample and the window follows
+    the DOB's first-order response to it (`observer_gains`). Returns the scenario, the
+    true points (2, 3), the estimate, the last wrench and the window (T, 13)."""
     sc = _dual_case(1, seed=seed, max_gap=1)
     kin = Kinematics()
     links, points, _, forces = sc.contacts_base(kin)
     first = contact_wrench(kin, links[:1], points[:1], forces[:1])
     both = contact_wrench(kin, links, points, forces)
     window = np.vstack([np.tile(first, (30, 1)), np.tile(both, (WINDOW_STEPS - 30, 1))])
+    if onset is not None:
+        window = first + _dob_rise(WINDOW_STEPS, onset)[:, None] * (both - first)
+        both = window[-1]
     rng = np.random.default_rng(0)
     samples = np.concatenate([points[0] + rng.normal(0, 0.01, (24, 3)),
                               _surface_samples(kin, 40, rng)])
@@ -430,6 +448,40 @@ def test_a_second_onset_inside_the_window_anchors_contact_1_on_the_samples_befor
     assert np.linalg.norm(blind.centers_base - points, axis=1).max() > 1e-2
     steady = Refinement()(est, sc.q0, both, window=np.tile(both, (WINDOW_STEPS, 1)))
     assert np.allclose(steady.centers_base, blind.centers_base)  # no onset: no anchor
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_a_second_onset_within_the_windows_first_samples_still_anchors_contact_1(seed):
+    """The case above, the second contact beginning at the window's sample 5 (it has
+    moved the samples from there on, the DOB's first-order response): the first few
+    samples are still settled, contact 1 anchors the pair, and the pair lands on the
+    truth; without the window's anchor it does not."""
+    sc, points, est, both, window = _onset_in_window_case(seed, onset=5)
+    out = Refinement()(est, sc.q0, both, window=window)
+    assert np.linalg.norm(out.centers_base - points, axis=1).max() < 5e-3
+    blind = Refinement(window_anchor=False)(est, sc.q0, both, window=window)
+    assert np.linalg.norm(blind.centers_base - points, axis=1).max() > 1e-2
+
+
+def test_a_window_is_settled_unless_the_dob_is_still_rising_to_an_onset_before_it():
+    """settled_onset: a flat window, and one whose second contact begins at its sample 5
+    (first-order response), are settled; one whose only contact began 5 samples before
+    the window (the DOB still rising through it) is not, nor at 10; by 60 samples before
+    (a gap of 0.2 % at the oldest sample) it is. With the DOB's noise, white (its
+    samples are correlated: their differences are smaller)."""
+    sc = _dual_case(1, seed=3, max_gap=1)
+    kin = Kinematics()
+    links, points, _, forces = sc.contacts_base(kin)
+    first = contact_wrench(kin, links[:1], points[:1], forces[:1])
+    second = contact_wrench(kin, links[1:], points[1:], forces[1:])
+    sigma = DEFAULT_NOISE.sigma_wrench()  # the refinement's weights
+    noise = np.random.default_rng(0).normal(0, 1, (WINDOW_STEPS, 13)) * observer_noise_sigma()
+    flat = np.tile(first, (WINDOW_STEPS, 1)) + noise
+    assert settled_onset(flat, sigma)
+    assert settled_onset(flat + _dob_rise(WINDOW_STEPS, 5)[:, None] * second, sigma)
+    for before, settled in ((5, False), (10, False), (60, True)):
+        rising = _dob_rise(WINDOW_STEPS + before, 0)[before:, None] * first + noise
+        assert settled_onset(rising, sigma) == settled, before
 
 
 @pytest.mark.parametrize(("seed", "shares"), [(5, (0.1, 0.19)), (13, (0.1,))])

@@ -20,6 +20,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from cdm_ros.constants import FORCE_PRIOR_N_PER_S, N_SAMPLES, SIM_DT, WINDOW_STEPS
+from cdm_ros.estimation.dob import observer_gains
 from cdm_ros.inference.engine import ContactEstimate
 from cdm_ros.inference.line_of_action import base_line, pushing_entries
 from cdm_ros.inference.second_contact import (
@@ -153,7 +154,28 @@ WINDOW_ANCHOR_NULL = 20.0
 WINDOW_ANCHOR_FLAT_STEPS = 10
 WINDOW_ANCHOR_FLAT = 3.0
 """The window's first WINDOW_ANCHOR_FLAT_STEPS samples are settled when they change by
-less than this (noise-weighted norm)."""
+less than this (noise-weighted norm); `settled_onset` keeps that bound on shorter spans."""
+WINDOW_ANCHOR_EARLY_STEPS = 3
+"""The shortest span of the window's first samples that `settled_onset` tries (a second
+contact that began within the first WINDOW_ANCHOR_FLAT_STEPS samples leaves them)."""
+
+
+def settled_onset(window: np.ndarray, sigma: np.ndarray) -> bool:
+    """Whether a window's oldest sample holds its contacts' full wrench, not a DOB still
+    rising to an onset just before the window. window (T, 13) DOB estimates, oldest
+    first; sigma (13,) the noise per channel.
+
+    After an onset the DOB closes a share rise(j) = 1 - (1 - g dt)^j of the gap in j
+    samples (g: `observer_gains`); a change c_j over the first j samples then means a
+    gap of c_j / rise(j) at the oldest one. Settled when, over some span of j =
+    WINDOW_ANCHOR_EARLY_STEPS..WINDOW_ANCHOR_FLAT_STEPS samples, that gap is below the
+    one WINDOW_ANCHOR_FLAT allows over the longest: a second contact that began within
+    the first samples moves the later ones, not the first few."""
+    gain = float(observer_gains().min())
+    spans = np.arange(WINDOW_ANCHOR_EARLY_STEPS, WINDOW_ANCHOR_FLAT_STEPS + 1)
+    rise = 1.0 - (1.0 - gain * SIM_DT) ** spans
+    change = np.linalg.norm((window[spans] - window[0]) / sigma, axis=1)
+    return bool((change / rise).min() < WINDOW_ANCHOR_FLAT / rise[-1])
 
 
 @dataclass
@@ -536,9 +558,9 @@ class Refinement:
         the window's length). window: (T, 13) DOB estimates, oldest first.
 
         None unless the oldest sample is in contact (noise-weighted norm above
-        WINDOW_ANCHOR_NULL), the window's first WINDOW_ANCHOR_FLAT_STEPS are settled
-        (they change by less than WINDOW_ANCHOR_FLAT: not a DOB still rising to a
-        contact that began just before), the wrench then changes within the window by
+        WINDOW_ANCHOR_NULL), it has settled (`settled_onset`: not a DOB still rising to
+        a contact that began just before; a second contact may begin within the
+        window's first samples), the wrench then changes within the window by
         more than WINDOW_ANCHOR_NULL (an onset in it), and one contact explains the
         oldest sample. Its candidates: the CHECK_SINGLE_CANDIDATES samples that best
         explain that sample alone and, with `line_search`, the entries of its line of
@@ -546,8 +568,7 @@ class Refinement:
         sigma = self.refiner.sigma
         w_first = window[0]
         if np.linalg.norm(w_first / sigma) < WINDOW_ANCHOR_NULL \
-                or np.linalg.norm((window[WINDOW_ANCHOR_FLAT_STEPS] - w_first) / sigma) \
-                > WINDOW_ANCHOR_FLAT \
+                or not settled_onset(window, sigma) \
                 or np.linalg.norm((window[-1] - w_first) / sigma) < WINDOW_ANCHOR_NULL:
             return None
         cand = self._single_candidates(q, w_first, contacts, CHECK_SINGLE_CANDIDATES)
