@@ -10,8 +10,10 @@ from cdm_ros.dataset.validate import observer_noise_sigma
 from cdm_ros.estimation.dob import observer_gains
 from cdm_ros.inference.engine import ContactEstimate
 from cdm_ros.inference.refinement import (
+    CLOUD_DUPLICATE_M,
     LINE_PICK,
     Refinement,
+    _merged_cloud,
     count_check_settings,
     settled_onset,
 )
@@ -81,6 +83,33 @@ def test_anchored_dual_finds_the_second_contact_among_scattered_samples(seed):
     assert out.cloud_base.shape == samples.shape
     d, _, _ = surface.signed_distance_base(out.cloud_base, pos, rot)
     assert np.abs(d).min(axis=1).max() < 1e-9
+
+
+def test_the_cloud_holds_every_pair_a_shared_start_refined_to_the_best_in_its_place():
+    """Two pairs started from sample 0 (the pair search pairs a start with several
+    partners): the best-ranked pair's point takes sample 0's place, the other's a free
+    slot (the unrefined sample farthest from the refined points), not the reverse; every
+    refined point is published and the nearest unrefined sample stays."""
+    samples = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0], [0, 0, 5], [0, 0, 9]])
+    src = np.array([[0, 1], [0, 2]])
+    refined = np.array([[0.1, 0, 0], [1.1, 0, 0], [0.2, 0, 0], [2.1, 0, 0]])
+    cloud = _merged_cloud(samples, src, refined)
+    assert np.array_equal(cloud[:3], refined[[0, 1, 3]])
+    assert np.array_equal(cloud[5], refined[2])  # sample 5 was the farthest
+    assert np.array_equal(cloud[[3, 4]], samples[[3, 4]])
+
+
+def test_a_refined_point_that_repeats_one_in_the_cloud_leaves_the_sample_it_would_replace():
+    """Pairs of one family refined to the same points: a point from history (pick -1)
+    within CLOUD_DUPLICATE_M of a published refined point takes no slot, one farther does."""
+    samples = np.array([[0.0, 0, 0], [1, 0, 0], [0, 0, 5], [0, 0, 9]])
+    src = np.array([[0, -1], [1, -1]])
+    near = 0.5 * CLOUD_DUPLICATE_M
+    refined = np.array([[0.1, 0, 0], [0.1 + near, 0, 0], [1.1, 0, 0], [2.0, 0, 0]])
+    cloud = _merged_cloud(samples, src, refined)
+    assert np.array_equal(cloud[:2], refined[[0, 2]])
+    assert np.array_equal(cloud[3], refined[3])  # the farther one, in the farthest slot
+    assert np.array_equal(cloud[2], samples[2])  # the repeat replaced nothing
 
 
 def _single_case_with_samples_elsewhere(seed: int):

@@ -214,11 +214,20 @@ class RefinedEstimate:
     """A deadline stopped the refinement's iterations early (the best so far is used)."""
 
     def merged_cloud(self, samples_base: np.ndarray) -> np.ndarray:
-        """The n_p samples with the refined points in place of their starting samples;
-        refined points that started elsewhere (the anchor, search points) replace the
-        samples farthest from every refined point, the best candidates' first, as many
-        as there are samples left."""
+        """The n_p samples with the refined points in place of their starting samples
+        (of several candidates from one sample, the best-ranked's); the other refined
+        points (from the anchor, search points, line entries, or a sample already
+        placed) replace the samples farthest from every refined point, the best
+        candidates' first, as many as there are samples left, skipping those within
+        CLOUD_DUPLICATE_M of a point already placed."""
         return _merged_cloud(samples_base, self.source_indices, self.samples_base)
+
+
+CLOUD_DUPLICATE_M = 0.002
+"""A refined point this close to one already in the published cloud takes no slot (pairs
+of one family often refine to the same points; the sample kept covers more). Why 2 mm:
+on validation seeds 901-904 it lowers Table I steady-dual M-RMSE (5 mm a little more,
+but it costs single-contact precision); figures: docs/eval/settings.md#published-cloud."""
 
 
 def _merged_cloud(samples_base: np.ndarray, source_indices: np.ndarray,
@@ -227,22 +236,33 @@ def _merged_cloud(samples_base: np.ndarray, source_indices: np.ndarray,
     refined points (m * n_c, 3), base_link."""
     cloud = np.array(samples_base, dtype=float, copy=True)
     src = source_indices.ravel()
-    from_sample = src >= 0
-    cloud[src[from_sample]] = refined_base[from_sample]
-    extra = refined_base[~from_sample]  # candidate-major: the best come first
+    # A sample that started several candidates (the pair search pairs one start with
+    # many partners) holds the best-ranked one's point; the others are placed as extras.
+    in_place = np.zeros(len(src), dtype=bool)
+    from_sample = np.flatnonzero(src >= 0)
+    in_place[from_sample[np.unique(src[from_sample], return_index=True)[1]]] = True
+    cloud[src[in_place]] = refined_base[in_place]
+    extra = refined_base[~in_place]  # candidate-major: the best come first
     if not len(extra):
         return cloud
     gap = np.linalg.norm(cloud[:, None] - refined_base[None], axis=2).min(1)
-    gap[src[from_sample]] = -np.inf  # never taken as free slots
-    free = len(cloud) - len(np.unique(src[from_sample]))
-    slots = list(np.argsort(gap)[::-1][:free])  # the unrefined samples, farthest first
-    slots.extend(dict.fromkeys(src[from_sample][::-1]))  # then refined, worst-ranked first
-    rank = np.flatnonzero(~from_sample)
-    for point, at_rank, slot in zip(extra, rank, slots):
-        worse = np.flatnonzero(from_sample & (src == slot))
+    gap[src[in_place]] = -np.inf  # never taken as free slots
+    free = len(cloud) - int(in_place.sum())
+    slots = iter([*np.argsort(gap)[::-1][:free],  # the unrefined samples, farthest first
+                  *dict.fromkeys(src[in_place][::-1])])  # then refined, worst-ranked first
+    placed = list(refined_base[in_place])
+    for point, at_rank in zip(extra, np.flatnonzero(~in_place)):
+        if placed and np.linalg.norm(np.asarray(placed) - point, axis=1).min() \
+                < CLOUD_DUPLICATE_M:
+            continue  # the same point again: the sample it would replace says more
+        slot = next(slots, None)
+        if slot is None:
+            break
+        worse = np.flatnonzero(in_place & (src == slot))
         if len(worse) and worse.min() < at_rank:
             break  # that slot holds a better-ranked refined point: keep it
         cloud[slot] = point
+        placed.append(point)
     return cloud
 
 
