@@ -40,11 +40,12 @@ from cdm_ros.robot.contact_wrench import BASE_F, wrench_matrices
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.sensor_noise import DEFAULT_NOISE, SensorNoise
 
-DEFAULT_REFINED = 32
+DEFAULT_REFINED = 48
 """Pairs refined per dual-contact inference (the k-means pairing, used only without the
 pair search, pairs at most the smaller cluster's size).
-Why 32: more pairs than 8 improve Table I, and more than 32 crowd the published cloud
-out (with an anchor every pair carries a copy of it) for a worse Table III; figures:
+Why 48: where a family of pairs explains the wrench, more refined pairs cover more of
+it (Table I steady-dual); 64 adds little more, costs time, and with an anchor every pair
+carries a copy of it into the published cloud (Table III); figures:
 docs/eval/settings.md#refined-pairs."""
 DEFAULT_REFINED_SINGLE = N_SAMPLES
 """Candidates refined per single-contact inference: all of them. Fewer, chosen by the QP
