@@ -4,6 +4,8 @@ them, touchable faces that no neighbour covers."""
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -38,8 +40,20 @@ def regenerated(tmp_path_factory):
     return out
 
 
+NUMBER = re.compile(r"-?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?")
+
+
 def test_regenerated_urdf_is_identical(regenerated):
-    assert (regenerated / URDF_NAME).read_text() == (DESCRIPTION_DIR / URDF_NAME).read_text()
+    """The same text, every number the same to 1e-12 relative or 1e-15 absolute: the
+    inertia tensors (kg m^2, about 1e-2) are 3 x 3 products whose last bits depend on the
+    CPU's BLAS kernel (on an AMD machine the diagonal differs in the 16th digit, and an
+    off-diagonal term of 5e-10, a difference of products 1e-2 large, in the 9th)."""
+    fresh = (regenerated / URDF_NAME).read_text()
+    shipped = (DESCRIPTION_DIR / URDF_NAME).read_text()
+    assert NUMBER.split(fresh) == NUMBER.split(shipped)
+    a = np.array(NUMBER.findall(fresh), dtype=float)
+    b = np.array(NUMBER.findall(shipped), dtype=float)
+    assert len(a) == len(b) and np.allclose(a, b, rtol=1e-12, atol=1e-15)
 
 
 def test_regenerated_shell_pieces_and_mask_are_identical(regenerated):
