@@ -268,6 +268,20 @@ def _merged_cloud(samples_base: np.ndarray, source_indices: np.ndarray,
 
 
 @dataclass
+class _Verdict:
+    """`Refinement._count`'s answer: how many contacts, and from what."""
+
+    n_contacts: int
+    trial_gain: float | None
+    """A dual count kept only if the pair's objective is below this times the single's
+    (None: the count stands)."""
+    anchor: Anchor | None
+    """Contact 1 for the pair: the one from history, or the window's."""
+    single: tuple[Refined, _Candidates, np.ndarray] | None
+    """The single-contact refinement (refined, candidates, objectives), when one ran."""
+
+
+@dataclass
 class _Candidates:
     """Candidates to refine: m of n_c contacts each (base_link)."""
 
@@ -465,56 +479,20 @@ class Refinement:
         kin = self.checker.kin
         kin.update(q)
         w_hat = np.asarray(w_hat, dtype=float)
-        n_c = est.n_contacts
-        check_single = n_c == 2 and self.dual_residual_min is not None and not (
-            self.keep_confident_duals and est.p_dual >= CONFIDENT_DUAL_P
-            and window is not None and steady_force(np.asarray(window, float)))
-        try_dual, gain = False, self.dual_gain
-        if n_c == 1 or check_single:
-            cand = self._single_candidates(q, w_hat, contacts,
-                                           CHECK_SINGLE_CANDIDATES if check_single else None)
-            if self.line_search and not check_single:
-                cand = self._with_line_entries(cand, kin, w_hat)
-            if anchor is not None:
-                cand = self._with_tracked(cand, [anchor], kin)
-            out, cand, objective = self._refine(kin, w_hat, cand, deadline_s)
-            single = out, cand
-            residual = out.residual[0]
-            if check_single:  # one contact explains it down to the noise: one contact
-                n_c = 1 if residual < self.dual_residual_min else 2
-                if n_c == 1 and self.onset_gain is not None and anchor is not None \
-                        and not past(deadline_s) and self._jumped(kin, anchor, w_hat, out):
-                    n_c, try_dual, gain = 2, True, self.onset_gain
-                elif n_c == 1 and anchor is None:
-                    anchor = self._onset_anchor(kin, q, window, contacts, deadline_s)
-                    if anchor is not None:  # a second contact began inside the window
-                        n_c, try_dual, gain = 2, True, self.onset_gain
-            elif self.single_residual_max is not None \
-                    and residual > self.single_residual_max:
-                found = self._searched_single(kin, w_hat, contacts, deadline_s)
-                if found is None:
-                    n_c = 2
-                else:
-                    out, cand, objective = found
-                    single = out, cand
-            elif self.dual_gain is not None and anchor is not None \
-                    and objective[0] > DUAL_CHECK_ABOVE and not past(deadline_s):
-                n_c, try_dual = 2, True  # kept only if two contacts explain it far better
-                gain = self.dual_gain if pair is None or self.tracked_dual_gain is None \
-                    else self.tracked_dual_gain
-            elif anchor is None:
-                anchor = self._onset_anchor(kin, q, window, contacts, deadline_s)
-                if anchor is not None:  # a second contact began inside the window
-                    n_c, try_dual, gain = 2, True, self.onset_gain
-        if n_c == 2 and anchor is None:
-            anchor = self._window_anchor(kin, q, window, contacts, deadline_s)
-        if n_c == 2:
+        verdict = self._count(kin, q, w_hat, est, contacts, anchor, pair, window, deadline_s)
+        n_c, anchor = verdict.n_contacts, verdict.anchor
+        if n_c == 1:
+            out, cand, _ = verdict.single
+        else:
+            if anchor is None:
+                anchor = self._window_anchor(kin, q, window, contacts, deadline_s)
             cand = self._dual_candidates(kin, w_hat, est, contacts, anchor, deadline_s)
             if pair is not None:
                 cand = self._with_tracked(cand, list(pair), kin)
             out, cand, dual_objective = self._refine(kin, w_hat, cand, deadline_s)
-            if try_dual and not dual_objective[0] < gain * objective[0]:
-                (out, cand), n_c = single, 1
+            if verdict.trial_gain is not None \
+                    and not dual_objective[0] < verdict.trial_gain * verdict.single[2][0]:
+                (out, cand, _), n_c = verdict.single, 1  # two contacts not far better
         best = 0  # candidates come best first
         qp = self.checker.solve(q, w_hat, out.points_base[best], out.link_ids[best],
                                 out.normals_base[best], self.weights)
@@ -525,6 +503,74 @@ class Refinement:
                                cand.pick, out.link_ids[best], out.forces_base[best],
                                self._force_std(kin, w_hat, out, best), cloud,
                                out.iterations < self.refiner.iterations)
+
+    def _count(self, kin: Kinematics, q: np.ndarray, w_hat: np.ndarray,
+               est: ContactEstimate, contacts: SurfaceContacts, anchor: Anchor | None,
+               pair: tuple[Anchor, Anchor] | None, window: np.ndarray | None,
+               deadline_s: float | None) -> _Verdict:
+        """How many contacts to refine, from the classifier's count and what one contact
+        leaves of the wrench (the single-contact refinement, when the count is 1 or a
+        dual estimate is checked), rule by rule:
+
+        - dual, checked (`dual_residual_min`; not a confident dual in a steady window,
+          `keep_confident_duals`): single when one contact leaves less than
+          dual_residual_min, and then tried as dual (`onset_gain`) when its force jumped
+          from the anchor's, or, without an anchor, when the window shows a second
+          onset (`_onset_anchor`);
+        - single above `single_residual_max`: the surface search's single contact
+          (`single_search`) when it explains the wrench, else dual;
+        - single with an anchor, objective above DUAL_CHECK_ABOVE: tried as dual
+          (`dual_gain`, `tracked_dual_gain` with a tracked pair);
+        - single without an anchor: tried as dual when the window shows a second onset.
+        A dual "tried" is kept only if its objective is below trial_gain times the
+        single's."""
+        n_c = est.n_contacts
+        check_single = n_c == 2 and self.dual_residual_min is not None and not (
+            self.keep_confident_duals and est.p_dual >= CONFIDENT_DUAL_P
+            and window is not None and steady_force(np.asarray(window, float)))
+        if n_c == 2 and not check_single:
+            return _Verdict(2, None, anchor, None)
+        cand = self._single_candidates(q, w_hat, contacts,
+                                       CHECK_SINGLE_CANDIDATES if check_single else None)
+        if self.line_search and not check_single:
+            cand = self._with_line_entries(cand, kin, w_hat)
+        if anchor is not None:
+            cand = self._with_tracked(cand, [anchor], kin)
+        single = self._refine(kin, w_hat, cand, deadline_s)
+        out, _, objective = single
+        residual = out.residual[0]
+        if check_single:
+            if not residual < self.dual_residual_min:
+                return _Verdict(2, None, anchor, single)
+            if anchor is None:
+                return self._onset_verdict(kin, q, window, contacts, deadline_s, single)
+            if self.onset_gain is not None and not past(deadline_s) \
+                    and self._jumped(kin, anchor, w_hat, out):
+                return _Verdict(2, self.onset_gain, anchor, single)
+            return _Verdict(1, None, anchor, single)
+        if self.single_residual_max is not None and residual > self.single_residual_max:
+            found = self._searched_single(kin, w_hat, contacts, deadline_s)
+            if found is None:
+                return _Verdict(2, None, anchor, single)
+            return _Verdict(1, None, anchor, found)
+        if self.dual_gain is not None and anchor is not None \
+                and objective[0] > DUAL_CHECK_ABOVE and not past(deadline_s):
+            gain = self.dual_gain if pair is None or self.tracked_dual_gain is None \
+                else self.tracked_dual_gain
+            return _Verdict(2, gain, anchor, single)
+        if anchor is None:
+            return self._onset_verdict(kin, q, window, contacts, deadline_s, single)
+        return _Verdict(1, None, anchor, single)
+
+    def _onset_verdict(self, kin: Kinematics, q: np.ndarray, window: np.ndarray | None,
+                       contacts: SurfaceContacts, deadline_s: float | None,
+                       single: tuple[Refined, _Candidates, np.ndarray]) -> _Verdict:
+        """Without history, one contact: tried as dual (`onset_gain`) from the window's
+        anchor when a second contact began inside the window, else single."""
+        anchor = self._onset_anchor(kin, q, window, contacts, deadline_s)
+        if anchor is None:
+            return _Verdict(1, None, None, single)
+        return _Verdict(2, self.onset_gain, anchor, single)
 
     def _window_anchor(self, kin: Kinematics, q: np.ndarray, window: np.ndarray | None,
                        contacts: SurfaceContacts, deadline_s: float | None
