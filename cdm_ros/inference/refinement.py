@@ -231,6 +231,13 @@ on validation seeds 901-904 it lowers Table I steady-dual M-RMSE (5 mm a little 
 but it costs single-contact precision); figures: docs/eval/settings.md#published-cloud."""
 
 
+def _squared_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(n, k) squared distances between points a (n, 3) and b (k, 3), by one product
+    (a tenth of the time of the differences' norms for the cloud's 64 x 96; its rounding,
+    ~1e-16 m^2, is far below the (2 mm)^2 it is compared with)."""
+    return (a * a).sum(1)[:, None] + (b * b).sum(1)[None] - 2.0 * a @ b.T
+
+
 def _merged_cloud(samples_base: np.ndarray, source_indices: np.ndarray,
                   refined_base: np.ndarray) -> np.ndarray:
     """See `RefinedEstimate.merged_cloud`: samples (n_p, 3), source_indices (m, n_c),
@@ -243,27 +250,25 @@ def _merged_cloud(samples_base: np.ndarray, source_indices: np.ndarray,
     from_sample = np.flatnonzero(src >= 0)
     in_place[from_sample[np.unique(src[from_sample], return_index=True)[1]]] = True
     cloud[src[in_place]] = refined_base[in_place]
-    extra = refined_base[~in_place]  # candidate-major: the best come first
-    if not len(extra):
+    if in_place.all():
         return cloud
-    gap = np.linalg.norm(cloud[:, None] - refined_base[None], axis=2).min(1)
+    gap = _squared_distances(cloud, refined_base).min(1)
     gap[src[in_place]] = -np.inf  # never taken as free slots
     free = len(cloud) - int(in_place.sum())
     slots = iter([*np.argsort(gap)[::-1][:free],  # the unrefined samples, farthest first
                   *dict.fromkeys(src[in_place][::-1])])  # then refined, worst-ranked first
-    placed = list(refined_base[in_place])
-    for point, at_rank in zip(extra, np.flatnonzero(~in_place)):
-        if placed and np.linalg.norm(np.asarray(placed) - point, axis=1).min() \
-                < CLOUD_DUPLICATE_M:
+    owner = dict(zip(src[in_place].tolist(), np.flatnonzero(in_place).tolist()))
+    extras = np.flatnonzero(~in_place)  # ranks, best first
+    close = _squared_distances(refined_base[extras], refined_base) < CLOUD_DUPLICATE_M**2
+    placed = set(np.flatnonzero(in_place).tolist())
+    for rank, near in zip(extras.tolist(), close):
+        if not placed.isdisjoint(np.flatnonzero(near).tolist()):
             continue  # the same point again: the sample it would replace says more
         slot = next(slots, None)
-        if slot is None:
-            break
-        worse = np.flatnonzero(in_place & (src == slot))
-        if len(worse) and worse.min() < at_rank:
-            break  # that slot holds a better-ranked refined point: keep it
-        cloud[slot] = point
-        placed.append(point)
+        if slot is None or owner.get(slot, rank) < rank:
+            break  # no slot left, or it holds a better-ranked refined point: keep it
+        cloud[slot] = refined_base[rank]
+        placed.add(rank)
     return cloud
 
 
