@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cdm_ros.constants import FRICTION_MU, SIM_DT, WINDOW_STEPS
+from cdm_ros.constants import FRICTION_MU, WINDOW_STEPS
 from cdm_ros.dataset.validate import observer_noise_sigma
-from cdm_ros.estimation.dob import observer_gains
+from cdm_ros.estimation.dob import step_share
 from cdm_ros.inference.engine import ContactEstimate
 from cdm_ros.inference.refinement import (
     CLOUD_DUPLICATE_M,
@@ -321,8 +321,7 @@ def test_a_dual_estimate_one_contact_explains_stays_dual_when_its_force_jumped()
 def _dob_rise(steps: int, onset: int) -> np.ndarray:
     """(steps,) the share of a step the DOB has closed at each sample, for a step at
     sample `onset` (negative: before the first): its first-order response."""
-    k = np.arange(steps) - onset
-    return np.where(k >= 0, 1.0 - (1.0 - observer_gains().min() * SIM_DT) ** (k + 1), 0.0)
+    return step_share(np.arange(steps) - onset + 1).min(axis=1)
 
 
 def _onset_in_window_case(seed: int, onset: int | None = None):

@@ -37,6 +37,14 @@ def observer_gains(gain_joint: float = DEFAULT_GAIN_JOINT,
     return np.repeat([gain_joint, gain_base], [7, 6]).astype(float)
 
 
+def step_share(steps: np.ndarray) -> np.ndarray:
+    """(..., 13) the share of a wrench step the observers' output holds `steps` (...)
+    samples after it, per channel: 1 - (1 - K dt)^k (0 for k <= 0; the discrete
+    first-order response at the default gains and SIM_DT)."""
+    k = np.maximum(np.asarray(steps, dtype=float), 0.0)[..., None]
+    return 1.0 - (1.0 - observer_gains() * SIM_DT) ** k
+
+
 class DisturbanceObserver:
     """Estimates W_ext (13,) = [tau_ext (7) N m, F_ext (3) N, T_ext (3) N m].
 

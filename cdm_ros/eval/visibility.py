@@ -16,8 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cdm_ros.constants import SIM_DT
-from cdm_ros.estimation.dob import observer_gains
+from cdm_ros.estimation.dob import step_share
 from cdm_ros.robot.contact_wrench import wrench_matrices
 from cdm_ros.robot.kinematics import Kinematics
 
@@ -28,8 +27,7 @@ sigmas (noise-weighted norm): the rule `rival_contacts` uses for "explains as we
 
 def seen_share(age_steps: np.ndarray) -> np.ndarray:
     """(n, 13) phi(k) per channel of contacts that began age_steps (n,) samples ago."""
-    age = np.asarray(age_steps, dtype=float).reshape(-1, 1)
-    return 1.0 - (1.0 - observer_gains() * SIM_DT) ** np.maximum(age, 0.0)
+    return step_share(np.asarray(age_steps, dtype=float).reshape(-1))
 
 
 def contact_snr(kin: Kinematics, links: np.ndarray, points_base: np.ndarray,

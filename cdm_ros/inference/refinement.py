@@ -20,7 +20,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from cdm_ros.constants import FORCE_PRIOR_N_PER_S, N_SAMPLES, SIM_DT, WINDOW_STEPS
-from cdm_ros.estimation.dob import observer_gains
+from cdm_ros.estimation.dob import step_share
 from cdm_ros.inference.engine import ContactEstimate
 from cdm_ros.inference.line_of_action import base_line, pushing_entries
 from cdm_ros.inference.second_contact import (
@@ -166,15 +166,14 @@ def settled_onset(window: np.ndarray, sigma: np.ndarray) -> bool:
     rising to an onset just before the window. window (T, 13) DOB estimates, oldest
     first; sigma (13,) the noise per channel.
 
-    After an onset the DOB closes a share rise(j) = 1 - (1 - g dt)^j of the gap in j
-    samples (g: `observer_gains`); a change c_j over the first j samples then means a
+    After an onset the DOB closes a share rise(j) of the gap in j samples (`step_share`,
+    its slowest channel); a change c_j over the first j samples then means a
     gap of c_j / rise(j) at the oldest one. Settled when, over some span of j =
     WINDOW_ANCHOR_EARLY_STEPS..WINDOW_ANCHOR_FLAT_STEPS samples, that gap is below the
     one WINDOW_ANCHOR_FLAT allows over the longest: a second contact that began within
     the first samples moves the later ones, not the first few."""
-    gain = float(observer_gains().min())
     spans = np.arange(WINDOW_ANCHOR_EARLY_STEPS, WINDOW_ANCHOR_FLAT_STEPS + 1)
-    rise = 1.0 - (1.0 - gain * SIM_DT) ** spans
+    rise = step_share(spans).min(axis=1)
     change = np.linalg.norm((window[spans] - window[0]) / sigma, axis=1)
     return bool((change / rise).min() < WINDOW_ANCHOR_FLAT / rise[-1])
 
