@@ -83,7 +83,8 @@ def test_meta_records_the_sampler_and_refinement_settings(report):
     assert result["meta"]["levers"] == {
         "force_prior_n_per_s": FORCE_PRIOR_N_PER_S, "search_points": SEARCH_POINTS,
         "pair_search": PAIR_SEARCH, "pushing_first": True, "single_search": True,
-        "line_search": True, "edge_normals": True, "keep_confident_duals": True,
+        "line_search": True, "edge_normals": True, "spread_cloud": True,
+        "keep_confident_duals": True,
         "cone_select": True, "count_check": True, "count_from_history": True,
         "window_anchor": True, "switch_cost": SWITCH_COST}
 
@@ -96,7 +97,7 @@ def test_lever_flags_turn_each_lever_off_and_name_it_in_the_command():
     args = parser.parse_args(["--force-prior", "off", "--search-points", "0",
                               "--pair-search", "0", "--pushing-first", "off",
                               "--single-search", "off", "--line-search", "off",
-                              "--edge-normals", "off",
+                              "--edge-normals", "off", "--spread-cloud", "off",
                               "--keep-confident-duals", "off",
                               "--cone-select", "off",
                               "--count-check", "off",
@@ -106,7 +107,7 @@ def test_lever_flags_turn_each_lever_off_and_name_it_in_the_command():
     assert levers(args) == {"force_prior_n_per_s": None, "search_points": 0,
                             "pair_search": 0, "pushing_first": False,
                             "single_search": False, "line_search": False,
-                            "edge_normals": False,
+                            "edge_normals": False, "spread_cloud": False,
                             "keep_confident_duals": False,
                             "cone_select": False,
                             "count_check": False, "count_from_history": False,
@@ -114,7 +115,7 @@ def test_lever_flags_turn_each_lever_off_and_name_it_in_the_command():
     assert lever_flags(args) == (" --force-prior off --search-points 0 --pair-search 0"
                                  " --switch-cost 0 --pushing-first off --single-search off"
                                  " --line-search off --edge-normals off"
-                                 " --keep-confident-duals off --cone-select off"
+                                 " --spread-cloud off --keep-confident-duals off --cone-select off"
                                  " --count-check off --count-from-history off"
                                  " --window-anchor off")
     assert lever_flags(parser.parse_args([])) == ""
@@ -124,10 +125,11 @@ def test_lever_flags_turn_each_lever_off_and_name_it_in_the_command():
             parse_rate(bad)
 
 
-@pytest.mark.parametrize("flag", ["--refined-single", "--refined-pairs"])
-def test_refined_counts_out_of_range_are_refused(flag):
-    with pytest.raises(SystemExit, match=rf"{flag} must be in 1\.\.64"):
-        main(["eval", "--seed", "1001", "--trajectories", "1", flag, "0"])
+@pytest.mark.parametrize("flag, most", [("--refined-single", 64), ("--refined-pairs", 256)])
+def test_refined_counts_out_of_range_are_refused(flag, most):
+    for bad in ("0", str(most + 1)):
+        with pytest.raises(SystemExit, match=rf"{flag} must be in 1\.\.{most}"):
+            main(["eval", "--seed", "1001", "--trajectories", "1", flag, bad])
 
 
 def test_ddim_tail_option_parses_and_refuses_bad_tails(tmp_path):

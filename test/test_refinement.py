@@ -12,8 +12,10 @@ from cdm_ros.inference.engine import ContactEstimate
 from cdm_ros.inference.refinement import (
     CLOUD_DUPLICATE_M,
     LINE_PICK,
+    SPREAD_RESIDUAL_GAP,
     Refinement,
     _merged_cloud,
+    _spread_cloud,
     count_check_settings,
     settled_onset,
 )
@@ -75,12 +77,15 @@ def test_anchored_dual_finds_the_second_contact_among_scattered_samples(seed):
     assert np.all(out.source_indices[:, 1] != -1)
     assert np.all(out.best_links == links)
     assert np.linalg.norm(out.centers_base - points, axis=1).max() < 2e-3
-    # the merged cloud keeps n_p points and holds the refined pair
+    # the published (spread) cloud keeps n_p points and holds the refined pair; the
+    # cloud by rank holds it or a point that repeats it (within CLOUD_DUPLICATE_M)
+    assert out.cloud_base.shape == samples.shape
+    assert np.array_equal(out.cloud_base[:2], out.centers_base)
     cloud = out.merged_cloud(samples)
     assert cloud.shape == samples.shape
-    assert np.linalg.norm(cloud[:, None] - out.centers_base[None], axis=2).min(0).max() < 1e-12
-    # the published cloud: every point on the robot's surface
-    assert out.cloud_base.shape == samples.shape
+    gap = np.linalg.norm(cloud[:, None] - out.centers_base[None], axis=2).min(0)
+    assert gap.max() < CLOUD_DUPLICATE_M
+    # every published point on the robot's surface
     d, _, _ = surface.signed_distance_base(out.cloud_base, pos, rot)
     assert np.abs(d).min(axis=1).max() < 1e-9
 
@@ -110,6 +115,47 @@ def test_a_refined_point_that_repeats_one_in_the_cloud_leaves_the_sample_it_woul
     assert np.array_equal(cloud[:2], refined[[0, 2]])
     assert np.array_equal(cloud[3], refined[3])  # the farther one, in the farthest slot
     assert np.array_equal(cloud[2], samples[2])  # the repeat replaced nothing
+
+
+def test_a_dual_cloud_covers_the_whole_family_of_pairs_that_explain_the_wrench():
+    """96 pairs explain the wrench equally well (residual 1), the 60 best-ranked within
+    1 cm of (0, 0, 0), the others along 10 cm of x, the true contact at one of them
+    (x = 7.9 cm): the spread cloud publishes a point within 3 mm of it (the pairs are
+    2.6 mm apart), the cloud by rank none within 5 cm (its slots go to the crowd)."""
+    rng = np.random.default_rng(0)
+    samples = rng.normal(0.0, 0.3, (64, 3))
+    crowd = rng.uniform(-0.005, 0.005, (60, 2, 3))
+    along = np.zeros((36, 2, 3))
+    along[:, :, 0] = np.linspace(0.01, 0.10, 36)[:, None]
+    along[:, 1, 1] = 0.5  # the other contact of each pair, elsewhere
+    pairs = np.concatenate([crowd, along])
+    truth = along[27, 0]
+    residual = np.ones(len(pairs))
+    spread = _spread_cloud(samples, pairs, residual)
+    by_rank = _merged_cloud(samples, np.arange(192).reshape(96, 2) % 64,
+                            pairs.reshape(-1, 3))
+    assert spread.shape == samples.shape
+    assert np.linalg.norm(spread - truth, axis=1).min() < 3e-3
+    assert np.linalg.norm(by_rank - truth, axis=1).min() > 0.05
+
+
+def test_the_dual_cloud_leaves_out_implausible_pairs_and_repeats_and_fills_with_far_samples():
+    """The best pair's points come first; a pair whose squared residual exceeds the best's
+    by more than SPREAD_RESIDUAL_GAP and a point within CLOUD_DUPLICATE_M of one taken are
+    left out; the free slots go to the samples farthest from the refined points."""
+    samples = np.array([[0.0, 0, 0], [0, 0, 1], [0, 0, 9], [0, 0, 5], [0, 0, 2]])
+    near = 0.5 * CLOUD_DUPLICATE_M
+    pairs = np.array([[[0.0, 0, 0.1], [0, 0, 0.2]],  # best
+                      [[0.0, 0, 0.1 + near], [0, 0, 0.3]],  # a repeat, and a new point
+                      [[5.0, 0, 0], [6, 0, 0]]])  # explains the wrench far worse
+    best = 1.0
+    residual = np.array([best, best, np.sqrt(best**2 + SPREAD_RESIDUAL_GAP + 0.1)])
+    cloud = _spread_cloud(samples, pairs, residual)
+    assert np.array_equal(cloud[:2], pairs[0])
+    assert np.array_equal(cloud[2], pairs[1, 1])
+    assert np.array_equal(cloud[3:], samples[[2, 3]])  # the farthest two, in sample order
+    residual[2] = np.sqrt(best**2 + SPREAD_RESIDUAL_GAP - 0.1)
+    assert (_spread_cloud(samples, pairs, residual)[:, 0] >= 5.0).sum() == 2
 
 
 def _single_case_with_samples_elsewhere(seed: int):

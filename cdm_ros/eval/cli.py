@@ -16,6 +16,7 @@ from cdm_ros.inference.refinement import (
     DEFAULT_REFINED_SINGLE,
     DUAL_GAIN,
     DUAL_RESIDUAL_MIN,
+    MAX_REFINED,
     SINGLE_RESIDUAL_MAX,
     SWITCH_COST,
     TRACKED_DUAL_GAIN,
@@ -71,6 +72,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--edge-normals", choices=("on", "off"), default="on",
                         help="a single candidate whose force the cone cuts is scored with "
                              "the cones of the faces around it too (default on)")
+    parser.add_argument("--spread-cloud", choices=("on", "off"), default="on",
+                        help="a dual estimate publishes a spread cover of the pairs that "
+                             "explain the wrench about as well as the best, not the "
+                             "best-ranked in the samples' places (default on)")
     parser.add_argument("--keep-confident-duals", choices=("on", "off"), default="on",
                         help="a dual estimate the classifier is sure of (p_dual >= "
                              f"{CONFIDENT_DUAL_P:g}) is not checked as single (default on)")
@@ -136,6 +141,7 @@ def levers(args: argparse.Namespace) -> dict:
             "single_search": args.single_search == "on",
             "line_search": args.line_search == "on",
             "edge_normals": args.edge_normals == "on",
+            "spread_cloud": args.spread_cloud == "on",
             "keep_confident_duals": args.keep_confident_duals == "on",
             "cone_select": args.cone_select == "on",
             "count_check": args.count_check == "on",
@@ -156,7 +162,7 @@ def lever_flags(args: argparse.Namespace) -> str:
     if args.switch_cost != SWITCH_COST:
         flags += f" --switch-cost {args.switch_cost:g}"
     for name in ("pushing_first", "single_search", "line_search", "edge_normals",
-                 "keep_confident_duals",
+                 "spread_cloud", "keep_confident_duals",
                  "cone_select",
                  "count_check", "count_from_history", "window_anchor"):
         if getattr(args, name) != "on":
@@ -214,10 +220,12 @@ def run(args: argparse.Namespace) -> int:
                           else args.world_trajectories)
     if world_trajectories <= 0:
         raise SystemExit("cdm eval: --world-trajectories must be positive")
-    for flag, value in (("--refined-single", args.refined_single),
-                        ("--refined-pairs", args.refined_pairs)):
-        if not 1 <= value <= N_SAMPLES:
-            raise SystemExit(f"cdm eval: {flag} must be in 1..{N_SAMPLES}")
+    # A sample starts one single-contact candidate, but pairs combine samples and
+    # search points: more pairs than samples is meaningful.
+    for flag, value, most in (("--refined-single", args.refined_single, N_SAMPLES),
+                              ("--refined-pairs", args.refined_pairs, MAX_REFINED)):
+        if not 1 <= value <= most:
+            raise SystemExit(f"cdm eval: {flag} must be in 1..{most}")
     try:
         engine = CDMEngine(args.models, seed=args.seed, ddim_tail=args.ddim_tail)
     except ValueError as err:  # a tail the sampler refuses
@@ -249,6 +257,7 @@ def run(args: argparse.Namespace) -> int:
                             single_search=args.single_search == "on",
                             line_search=args.line_search == "on",
                             edge_normals=args.edge_normals == "on",
+                            spread_cloud=args.spread_cloud == "on",
                             keep_confident_duals=args.keep_confident_duals == "on",
                             cone_select=args.cone_select == "on",
                             window_anchor=args.window_anchor == "on",

@@ -40,13 +40,16 @@ from cdm_ros.robot.contact_wrench import BASE_F, wrench_matrices
 from cdm_ros.robot.kinematics import Kinematics
 from cdm_ros.sensor_noise import DEFAULT_NOISE, SensorNoise
 
-DEFAULT_REFINED = 48
+DEFAULT_REFINED = 96
 """Pairs refined per dual-contact inference (the k-means pairing, used only without the
 pair search, pairs at most the smaller cluster's size).
-Why 48: where a family of pairs explains the wrench, more refined pairs cover more of
-it (Table I steady-dual); 64 adds little more, costs time, and with an anchor every pair
-carries a copy of it into the published cloud (Table III); figures:
-docs/eval/settings.md#refined-pairs."""
+Why 96: where a family of pairs explains the wrench, more refined pairs cover more of
+it, and the published cloud takes a spread cover of them (`_spread_cloud`): Table I
+steady-dual is better with 96 than 48 or 64, 128 adds nothing, and each doubling costs
+about a fifth more refinement time; figures: docs/eval/settings.md#refined-pairs."""
+MAX_REFINED = 4 * N_SAMPLES
+"""Most pairs `cdm eval --refined-pairs` takes (each refined pair costs time; 128
+gave no more than 96)."""
 DEFAULT_REFINED_SINGLE = N_SAMPLES
 """Candidates refined per single-contact inference: all of them. Fewer, chosen by the QP
 score, leave the true contact's basin unvisited when the best-scored samples sit on a
@@ -207,9 +210,12 @@ class RefinedEstimate:
     best_force_std_n: np.ndarray
     """(n_c,) N standard deviation of those forces (sensor noise alone, per component)."""
     cloud_base: np.ndarray
-    """(n_p, 3) the published cloud: every CDM sample projected onto the surface of its
-    (SDF-nearest) link, the refined points in place of the samples they started from
-    (`merged_cloud` of the projected samples)."""
+    """(n_p, 3) the published cloud, base_link, every point on the robot's surface: of a
+    single estimate (or with `spread_cloud` off), every CDM sample projected onto its
+    (SDF-nearest) link with the refined points in place of the samples they started
+    from (`merged_cloud` of the projected samples); of a dual one, a spread cover of
+    the refined pairs that explain the wrench about as well as the best, then the
+    projected samples farthest from them (`_spread_cloud`)."""
     degraded: bool = False
     """A deadline stopped the refinement's iterations early (the best so far is used)."""
 
@@ -268,6 +274,45 @@ def _merged_cloud(samples_base: np.ndarray, source_indices: np.ndarray,
             break  # no slot left, or it holds a better-ranked refined point: keep it
         cloud[slot] = refined_base[rank]
         placed.add(rank)
+    return cloud
+
+
+SPREAD_RESIDUAL_GAP = 4.0
+"""A refined pair whose squared residual (`Refined.residual`, noise-weighted) is within
+this of the best pair's is as plausible as it (a likelihood ratio of e^-2 at most): its
+points may join a dual estimate's published cloud (`_spread_cloud`)."""
+
+
+def _spread_cloud(samples_base: np.ndarray, pairs_base: np.ndarray,
+                  residual: np.ndarray) -> np.ndarray:
+    """The published cloud of a dual estimate (n_p, 3) base_link: the best pair's two
+    points, then the points of the pairs within SPREAD_RESIDUAL_GAP of its squared
+    residual, each the farthest from those already taken (farthest-point selection,
+    down to CLOUD_DUPLICATE_M), then the projected samples, the farthest from the cloud
+    first. samples_base (n_p, 3); pairs_base (m, 2, 3), best first; residual (m,).
+
+    Where a family of pairs explains the wrench about as well (two contacts on
+    neighbouring links slide along a valley of the residual), the best-ranked pairs
+    crowd one part of it; a spread cover of the family puts a point near the truth
+    wherever in it the truth lies, and the samples left cover what no pair explains."""
+    n_p = len(samples_base)
+    plausible = residual**2 <= residual[0] ** 2 + SPREAD_RESIDUAL_GAP
+    points = pairs_base[plausible].reshape(-1, 3)  # the best pair's first
+    taken = [0, 1]
+    gap = _squared_distances(points, points[:2]).min(1)
+    gap[taken] = -np.inf
+    while len(taken) < n_p:
+        i = int(np.argmax(gap))
+        if not gap[i] >= CLOUD_DUPLICATE_M**2:
+            break  # every point left repeats one taken
+        taken.append(i)
+        gap = np.minimum(gap, _squared_distances(points, points[i:i + 1])[:, 0])
+        gap[i] = -np.inf
+    cloud = points[taken]
+    free = n_p - len(cloud)
+    if free:
+        far = np.argsort(_squared_distances(samples_base, cloud).min(1))[::-1][:free]
+        cloud = np.vstack([cloud, samples_base[np.sort(far)]])
     return cloud
 
 
@@ -393,6 +438,13 @@ class Refinement:
     edge a refined point a few mm from the contact sits on a face whose normal differs
     by tens of degrees from the contact's own, and a true force near its cone's rim is
     then outside that face's cone: the true contact's basin scored as if it pulled.
+    spread_cloud: True (default): a dual estimate publishes the best pair's points, a
+    farthest-point cover of the points of the pairs whose squared residual is within
+    SPREAD_RESIDUAL_GAP of the best's, and the projected samples farthest from those
+    (`_spread_cloud`); False: the refined points in the places of the samples they
+    started from, by rank (`merged_cloud`). Two contacts on neighbouring links often
+    leave a family of pairs that explain the wrench equally well, and the best-ranked
+    pairs crowd one part of it.
     keep_confident_duals: True (default): a dual estimate the classifier is sure of
     (p_dual >= CONFIDENT_DUAL_P) in a window whose base force is steady
     (`steady_force`) is not checked as single (`dual_residual_min`): that check is for
@@ -416,7 +468,8 @@ class Refinement:
                  keep_confident_duals: bool = True, line_search: bool = True,
                  edge_normals: bool = True,
                  tracked_dual_gain: float | None = TRACKED_DUAL_GAIN,
-                 onset_gain: float | None = ONSET_GAIN) -> None:
+                 onset_gain: float | None = ONSET_GAIN,
+                 spread_cloud: bool = True) -> None:
         if force_prior_n_per_s is not None and not force_prior_n_per_s > 0:
             raise ValueError(f"force_prior_n_per_s must be positive, got {force_prior_n_per_s}")
         self.force_prior_n_per_s = force_prior_n_per_s
@@ -440,6 +493,7 @@ class Refinement:
         self.edge_normals = edge_normals
         self.tracked_dual_gain = tracked_dual_gain
         self.onset_gain = onset_gain
+        self.spread_cloud = spread_cloud
 
     def _project(self, est: ContactEstimate, q: np.ndarray) -> SurfaceContacts:
         """Samples onto their links. With the engine's SDF distances the link is known
@@ -501,7 +555,10 @@ class Refinement:
         qp = self.checker.solve(q, w_hat, out.points_base[best], out.link_ids[best],
                                 out.normals_base[best], self.weights)
         points = out.points_base.reshape(-1, 3)
-        cloud = _merged_cloud(contacts.points, cand.pick, points)
+        if n_c == 2 and self.spread_cloud:
+            cloud = _spread_cloud(contacts.points, out.points_base, out.residual)
+        else:
+            cloud = _merged_cloud(contacts.points, cand.pick, points)
         return RefinedEstimate(points, n_c, out.points_base[best], out.residual,
                                out.forces_base, qp, (time.perf_counter() - t0) * 1e3,
                                cand.pick, out.link_ids[best], out.forces_base[best],
