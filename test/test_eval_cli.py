@@ -12,6 +12,7 @@ from cdm_ros.constants import DDIM_TAIL, FORCE_PRIOR_N_PER_S, PAIR_SEARCH
 from cdm_ros.eval.cli import parse_rate, parse_tail
 from cdm_ros.inference.refinement import (
     DEFAULT_REFINED,
+    DEFAULT_REFINED_ANCHORED,
     DEFAULT_REFINED_SINGLE,
     SWITCH_COST,
 )
@@ -80,6 +81,7 @@ def test_meta_records_the_sampler_and_refinement_settings(report):
     assert result["meta"]["ddim_timesteps"] == [*range(1000, 0, -100), *DDIM_TAIL]
     assert result["meta"]["refined_single"] == DEFAULT_REFINED_SINGLE
     assert result["meta"]["refined_pairs"] == DEFAULT_REFINED
+    assert result["meta"]["anchored_pairs"] == DEFAULT_REFINED_ANCHORED
     assert result["meta"]["levers"] == {
         "force_prior_n_per_s": FORCE_PRIOR_N_PER_S, "search_points": SEARCH_POINTS,
         "pair_search": PAIR_SEARCH, "pushing_first": True, "single_search": True,
@@ -125,7 +127,8 @@ def test_lever_flags_turn_each_lever_off_and_name_it_in_the_command():
             parse_rate(bad)
 
 
-@pytest.mark.parametrize("flag, most", [("--refined-single", 64), ("--refined-pairs", 256)])
+@pytest.mark.parametrize("flag, most", [("--refined-single", 64), ("--refined-pairs", 256),
+                                        ("--anchored-pairs", 256)])
 def test_refined_counts_out_of_range_are_refused(flag, most):
     for bad in ("0", str(most + 1)):
         with pytest.raises(SystemExit, match=rf"{flag} must be in 1\.\.{most}"):

@@ -697,6 +697,11 @@ def test_the_pair_search_refines_m_pairs_however_unevenly_the_samples_split():
         out = Refinement(m=m)(est, sc.q0, w)
         assert out.n_contacts == 2 and len(out.residuals) == m
     assert len(Refinement(pair_search=0)(est, sc.q0, w).residuals) == 4
+    # with contact 1 anchored, m_anchored pairs (contact 2's completions), not m
+    anchor = Anchor.from_base(kin, int(links[0]), points[0])
+    out = Refinement(m=32, m_anchored=12)(est, sc.q0, w, anchor)
+    assert out.n_contacts == 2 and len(out.residuals) == 12
+    assert np.all(out.source_indices[:, 0] == -1)
 
 
 @pytest.mark.parametrize("seed", [3, 4])

@@ -13,6 +13,7 @@ from cdm_ros.files import write_json_atomic
 from cdm_ros.inference.refinement import (
     CONFIDENT_DUAL_P,
     DEFAULT_REFINED,
+    DEFAULT_REFINED_ANCHORED,
     DEFAULT_REFINED_SINGLE,
     DUAL_GAIN,
     DUAL_RESIDUAL_MIN,
@@ -46,8 +47,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="single-contact candidates refined per inference (default "
                              f"{DEFAULT_REFINED_SINGLE})")
     parser.add_argument("--refined-pairs", type=int, default=DEFAULT_REFINED,
-                        help="dual-contact pairs refined per inference (default "
-                             f"{DEFAULT_REFINED})")
+                        help="dual-contact pairs refined per inference without an anchor "
+                             f"(default {DEFAULT_REFINED})")
+    parser.add_argument("--anchored-pairs", type=int, default=DEFAULT_REFINED_ANCHORED,
+                        help="dual-contact pairs refined per inference with contact 1 "
+                             f"anchored (default {DEFAULT_REFINED_ANCHORED})")
     # The dual-contact levers (cdm_ros/inference/refinement.py), each on by default.
     parser.add_argument("--force-prior", type=parse_rate, default=FORCE_PRIOR_N_PER_S,
                         help="growth (N/s) of a remembered contact force's std, or 'off' "
@@ -223,7 +227,8 @@ def run(args: argparse.Namespace) -> int:
     # A sample starts one single-contact candidate, but pairs combine samples and
     # search points: more pairs than samples is meaningful.
     for flag, value, most in (("--refined-single", args.refined_single, N_SAMPLES),
-                              ("--refined-pairs", args.refined_pairs, MAX_REFINED)):
+                              ("--refined-pairs", args.refined_pairs, MAX_REFINED),
+                              ("--anchored-pairs", args.anchored_pairs, MAX_REFINED)):
         if not 1 <= value <= most:
             raise SystemExit(f"cdm eval: {flag} must be in 1..{most}")
     try:
@@ -249,7 +254,8 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit("cdm eval: --pair-search must be >= 0")
     if not args.switch_cost >= 0:
         raise SystemExit("cdm eval: --switch-cost must be >= 0")
-    refinement = Refinement(m=args.refined_pairs, m_single=args.refined_single,
+    refinement = Refinement(m=args.refined_pairs, m_anchored=args.anchored_pairs,
+                            m_single=args.refined_single,
                             force_prior_n_per_s=args.force_prior,
                             search_points=args.search_points,
                             pair_search=args.pair_search,
@@ -291,6 +297,7 @@ def run(args: argparse.Namespace) -> int:
                       "ddim_timesteps": [int(k) for k in engine.sampler.timesteps()],
                       "refined_single": args.refined_single,
                       "refined_pairs": args.refined_pairs,
+                      "anchored_pairs": args.anchored_pairs,
                       "levers": levers(args),
                       "onset_trajectories": args.onset_trajectories,
                       "worlds": list(args.worlds),
@@ -309,6 +316,8 @@ def run(args: argparse.Namespace) -> int:
             command += f" --refined-single {args.refined_single}"
         if args.refined_pairs != DEFAULT_REFINED:
             command += f" --refined-pairs {args.refined_pairs}"
+        if args.anchored_pairs != DEFAULT_REFINED_ANCHORED:
+            command += f" --anchored-pairs {args.anchored_pairs}"
         command += lever_flags(args)
         if args.onset_trajectories:
             command += f" --onset-trajectories {args.onset_trajectories}"

@@ -47,6 +47,12 @@ Why 96: where a family of pairs explains the wrench, more refined pairs cover mo
 it, and the published cloud takes a spread cover of them (`_spread_cloud`): Table I
 steady-dual is better with 96 than 48 or 64, 128 adds nothing, and each doubling costs
 about a fifth more refinement time; figures: docs/eval/settings.md#refined-pairs."""
+DEFAULT_REFINED_ANCHORED = 48
+"""Pairs refined per dual-contact inference whose contact 1 is anchored (from history
+or the window's oldest sample): contact 1 is known, so the pairs differ in contact 2
+alone and fewer cover it. Why 48, not `DEFAULT_REFINED`'s 96: validation transition
+windows are as good or better (seed 903 0.70 -> 0.68 cm), Table III the same, in less
+time; figures: docs/eval/settings.md#refined-pairs."""
 MAX_REFINED = 4 * N_SAMPLES
 """Most pairs `cdm eval --refined-pairs` takes (each refined pair costs time; 128
 gave no more than 96)."""
@@ -353,7 +359,9 @@ class _Candidates:
 class Refinement:
     """Selects candidates from a ContactEstimate and refines them.
 
-    m: pairs refined for a dual estimate; m_single: candidates for a single one.
+    m: pairs refined for a dual estimate without an anchor (the pair search's);
+    m_anchored: with one (contact 1 from history or the window); m_single: candidates
+    for a single estimate.
     single_residual_max: None (off), or the residual (`Refined.residual`) above which a
     single-contact estimate is taken to be dual and refined as such (default
     SINGLE_RESIDUAL_MAX).
@@ -454,7 +462,7 @@ class Refinement:
     """
 
     def __init__(self, checker: QPChecker | None = None, refiner: SurfaceRefiner | None = None,
-                 m: int = DEFAULT_REFINED,
+                 m: int = DEFAULT_REFINED, m_anchored: int = DEFAULT_REFINED_ANCHORED,
                  single_residual_max: float | None = SINGLE_RESIDUAL_MAX,
                  m_single: int = DEFAULT_REFINED_SINGLE,
                  noise: SensorNoise = DEFAULT_NOISE,
@@ -483,7 +491,7 @@ class Refinement:
         self.noise = noise
         self.weights = noise_weights(noise.sigma_wrench())
         self.m, self.m_single = m, m_single
-        self.second = SecondContactSearch(self.refiner, m, search_points, pair_search,
+        self.second = SecondContactSearch(self.refiner, m_anchored, search_points, pair_search,
                                           pair_search_points, pushing_first,
                                           self.checker.mu, self.checker.edges)
         self.single_residual_max = single_residual_max

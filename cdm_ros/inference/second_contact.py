@@ -71,7 +71,7 @@ class SecondContactSearch:
     """The starts of a second contact and the least-squares searches over them.
 
     refiner: its `solve_forces` / `grid_costs` and its surface (for the search points);
-    m: pairs returned; search_points: size of the fixed set (0: the samples only);
+    m: pairs `complete` returns; search_points: size of the fixed set (0: the samples only);
     pair_search, pair_search_points, pushing_first: see `search_pairs`; mu, edges: the
     friction pyramid it checks the pairs' forces against (the QP checker's).
     """
