@@ -156,6 +156,9 @@ def test_the_dual_cloud_leaves_out_implausible_pairs_and_repeats_and_fills_with_
     assert np.array_equal(cloud[3:], samples[[2, 3]])  # the farthest two, in sample order
     residual[2] = np.sqrt(best**2 + SPREAD_RESIDUAL_GAP - 0.1)
     assert (_spread_cloud(samples, pairs, residual)[:, 0] >= 5.0).sum() == 2
+    # a best pair with no finite residual is still published, first
+    residual[0] = np.nan
+    assert np.array_equal(_spread_cloud(samples, pairs, residual)[:2], pairs[0])
 
 
 def _single_case_with_samples_elsewhere(seed: int):

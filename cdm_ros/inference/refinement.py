@@ -303,6 +303,7 @@ def _spread_cloud(samples_base: np.ndarray, pairs_base: np.ndarray,
     wherever in it the truth lies, and the samples left cover what no pair explains."""
     n_p = len(samples_base)
     plausible = residual**2 <= residual[0] ** 2 + SPREAD_RESIDUAL_GAP
+    plausible[0] = True  # the best pair is published whatever its residual (NaN too)
     points = pairs_base[plausible].reshape(-1, 3)  # the best pair's first
     taken = [0, 1]
     gap = _squared_distances(points, points[:2]).min(1)
