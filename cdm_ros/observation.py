@@ -6,7 +6,9 @@ An observation O_{t-T:t} at time t (the window's last 1 kHz sample) holds
   torque T_ext x y z (N m) about the base origin, base_link axes;
 - `q`: (7,) joint angles at t (rad);
 - `link_pos`: (7, 3) link frame origins at t, base_link (m);
-- `link_quat`: (7, 4) link frame orientations at t, (w, x, y, z).
+- `link_quat`: (7, 4) link frame orientations at t, (w, x, y, z);
+- `q_first`: (7,) joint angles at the window's oldest sample (rad), or None; not a
+  model input: the physics refinement uses it to check the window's oldest sample.
 
 The dataset writer, the training code, the ONNX export and cdm_node all build their
 inputs with the functions here; the normalisation statistics are computed from a
@@ -48,10 +50,14 @@ class Observation:
     """(7, 3) link frame origins (m) in base_link at t."""
     link_quat: np.ndarray
     """(7, 4) link orientations (w, x, y, z) at t."""
+    q_first: np.ndarray | None = None
+    """(7,) joint angles (rad) at the window's oldest sample, or None (not known)."""
 
     def __post_init__(self) -> None:
         shapes = {"wrench": (WINDOW_STEPS, WRENCH_DIM), "q": (N_JOINTS,),
                   "link_pos": (N_LINKS, 3), "link_quat": (N_LINKS, 4)}
+        if self.q_first is not None:
+            shapes["q_first"] = (N_JOINTS,)
         for name, shape in shapes.items():
             value = np.asarray(getattr(self, name), dtype=np.float32)
             if value.shape != shape:

@@ -725,3 +725,60 @@ def test_the_windows_onset_anchors_contact_1_on_its_line_of_action_when_no_sampl
     assert np.linalg.norm(out.centers_base - points, axis=1).max() < 5e-3
     off = Refinement(line_search=False)(est, sc.q0, both, window=window)
     assert np.linalg.norm(off.centers_base - points, axis=1).max() > 1e-2
+
+
+def _fixed_point_case(seed: int, motion_rad: float):
+    """One contact (the scenario's more distal) whose force turns by ~40 degrees and grows
+    1.5x between the window's
+    oldest sample (at q_first) and its newest (at q = q_first + motion_rad on every
+    joint), noise-free; the refined single candidates of the newest wrench."""
+    sc = _dual_case(4, seed=seed)
+    kin, ref = Kinematics(), Refinement()
+    q_first = np.asarray(sc.q0, float)
+    q = q_first + motion_rad
+    i, c = max(enumerate(sc.contacts), key=lambda ic: ic[1].link)  # the distal one
+    kin.update(q_first)
+    pos, rot = kin.link_poses()
+    point_first = to_base(np.array([c.link]), c.point_link[None], pos, rot)
+    force = np.asarray(sc.contacts_base(kin)[3][i], float)
+    w_first = contact_wrench(kin, np.array([c.link]), point_first, force[None])
+    kin.update(q)
+    pos, rot = kin.link_poses()
+    point = to_base(np.array([c.link]), c.point_link[None], pos, rot)
+    turned = 1.5 * (force + 0.8 * np.linalg.norm(force) * np.cross(force, [0, 0, 1])
+                    / max(np.linalg.norm(np.cross(force, [0, 0, 1])), 1e-9))
+    w_last = contact_wrench(kin, np.array([c.link]), point, turned[None])
+    window = np.vstack([np.tile(w_first, (30, 1)), np.tile(w_last, (WINDOW_STEPS - 30, 1))])
+    out = ref.refiner.refine(kin, w_last, np.array([[c.link]]), point[None])
+    return ref, kin, q, q_first, w_last, window, out
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_one_contact_whose_force_changes_explains_its_whole_window_at_one_point(seed):
+    """The window's oldest sample, at its own q, is explained by the newest's refined
+    point with a force of its own; ignoring 0.05 rad of motion between them it is not
+    (the kinematics is left at q either way)."""
+    ref, kin, q, q_first, w_last, window, out = _fixed_point_case(seed, 0.05)
+    assert ref._fixed_point_explains(kin, q, w_last, window, out, q_first)
+    assert np.allclose(kin.q, q)
+    assert not ref._fixed_point_explains(kin, q, w_last, window, out, None)
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_a_confident_dual_stays_dual_when_no_single_point_explains_its_whole_window(
+        seed):
+    """Contacts on neighbouring links, the second begun mid-window, the classifier sure
+    of two (p_dual 0.99), and one contact "explains" the newest wrench (dual_residual_min
+    raised): no single point explains the oldest sample too, so the estimate stays dual
+    with neither the onset trial (onset_gain off) nor the confident-dual rule (the force
+    is not steady); without `fixed_point_check` it is single; with p_dual 0.9 (not
+    confident) it is single."""
+    sc, points, est, both, window = _onset_in_window_case(seed)
+    sure = ContactEstimate(est.samples_base, 2, 0.99, points.copy(), True, 0.0)
+    kw = dict(dual_residual_min=1e6, onset_gain=None)
+    assert Refinement(**kw)(sure, sc.q0, both, window=window,
+                            window_q_first=sc.q0).n_contacts == 2
+    assert Refinement(**kw, fixed_point_check=False)(
+        sure, sc.q0, both, window=window, window_q_first=sc.q0).n_contacts == 1
+    assert Refinement(**kw)(est, sc.q0, both, window=window,
+                            window_q_first=sc.q0).n_contacts == 1

@@ -39,6 +39,7 @@ def test_window_keeps_the_last_T_samples_oldest_first() -> None:
     assert snap.first_stamp_ns == (last - WINDOW_STEPS + 1) * MS
     np.testing.assert_array_equal(snap.wrench[:, 0], np.arange(last - WINDOW_STEPS + 1, last + 1))
     np.testing.assert_allclose(snap.q, 0.01 * last)
+    np.testing.assert_allclose(snap.q_first, 0.01 * (last - WINDOW_STEPS + 1))
 
 
 def test_gap_empties_the_window() -> None:
@@ -62,6 +63,7 @@ def test_build_observation_uses_forward_kinematics_at_the_last_q() -> None:
     kin.update(np.full(7, 0.01 * WINDOW_STEPS))
     np.testing.assert_allclose(obs.link_pos, kin.link_poses()[0], atol=1e-6)
     np.testing.assert_allclose(np.linalg.norm(obs.link_quat, axis=1), 1.0, atol=1e-6)
+    np.testing.assert_allclose(obs.q_first, 0.01, atol=1e-7)  # the oldest sample's q
 
 
 def test_stamp_spacing_verdicts() -> None:
@@ -78,3 +80,13 @@ def test_stamp_spacing_verdicts() -> None:
     for period, tolerance in ((0.0, 0.25), (0.001, 0.5), (0.001, -0.1)):
         with pytest.raises(ValueError):
             StampSpacing(period, tolerance)
+
+
+def test_an_observation_refuses_a_first_q_of_the_wrong_shape_or_not_finite() -> None:
+    w = SampleWindow()
+    fill(w, 1, WINDOW_STEPS)
+    obs = build_observation(w.snapshot(), Kinematics())
+    for bad in (np.zeros(6), np.full(7, np.nan)):
+        with pytest.raises(ValueError, match="q_first"):
+            Observation(obs.wrench, obs.q, obs.link_pos, obs.link_quat, bad)
+    assert Observation(obs.wrench, obs.q, obs.link_pos, obs.link_quat).q_first is None

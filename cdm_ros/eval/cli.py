@@ -80,6 +80,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a dual estimate publishes a spread cover of the pairs that "
                              "explain the wrench about as well as the best, not the "
                              "best-ranked in the samples' places (default on)")
+    parser.add_argument("--fixed-point-check", choices=("on", "off"), default="on",
+                        help="a dual estimate one contact explains at the window's end "
+                             "stays dual when no single point explains its oldest sample "
+                             "too (default on)")
     parser.add_argument("--keep-confident-duals", choices=("on", "off"), default="on",
                         help="a dual estimate the classifier is sure of (p_dual >= "
                              f"{CONFIDENT_DUAL_P:g}) is not checked as single (default on)")
@@ -146,6 +150,7 @@ def levers(args: argparse.Namespace) -> dict:
             "line_search": args.line_search == "on",
             "edge_normals": args.edge_normals == "on",
             "spread_cloud": args.spread_cloud == "on",
+            "fixed_point_check": args.fixed_point_check == "on",
             "keep_confident_duals": args.keep_confident_duals == "on",
             "cone_select": args.cone_select == "on",
             "count_check": args.count_check == "on",
@@ -166,7 +171,7 @@ def lever_flags(args: argparse.Namespace) -> str:
     if args.switch_cost != SWITCH_COST:
         flags += f" --switch-cost {args.switch_cost:g}"
     for name in ("pushing_first", "single_search", "line_search", "edge_normals",
-                 "spread_cloud", "keep_confident_duals",
+                 "spread_cloud", "fixed_point_check", "keep_confident_duals",
                  "cone_select",
                  "count_check", "count_from_history", "window_anchor"):
         if getattr(args, name) != "on":
@@ -264,6 +269,7 @@ def run(args: argparse.Namespace) -> int:
                             line_search=args.line_search == "on",
                             edge_normals=args.edge_normals == "on",
                             spread_cloud=args.spread_cloud == "on",
+                            fixed_point_check=args.fixed_point_check == "on",
                             keep_confident_duals=args.keep_confident_duals == "on",
                             cone_select=args.cone_select == "on",
                             window_anchor=args.window_anchor == "on",

@@ -90,7 +90,8 @@ def make_window(rec, w_hat: np.ndarray, end: int, second_start: int | None,
                 kin: Kinematics) -> Window:
     links, points, normals, forces = contact_truth(rec, end, kin)
     pos, rot = kin.link_poses()  # contact_truth updated kin to q[end]
-    obs = Observation(w_hat[end - WINDOW_STEPS + 1: end + 1], rec.q[end], pos, quat_wxyz(rot))
+    first = end - WINDOW_STEPS + 1
+    obs = Observation(w_hat[first: end + 1], rec.q[end], pos, quat_wxyz(rot), rec.q[first])
     starts = np.array([c.start_step for c in rec.scenario.contacts], dtype=int)
     ages = end - starts[rec.active[end]]  # the contacts contact_truth returned, in order
     return Window(obs, w_hat[end], rec.q[end], contact_state(end, second_start), links,
@@ -159,7 +160,8 @@ class Evaluator:
                     continue  # no contact yet, or in contact over the whole window
                 win = make_window(rec, w_hat, int(end), second, self.kin)
                 est = self.engine.infer(win.obs)
-                refined = self.refinement(est, win.q, win.w_hat, window=win.obs.wrench)
+                refined = self.refinement(est, win.q, win.w_hat, window=win.obs.wrench,
+                                          window_q_first=win.obs.q_first)
                 r["m_rmse"].append(m_rmse(est.samples_base, win.points))
                 r["m_rmse_refined"].append(m_rmse(refined.cloud_base, win.points))
                 r["failure"].append(est.n_contacts != len(win.links))
@@ -174,7 +176,8 @@ class Evaluator:
         r.latency.append(est.latency_ms)
         visible = self._visible(win)
         self._score(r.table1[name], est.samples_base, est.n_contacts, win, visible)
-        refined = self.refinement(est, win.q, win.w_hat, window=win.obs.wrench)
+        refined = self.refinement(est, win.q, win.w_hat, window=win.obs.wrench,
+                                  window_q_first=win.obs.q_first)
         r.latency_refined.append(est.latency_ms + refined.latency_ms)
         # The refined output is what cdm_node publishes: the 64 samples projected onto
         # their links, the refined points in place of the samples they started from.

@@ -38,6 +38,7 @@ from cdm_ros.qp.friction_cone import pyramid
 from cdm_ros.qp.projection import SurfaceContacts
 from cdm_ros.robot.contact_wrench import BASE_F, wrench_matrices
 from cdm_ros.robot.kinematics import Kinematics
+from cdm_ros.robot.surface import to_base
 from cdm_ros.sensor_noise import DEFAULT_NOISE, SensorNoise
 
 DEFAULT_REFINED = 96
@@ -135,6 +136,14 @@ def steady_force(window: np.ndarray) -> bool:
     return float(np.linalg.norm(last - first)) < STEADY_FORCE_CHANGE * float(
         np.linalg.norm(last))
 
+
+FIXED_POINT_MAX = 30.0
+"""`fixed_point_check`: the squared noise-weighted residual, summed over a window's oldest
+and newest samples, below which one contact at one point on its link (a force of its
+own at each sample) explains the window. Validation seeds 901-903 (the oldest sample at
+its own q): the dual windows that one contact explained at their end 40-780, single
+contacts whose force drifts and ramps (varying force) at most 10 in 199 of 201, 40 and
+76 in two; docs/eval/settings.md#fixed-point-check."""
 
 SINGLE_SEARCH_STARTS = 8
 """With `single_search`, the surface points (of the projected samples and the search
@@ -454,6 +463,13 @@ class Refinement:
     started from, by rank (`merged_cloud`). Two contacts on neighbouring links often
     leave a family of pairs that explain the wrench equally well, and the best-ranked
     pairs crowd one part of it.
+    fixed_point_check: True (default): a dual estimate checked as single
+    (`dual_residual_min`) stays dual when no single candidate that explains the
+    window's newest sample also explains its oldest, at the same point of its link
+    (`_fixed_point_explains`): one contact stays at one point while its force
+    changes, but two contacts whose sum one contact between them explains at one
+    instant leave the window's other samples unexplained (a second onset inside the
+    window, or forces that change differently).
     keep_confident_duals: True (default): a dual estimate the classifier is sure of
     (p_dual >= CONFIDENT_DUAL_P) in a window whose base force is steady
     (`steady_force`) is not checked as single (`dual_residual_min`): that check is for
@@ -478,7 +494,7 @@ class Refinement:
                  edge_normals: bool = True,
                  tracked_dual_gain: float | None = TRACKED_DUAL_GAIN,
                  onset_gain: float | None = ONSET_GAIN,
-                 spread_cloud: bool = True) -> None:
+                 spread_cloud: bool = True, fixed_point_check: bool = True) -> None:
         if force_prior_n_per_s is not None and not force_prior_n_per_s > 0:
             raise ValueError(f"force_prior_n_per_s must be positive, got {force_prior_n_per_s}")
         self.force_prior_n_per_s = force_prior_n_per_s
@@ -503,6 +519,7 @@ class Refinement:
         self.tracked_dual_gain = tracked_dual_gain
         self.onset_gain = onset_gain
         self.spread_cloud = spread_cloud
+        self.fixed_point_check = fixed_point_check
 
     def _project(self, est: ContactEstimate, q: np.ndarray) -> SurfaceContacts:
         """Samples onto their links. With the engine's SDF distances the link is known
@@ -521,7 +538,8 @@ class Refinement:
                  anchor: Anchor | None = None,
                  pair: tuple[Anchor, Anchor] | None = None,
                  deadline_s: float | None = None,
-                 window: np.ndarray | None = None) -> RefinedEstimate:
+                 window: np.ndarray | None = None,
+                 window_q_first: np.ndarray | None = None) -> RefinedEstimate:
         """Refine `est` (at joint angles q (7,) rad, DOB wrench w_hat (13,)).
 
         anchor: a contact known from history (the latest refined single contact). With
@@ -539,14 +557,16 @@ class Refinement:
         the result says whether it cut any iteration (`degraded`).
         window: the window's DOB estimates (T, 13), oldest first; without an anchor, a
         dual estimate takes contact 1 from its oldest sample when one contact explains
-        it (`window_anchor`).
+        it (`window_anchor`). window_q_first: (7,) rad, the joint angles at the window's
+        oldest sample (`fixed_point_check`; None: q).
         """
         t0 = time.perf_counter()
         contacts = self._project(est, q)
         kin = self.checker.kin
         kin.update(q)
         w_hat = np.asarray(w_hat, dtype=float)
-        verdict = self._count(kin, q, w_hat, est, contacts, anchor, pair, window, deadline_s)
+        verdict = self._count(kin, q, w_hat, est, contacts, anchor, pair, window,
+                              deadline_s, window_q_first)
         n_c, anchor = verdict.n_contacts, verdict.anchor
         if n_c == 1:
             out, cand, _ = verdict.single
@@ -577,14 +597,16 @@ class Refinement:
     def _count(self, kin: Kinematics, q: np.ndarray, w_hat: np.ndarray,
                est: ContactEstimate, contacts: SurfaceContacts, anchor: Anchor | None,
                pair: tuple[Anchor, Anchor] | None, window: np.ndarray | None,
-               deadline_s: float | None) -> _Verdict:
+               deadline_s: float | None, window_q_first: np.ndarray | None = None
+               ) -> _Verdict:
         """How many contacts to refine, from the classifier's count and what one contact
         leaves of the wrench (the single-contact refinement, when the count is 1 or a
         dual estimate is checked), rule by rule:
 
         - dual, checked (`dual_residual_min`; not a confident dual in a steady window,
           `keep_confident_duals`): single when one contact leaves less than
-          dual_residual_min, and then tried as dual (`onset_gain`) when its force jumped
+          dual_residual_min (and, with `fixed_point_check`, explains the window's
+          oldest sample too), and then tried as dual (`onset_gain`) when its force jumped
           from the anchor's, or, without an anchor, when the window shows a second
           onset (`_onset_anchor`);
         - single above `single_residual_max`: the surface search's single contact
@@ -612,6 +634,11 @@ class Refinement:
         if check_single:
             if not residual < self.dual_residual_min:
                 return _Verdict(2, None, anchor, single)
+            if self.fixed_point_check and window is not None \
+                    and est.p_dual >= CONFIDENT_DUAL_P and not \
+                    self._fixed_point_explains(kin, q, w_hat, np.asarray(window, float),
+                                               out, window_q_first):
+                return _Verdict(2, None, anchor, single)
             if anchor is None:
                 return self._onset_verdict(kin, q, window, contacts, deadline_s, single)
             if self.onset_gain is not None and not past(deadline_s) \
@@ -631,6 +658,36 @@ class Refinement:
         if anchor is None:
             return self._onset_verdict(kin, q, window, contacts, deadline_s, single)
         return _Verdict(1, None, anchor, single)
+
+    def _fixed_point_explains(self, kin: Kinematics, q: np.ndarray, w_hat: np.ndarray,
+                              window: np.ndarray, out: Refined,
+                              q_first: np.ndarray | None) -> bool:
+        """Whether one contact at one point of its link explains both the window's newest
+        sample (w_hat, at q) and its oldest (at q_first), with a force of its own at
+        each: the sum of both squared residuals below FIXED_POINT_MAX for one of the
+        refined single candidates `out` or the entries of w_hat's line of action (where
+        the true point of a contact whose force changed may lie when CDM's samples
+        missed it). window: (T, 13) DOB estimates, oldest first; q_first: (7,) rad (None:
+        q, the window's motion left out; tens of ms of motion then leave even the true
+        point's residual at the oldest sample high where the force is large). kin is
+        left at q."""
+        links_e, points_e, _ = self._line_entries(kin, w_hat)
+        links = np.concatenate([out.link_ids[:, 0], links_e])
+        points = np.concatenate([out.points_base[:, 0], points_e])
+        _, _, newest = self.refiner.solve_forces(kin, w_hat, links[:, None], points[:, None])
+        if q_first is not None:
+            pos, rot = kin.link_poses()
+            local = np.einsum("nji,nj->ni", rot[links], points - pos[links])
+            kin.update(np.asarray(q_first, float))
+            points = to_base(links, local, *kin.link_poses())
+        try:
+            _, _, oldest = self.refiner.solve_forces(kin, window[0], links[:, None],
+                                                     points[:, None])
+        finally:
+            if q_first is not None:
+                kin.update(q)
+        total = (oldest**2).sum(1) + (newest**2).sum(1)
+        return bool(total.min() < FIXED_POINT_MAX)
 
     def _onset_verdict(self, kin: Kinematics, q: np.ndarray, window: np.ndarray | None,
                        contacts: SurfaceContacts, deadline_s: float | None,

@@ -71,7 +71,9 @@ class RefiningEngine:
             return est, None
         refined = self.refinement(est, obs.q.astype(float), obs.wrench[-1].astype(float),
                                   self.anchor, self.pair, deadline_s,
-                                  window=obs.wrench.astype(float))
+                                  window=obs.wrench.astype(float),
+                                  window_q_first=None if obs.q_first is None
+                                  else obs.q_first.astype(float))
         kin = self.refinement.checker.kin
         best = [Anchor.from_base(kin, int(link), point, force, sigma)
                 for link, point, force, sigma in zip(

@@ -77,12 +77,14 @@ class StampSpacing:
 class WindowSnapshot:
     """A full window. stamp_ns: its last sample's stamp (the observation time t);
     wrench: (T, 13) W_ext_hat, oldest first [tau_ext N m, F_ext N, T_ext N m], base_link;
-    q: (7,) joint angles (rad) at t; first_stamp_ns: the oldest sample's stamp."""
+    q: (7,) joint angles (rad) at t; first_stamp_ns: the oldest sample's stamp;
+    q_first: (7,) joint angles (rad) at the oldest sample."""
 
     stamp_ns: int
     first_stamp_ns: int
     wrench: np.ndarray
     q: np.ndarray
+    q_first: np.ndarray
 
 
 class SampleWindow:
@@ -93,7 +95,7 @@ class SampleWindow:
         self.gap_ns = seconds_to_ns(gap_s)
         self._wrench = np.zeros((length, WRENCH_DIM))
         self._stamps = np.zeros(length, dtype=np.int64)
-        self._q = np.zeros(N_JOINTS)
+        self._q = np.zeros((length, N_JOINTS))
         self.count = 0
         """Samples appended since the last reset."""
         self.last_stamp_ns: int | None = None
@@ -121,7 +123,7 @@ class SampleWindow:
         slot = self.count % self.length
         self._wrench[slot] = wrench
         self._stamps[slot] = stamp_ns
-        self._q[:] = q
+        self._q[slot] = q
         self.count += 1
         self.last_stamp_ns = stamp_ns
         return gap
@@ -138,7 +140,8 @@ class SampleWindow:
         start = self.count % self.length  # the oldest sample's slot
         order = np.r_[start:self.length, 0:start]
         return WindowSnapshot(int(self._stamps[order[-1]]), int(self._stamps[order[0]]),
-                              self._wrench[order].copy(), self._q.copy())
+                              self._wrench[order].copy(), self._q[order[-1]].copy(),
+                              self._q[order[0]].copy())
 
 
 def build_observation(window: WindowSnapshot, kin) -> Observation:
@@ -151,4 +154,4 @@ def build_observation(window: WindowSnapshot, kin) -> Observation:
 
     kin.update(window.q)
     pos, rot = kin.link_poses()
-    return Observation(window.wrench, window.q, pos, quat_wxyz(rot))
+    return Observation(window.wrench, window.q, pos, quat_wxyz(rot), window.q_first)
