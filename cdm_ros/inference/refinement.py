@@ -139,11 +139,12 @@ def steady_force(window: np.ndarray) -> bool:
 
 FIXED_POINT_MAX = 30.0
 """`fixed_point_check`: the squared noise-weighted residual, summed over a window's oldest
-and newest samples, below which one contact at one point on its link (a force of its
-own at each sample) explains the window. Validation seeds 901-903 (the oldest sample at
-its own q): the dual windows that one contact explained at their end 40-780, single
-contacts whose force drifts and ramps (varying force) at most 10 in 199 of 201, 40 and
-76 in two; docs/eval/settings.md#fixed-point-check."""
+and newest samples, below which one contact at one point of its link (a force of its
+own at each sample) explains the window. Validation seeds 901-903: the clean dual
+windows one contact explained at their end summed 40-780, the varying-force world's
+single contacts (forces that drift and ramp in) at most 10 in 199 of 201 checked
+windows, 40 and 76 in two (the one at 40 not a confident dual);
+docs/eval/settings.md#fixed-point-check."""
 
 SINGLE_SEARCH_STARTS = 8
 """With `single_search`, the surface points (of the projected samples and the search
