@@ -46,7 +46,9 @@ def run(tmp_path_factory):
     pipeline = Pipeline(cfg)
     try:
         pipeline.start()
-        pipeline.wait_for_estimates()
+        # ~1 s of estimates, not the default 10 (0.16 s): the recorder's subscription may
+        # match later than the probe's, and the test below reads the bag for them.
+        pipeline.wait_for_estimates(count=60)
         killed_ns = time.time_ns()
         pipeline.process("dob").proc.send_signal(signal.SIGKILL)
         pipeline.process("dob").proc.wait(timeout=10)
