@@ -18,7 +18,7 @@ from cdm_ros.robot.loaders import (
     load_pinocchio,
     sensor_slices,
 )
-from cdm_ros.robot.surface import robot_surface, to_base
+from cdm_ros.robot.surface import robot_surface, to_base, to_link
 
 N_CONFIGS = 20
 
@@ -113,3 +113,18 @@ def test_base_ft_at_rest_reads_weight_and_moment_of_arm(configs, mj):
         f_ft, t_ft = data.sensordata[s[FT_FORCE_SENSOR]], data.sensordata[s[FT_TORQUE_SENSOR]]
         assert _rel(f_ft, force_expected) < 1e-6
         assert np.max(np.abs(t_ft - torque_expected)) < 1e-6 * np.linalg.norm(force_expected)
+
+
+def test_points_go_to_their_link_frames_and_back(configs):
+    """to_link inverts to_base, and is each point's R^T (p - o) of its own link."""
+    kin = Kinematics()
+    rng = np.random.default_rng(3)
+    links = rng.integers(0, 7, 20)
+    local = rng.normal(0.0, 0.05, (20, 3))
+    kin.update(configs[0])
+    pos, rot = kin.link_poses()
+    base = to_base(links, local, pos, rot)
+    back = to_link(links, base, pos, rot)
+    assert np.max(np.abs(back - local)) < 1e-12
+    one = np.stack([rot[k].T @ (p - pos[k]) for k, p in zip(links, base)])
+    assert np.max(np.abs(back - one)) < 1e-12

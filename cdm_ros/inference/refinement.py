@@ -38,7 +38,7 @@ from cdm_ros.qp.friction_cone import pyramid
 from cdm_ros.qp.projection import SurfaceContacts
 from cdm_ros.robot.contact_wrench import BASE_F, wrench_matrices
 from cdm_ros.robot.kinematics import Kinematics
-from cdm_ros.robot.surface import to_base
+from cdm_ros.robot.surface import to_base, to_link
 from cdm_ros.sensor_noise import DEFAULT_NOISE, SensorNoise
 
 DEFAULT_REFINED = 96
@@ -677,8 +677,7 @@ class Refinement:
         points = np.concatenate([out.points_base[:, 0], points_e])
         _, _, newest = self.refiner.solve_forces(kin, w_hat, links[:, None], points[:, None])
         if q_first is not None:
-            pos, rot = kin.link_poses()
-            local = np.einsum("nji,nj->ni", rot[links], points - pos[links])
+            local = to_link(links, points, *kin.link_poses())
             kin.update(np.asarray(q_first, float))
             points = to_base(links, local, *kin.link_poses())
         try:

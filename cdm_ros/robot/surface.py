@@ -181,8 +181,7 @@ class RobotSurface:
         """`closest_near_link` for points (N, 3) in base_link at link poses pos (7, 3),
         rot (7, 3, 3): closest points and outward normals (N, 3), base_link."""
         links = np.asarray(link_ids, dtype=int)
-        r = rot[links]
-        local = np.einsum("nji,nj->ni", r, np.asarray(points_base, float) - pos[links])
+        local = to_link(links, points_base, pos, rot)
         closest, normal = self._near.closest_near(links, local, k)
         return to_base(links, closest, pos, rot), to_base(links, normal, pos, rot, points=False)
 
@@ -281,3 +280,11 @@ def to_base(link_ids: np.ndarray, vectors_link: np.ndarray, pos: np.ndarray, rot
     """Express per-link points (or, with points=False, directions) in base_link."""
     out = np.einsum("nij,nj->ni", rot[link_ids], vectors_link)
     return out + pos[link_ids] if points else out
+
+
+def to_link(link_ids: np.ndarray, points_base: np.ndarray, pos: np.ndarray,
+            rot: np.ndarray) -> np.ndarray:
+    """Points (N, 3) in base_link, each in the frame of its link `link_ids` (N,): the
+    inverse of `to_base`."""
+    return np.einsum("nji,nj->ni", rot[link_ids],
+                     np.asarray(points_base, float) - pos[link_ids])
