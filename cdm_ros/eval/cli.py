@@ -31,6 +31,11 @@ TRAINING_SEEDS = range(0, 1000)
 """Seeds reserved for training data; evaluation refuses them (held-out by construction)."""
 
 
+def _lever(parser: argparse.ArgumentParser, flag: str, help: str) -> None:
+    """An on / off lever of the refinement, on by default (`levers`, `lever_flags`)."""
+    parser.add_argument(flag, choices=("on", "off"), default="on", help=help)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=1000,
                         help="scenario seed (>= 1000: seeds below are for training data)")
@@ -62,50 +67,50 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pair-search", type=int, default=PAIR_SEARCH,
                         help="samples tried as contact 1 of a dual estimate without "
                              f"history, 0 for none (default {PAIR_SEARCH})")
-    parser.add_argument("--pushing-first", choices=("on", "off"), default="on",
-                        help="the pair search ranks pairs whose least-squares forces push "
-                             "before those that pull (default on)")
-    parser.add_argument("--single-search", choices=("on", "off"), default="on",
-                        help="a single estimate the samples cannot explain searches the "
-                             "surface for one contact before it is taken to be dual "
-                             "(default on)")
-    parser.add_argument("--line-search", choices=("on", "off"), default="on",
-                        help="the points where the base wrench's line of action enters "
-                             "the surface join the single-contact candidates, and those "
-                             "of the wrench left to contact 2 its starts (default on)")
-    parser.add_argument("--edge-normals", choices=("on", "off"), default="on",
-                        help="a single candidate whose force the cone cuts is scored with "
-                             "the cones of the faces around it too (default on)")
-    parser.add_argument("--spread-cloud", choices=("on", "off"), default="on",
-                        help="a dual estimate publishes a spread cover of the pairs that "
-                             "explain the wrench about as well as the best, not the "
-                             "best-ranked in the samples' places (default on)")
-    parser.add_argument("--fixed-point-check", choices=("on", "off"), default="on",
-                        help="a dual estimate one contact explains at the window's end "
-                             "stays dual when no single point explains its oldest sample "
-                             "too (default on)")
-    parser.add_argument("--keep-confident-duals", choices=("on", "off"), default="on",
-                        help="a dual estimate the classifier is sure of (p_dual >= "
-                             f"{CONFIDENT_DUAL_P:g}) is not checked as single (default on)")
-    parser.add_argument("--cone-select", choices=("on", "off"), default="on",
-                        help="rank refined candidates by the friction-cone QP (default on)")
+    _lever(parser, "--pushing-first",
+           "the pair search ranks pairs whose least-squares forces push "
+           "before those that pull (default on)")
+    _lever(parser, "--single-search",
+           "a single estimate the samples cannot explain searches the "
+           "surface for one contact before it is taken to be dual "
+           "(default on)")
+    _lever(parser, "--line-search",
+           "the points where the base wrench's line of action enters "
+           "the surface join the single-contact candidates, and those "
+           "of the wrench left to contact 2 its starts (default on)")
+    _lever(parser, "--edge-normals",
+           "a single candidate whose force the cone cuts is scored with "
+           "the cones of the faces around it too (default on)")
+    _lever(parser, "--spread-cloud",
+           "a dual estimate publishes a spread cover of the pairs that "
+           "explain the wrench about as well as the best, not the "
+           "best-ranked in the samples' places (default on)")
+    _lever(parser, "--fixed-point-check",
+           "a dual estimate one contact explains at the window's end "
+           "stays dual when no single point explains its oldest sample "
+           "too (default on)")
+    _lever(parser, "--keep-confident-duals",
+           "a dual estimate the classifier is sure of (p_dual >= "
+           f"{CONFIDENT_DUAL_P:g}) is not checked as single (default on)")
+    _lever(parser, "--cone-select",
+           "rank refined candidates by the friction-cone QP (default on)")
     parser.add_argument("--switch-cost", type=float, default=SWITCH_COST,
                         help="cost of a single-contact candidate away from the tracked "
                              f"contact, 0 = off (default {SWITCH_COST:g})")
-    parser.add_argument("--window-anchor", choices=("on", "off"), default="on",
-                        help="without history, contact 1 from the window's oldest sample "
-                             "when the second begins inside the window (default on)")
-    parser.add_argument("--count-check", choices=("on", "off"), default="on",
-                        help="the residuals check the classifier's contact count (default "
-                             f"on: single above {SINGLE_RESIDUAL_MAX:g}, or two contacts "
-                             f"explaining it {1 / DUAL_GAIN:g}x better -> dual; dual explained "
-                             f"by one contact below {DUAL_RESIDUAL_MIN:g} -> single)")
-    parser.add_argument("--count-from-history", choices=("on", "off"), default="on",
-                        help="the count check uses the tracked contacts: a tracked pair "
-                             f"stays dual unless two explain it no {1 / TRACKED_DUAL_GAIN:g}x "
-                             "better than one; a dual window that one contact explains "
-                             "with a force jumped from the anchor's is refined as dual "
-                             "(default on; off without --count-check)")
+    _lever(parser, "--window-anchor",
+           "without history, contact 1 from the window's oldest sample "
+           "when the second begins inside the window (default on)")
+    _lever(parser, "--count-check",
+           "the residuals check the classifier's contact count (default "
+           f"on: single above {SINGLE_RESIDUAL_MAX:g}, or two contacts "
+           f"explaining it {1 / DUAL_GAIN:g}x better -> dual; dual explained "
+           f"by one contact below {DUAL_RESIDUAL_MIN:g} -> single)")
+    _lever(parser, "--count-from-history",
+           "the count check uses the tracked contacts: a tracked pair "
+           f"stays dual unless two explain it no {1 / TRACKED_DUAL_GAIN:g}x "
+           "better than one; a dual window that one contact explains "
+           "with a force jumped from the anchor's is refined as dual "
+           "(default on; off without --count-check)")
     parser.add_argument("--onset-trajectories", type=int, default=0,
                         help="also this many trajectories whose contact begins after step "
                              "0, scored on the windows in which it begins (key `onset`)")
