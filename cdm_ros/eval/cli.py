@@ -9,7 +9,7 @@ from pathlib import Path
 
 from cdm_ros.constants import DDIM_TAIL, FORCE_PRIOR_N_PER_S, N_SAMPLES, PAIR_SEARCH
 from cdm_ros.eval.experiments import Evaluator, summary
-from cdm_ros.files import write_json_atomic
+from cdm_ros.files import shown_path, write_json_atomic
 from cdm_ros.inference.refinement import (
     CONFIDENT_DUAL_P,
     DEFAULT_REFINED,
@@ -304,7 +304,7 @@ def run(args: argparse.Namespace) -> int:
         result["worlds"] = worlds
     result["meta"] = {"seed": args.seed, "trajectories": args.trajectories,
                       "seconds": round(time.time() - t0, 1),
-                      "models": str(engine.files.folder),
+                      "models": shown_path(engine.files.folder),
                       "ddim_timesteps": [int(k) for k in engine.sampler.timesteps()],
                       "refined_single": args.refined_single,
                       "refined_pairs": args.refined_pairs,
