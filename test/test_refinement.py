@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_two_instants import _two_instant_case
 
 from cdm_ros.constants import FRICTION_MU, WINDOW_STEPS
 from cdm_ros.dataset.validate import observer_noise_sigma
@@ -13,6 +14,7 @@ from cdm_ros.inference.refinement import (
     CLOUD_DUPLICATE_M,
     LINE_PICK,
     SPREAD_RESIDUAL_GAP,
+    TWO_INSTANT_CHANGE_MAX,
     Refinement,
     _merged_cloud,
     _spread_cloud,
@@ -23,7 +25,7 @@ from cdm_ros.inference.surface_refiner import SurfaceRefiner
 from cdm_ros.inference.tracked import Anchor, away_from_last
 from cdm_ros.robot.contact_wrench import contact_wrench
 from cdm_ros.robot.kinematics import Kinematics
-from cdm_ros.robot.surface import robot_surface, to_base
+from cdm_ros.robot.surface import robot_surface, to_base, to_link
 from cdm_ros.sensor_noise import DEFAULT_NOISE
 from cdm_ros.sim.scenario import ScenarioSampler
 
@@ -782,3 +784,59 @@ def test_a_confident_dual_stays_dual_when_no_single_point_explains_its_whole_win
         sure, sc.q0, both, window=window, window_q_first=sc.q0).n_contacts == 1
     assert Refinement(**kw)(est, sc.q0, both, window=window,
                             window_q_first=sc.q0).n_contacts == 1
+
+
+
+def _steady_pair_with_motion(seed: int, motion_rad: float = 0.03):
+    """Two contacts 1-3 links apart, steady (the same base forces at both instants), the
+    robot moved motion_rad on every joint between the window's oldest sample (q_first)
+    and its newest (q); noise-free. Samples: a 2 cm blob around each contact. Returns
+    (estimate, q, q_first, w_last, window, links (2,), points (2, 3) at q)."""
+    kin, q_first, q, links, points, _, forces, _, w_last = _two_instant_case(seed, motion_rad)
+    local = to_link(links, points, *kin.link_poses())
+    kin.update(q_first)
+    w_first = contact_wrench(kin, links, to_base(links, local, *kin.link_poses()), forces)
+    window = np.vstack([np.tile(w_first, (30, 1)), np.tile(w_last, (WINDOW_STEPS - 30, 1))])
+    rng = np.random.default_rng(seed)
+    samples = np.concatenate([p + rng.normal(0, 0.02, (32, 3)) for p in points])
+    return ContactEstimate(samples, 2, 0.99, points.copy(), False, 0.0), q, q_first, \
+        w_last, window, links, points
+
+
+@pytest.mark.parametrize("seed", [1, 4, 8])
+def test_two_instants_publish_both_contacts_where_one_instant_leaves_a_family(seed):
+    """Contacts on links 1-3 apart leave a family of pairs that explain the newest wrench;
+    0.03 rad of motion, the oldest sample at its own q, tells the true pair from the
+    family: with two instants each contact has a published point within 2 mm, with the
+    newest sample alone some contact has none within 3 mm (not every case: on seeds 3
+    and 6 of this generator neither finds both)."""
+    est, q, q_first, w_last, window, _, points = _steady_pair_with_motion(seed)
+    kw = dict(window=window, window_q_first=q_first)
+    both = Refinement()(est, q, w_last, **kw).cloud_base
+    newest = Refinement(two_instants=False)(est, q, w_last, **kw).cloud_base
+    assert np.linalg.norm(both[:, None] - points[None], axis=2).min(0).max() < 0.002
+    assert np.linalg.norm(newest[:, None] - points[None], axis=2).min(0).max() > 0.003
+
+
+def test_two_instants_leave_estimates_with_history_and_steep_windows_alone():
+    """With a tracked pair, in a window whose wrench changes by more than
+    TWO_INSTANT_CHANGE_MAX (a second contact still rising), or without the oldest
+    sample's q, the published cloud is the one of the lever off (the newest sample's
+    cover); in the calm window without history it is not."""
+    est, q, q_first, w_last, window, links, points = _steady_pair_with_motion(1)
+    kin = Kinematics()
+    kin.update(q)
+    pair = tuple(Anchor.from_base(kin, int(link), p) for link, p in zip(links, points))
+    steep = window.copy()
+    steep[0] = w_last - 2 * TWO_INSTANT_CHANGE_MAX * DEFAULT_NOISE.sigma_wrench() / np.sqrt(13)
+    assert np.linalg.norm((w_last - steep[0]) / DEFAULT_NOISE.sigma_wrench()) \
+        > TWO_INSTANT_CHANGE_MAX
+    for kw in (dict(window=window, window_q_first=q_first, pair=pair),
+               dict(window=steep, window_q_first=q_first),
+               dict(window=window)):
+        on = Refinement()(est, q, w_last, **kw).cloud_base
+        off = Refinement(two_instants=False)(est, q, w_last, **kw).cloud_base
+        assert np.array_equal(on, off)
+    kw = dict(window=window, window_q_first=q_first)
+    assert not np.array_equal(Refinement()(est, q, w_last, **kw).cloud_base,
+                              Refinement(two_instants=False)(est, q, w_last, **kw).cloud_base)

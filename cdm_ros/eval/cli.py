@@ -89,6 +89,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
            "a dual estimate one contact explains at the window's end "
            "stays dual when no single point explains its oldest sample "
            "too (default on)")
+    _lever(parser, "--two-instants",
+           "without history, a dual estimate in a window that changes "
+           "little refines its pairs against the window's oldest and "
+           "newest samples and publishes their cover (default on)")
     _lever(parser, "--keep-confident-duals",
            "a dual estimate the classifier is sure of (p_dual >= "
            f"{CONFIDENT_DUAL_P:g}) is not checked as single (default on)")
@@ -156,6 +160,7 @@ def levers(args: argparse.Namespace) -> dict:
             "edge_normals": args.edge_normals == "on",
             "spread_cloud": args.spread_cloud == "on",
             "fixed_point_check": args.fixed_point_check == "on",
+            "two_instants": args.two_instants == "on",
             "keep_confident_duals": args.keep_confident_duals == "on",
             "cone_select": args.cone_select == "on",
             "count_check": args.count_check == "on",
@@ -176,7 +181,7 @@ def lever_flags(args: argparse.Namespace) -> str:
     if args.switch_cost != SWITCH_COST:
         flags += f" --switch-cost {args.switch_cost:g}"
     for name in ("pushing_first", "single_search", "line_search", "edge_normals",
-                 "spread_cloud", "fixed_point_check", "keep_confident_duals",
+                 "spread_cloud", "fixed_point_check", "two_instants", "keep_confident_duals",
                  "cone_select",
                  "count_check", "count_from_history", "window_anchor"):
         if getattr(args, name) != "on":
@@ -275,6 +280,7 @@ def run(args: argparse.Namespace) -> int:
                             edge_normals=args.edge_normals == "on",
                             spread_cloud=args.spread_cloud == "on",
                             fixed_point_check=args.fixed_point_check == "on",
+                            two_instants=args.two_instants == "on",
                             keep_confident_duals=args.keep_confident_duals == "on",
                             cone_select=args.cone_select == "on",
                             window_anchor=args.window_anchor == "on",

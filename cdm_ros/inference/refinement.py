@@ -33,6 +33,7 @@ from cdm_ros.inference.second_contact import (
 )
 from cdm_ros.inference.surface_refiner import ForcePrior, Refined, SurfaceRefiner, past
 from cdm_ros.inference.tracked import NO_FORCE, Anchor, away_from_last, force_jump
+from cdm_ros.inference.two_instants import refine_two_instants
 from cdm_ros.qp.checker import QPChecker, QPResult, noise_weights
 from cdm_ros.qp.friction_cone import pyramid
 from cdm_ros.qp.projection import SurfaceContacts
@@ -297,22 +298,35 @@ SPREAD_RESIDUAL_GAP = 4.0
 """A refined pair whose squared residual (`Refined.residual`, noise-weighted) is within
 this of the best pair's is as plausible as it (a likelihood ratio of e^-2 at most): its
 points may join a dual estimate's published cloud (`_spread_cloud`)."""
+TWO_INSTANT_GAP = 21.0
+"""`two_instants`: a pair refined against the window's oldest and newest samples whose
+summed squared residual is within this of the best pair's joins the published cloud's
+cover (`_spread_cloud`). Wide: the family that explains one instant to the noise spans a
+wide range of two-instant costs, and the cover keeps its spread where that is flat
+(docs/eval/settings.md#two-instant-pairs)."""
+TWO_INSTANT_CHANGE_MAX = 69.0
+"""`two_instants`: the window's change |(W_new - W_old) / sigma| (sensor noise units)
+above which its pairs are not refined against both instants: a second contact whose
+DOB estimate still rises steeply through the window (begun up to ~15 ms before it)
+fitted worse with a free scale than with the newest sample alone, on every validation
+seed (docs/eval/settings.md#two-instant-pairs)."""
 
 
 def _spread_cloud(samples_base: np.ndarray, pairs_base: np.ndarray,
-                  residual: np.ndarray) -> np.ndarray:
+                  residual: np.ndarray, gap: float = SPREAD_RESIDUAL_GAP) -> np.ndarray:
     """The published cloud of a dual estimate (n_p, 3) base_link: the best pair's two
-    points, then the points of the pairs within SPREAD_RESIDUAL_GAP of its squared
+    points, then the points of the pairs within `gap` (SPREAD_RESIDUAL_GAP) of its squared
     residual, each the farthest from those already taken (farthest-point selection,
     down to CLOUD_DUPLICATE_M), then the projected samples, the farthest from the cloud
-    first. samples_base (n_p, 3); pairs_base (m, 2, 3), best first; residual (m,).
+    first. samples_base (n_p, 3); pairs_base (m, 2, 3), best first; residual (m,)
+    (noise-weighted norm); gap: in squared residual units.
 
     Where a family of pairs explains the wrench about as well (two contacts on
     neighbouring links slide along a valley of the residual), the best-ranked pairs
     crowd one part of it; a spread cover of the family puts a point near the truth
     wherever in it the truth lies, and the samples left cover what no pair explains."""
     n_p = len(samples_base)
-    plausible = residual**2 <= residual[0] ** 2 + SPREAD_RESIDUAL_GAP
+    plausible = residual**2 <= residual[0] ** 2 + gap
     plausible[0] = True  # the best pair is published whatever its residual (NaN too)
     points = pairs_base[plausible].reshape(-1, 3)  # the best pair's first
     taken = [0, 1]
@@ -471,6 +485,14 @@ class Refinement:
     changes, but two contacts whose sum one contact between them explains at one
     instant leave the window's other samples unexplained (a second onset inside the
     window, or forces that change differently).
+    two_instants: True (default): a dual estimate without history (no anchor, no tracked
+    pair) in a window that changes by less than TWO_INSTANT_CHANGE_MAX refines its pairs
+    again against the window's oldest sample at its own joint angles and the newest
+    (`refine_two_instants`: the same two points of their links, each force scaled at the
+    oldest), and its published cloud is the spread cover of those (TWO_INSTANT_GAP): the
+    best pair, its forces and QP stay the newest sample's. The family of pairs that
+    explains one instant does not explain the other where the robot moved or a contact's
+    force rose between them.
     keep_confident_duals: True (default): a dual estimate the classifier is sure of
     (p_dual >= CONFIDENT_DUAL_P) in a window whose base force is steady
     (`steady_force`) is not checked as single (`dual_residual_min`): that check is for
@@ -495,7 +517,8 @@ class Refinement:
                  edge_normals: bool = True,
                  tracked_dual_gain: float | None = TRACKED_DUAL_GAIN,
                  onset_gain: float | None = ONSET_GAIN,
-                 spread_cloud: bool = True, fixed_point_check: bool = True) -> None:
+                 spread_cloud: bool = True, fixed_point_check: bool = True,
+                 two_instants: bool = True) -> None:
         if force_prior_n_per_s is not None and not force_prior_n_per_s > 0:
             raise ValueError(f"force_prior_n_per_s must be positive, got {force_prior_n_per_s}")
         self.force_prior_n_per_s = force_prior_n_per_s
@@ -521,6 +544,7 @@ class Refinement:
         self.onset_gain = onset_gain
         self.spread_cloud = spread_cloud
         self.fixed_point_check = fixed_point_check
+        self.two_instants = two_instants
 
     def _project(self, est: ContactEstimate, q: np.ndarray) -> SurfaceContacts:
         """Samples onto their links. With the engine's SDF distances the link is known
@@ -562,6 +586,7 @@ class Refinement:
         oldest sample (`fixed_point_check`; None: q).
         """
         t0 = time.perf_counter()
+        history = anchor is not None or pair is not None
         contacts = self._project(est, q)
         kin = self.checker.kin
         kin.update(q)
@@ -586,7 +611,8 @@ class Refinement:
                                 out.normals_base[best], self.weights)
         points = out.points_base.reshape(-1, 3)
         if n_c == 2 and self.spread_cloud:
-            cloud = _spread_cloud(contacts.points, out.points_base, out.residual)
+            cloud = self._dual_cloud(kin, q, w_hat, contacts, out, history, window,
+                                     window_q_first, deadline_s)
         else:
             cloud = _merged_cloud(contacts.points, cand.pick, points)
         return RefinedEstimate(points, n_c, out.points_base[best], out.residual,
@@ -594,6 +620,27 @@ class Refinement:
                                cand.pick, out.link_ids[best], out.forces_base[best],
                                self._force_std(kin, w_hat, out, best), cloud,
                                out.iterations < self.refiner.iterations)
+
+    def _dual_cloud(self, kin: Kinematics, q: np.ndarray, w_hat: np.ndarray,
+                    contacts: SurfaceContacts, out: Refined, history: bool,
+                    window: np.ndarray | None, q_first: np.ndarray | None,
+                    deadline_s: float | None) -> np.ndarray:
+        """A dual estimate's published cloud: the spread cover of its refined pairs, or
+        (`two_instants`, without history, a window that changes by less than
+        TWO_INSTANT_CHANGE_MAX) of those pairs refined against the window's oldest and
+        newest samples."""
+        if not self.two_instants or history or window is None or q_first is None \
+                or past(deadline_s):
+            return _spread_cloud(contacts.points, out.points_base, out.residual)
+        w_old = np.asarray(window, float)[0]
+        if not np.linalg.norm((w_hat - w_old) / self.refiner.sigma) < TWO_INSTANT_CHANGE_MAX:
+            return _spread_cloud(contacts.points, out.points_base, out.residual)
+        fit = refine_two_instants(self.refiner, kin, w_old, np.asarray(q_first, float),
+                                  w_hat, q, out.link_ids, out.points_base,
+                                  out.normals_base, deadline_s=deadline_s)
+        order = np.argsort(fit.cost, kind="stable")
+        return _spread_cloud(contacts.points, fit.points_base[order],
+                             np.sqrt(fit.cost[order]), TWO_INSTANT_GAP)
 
     def _count(self, kin: Kinematics, q: np.ndarray, w_hat: np.ndarray,
                est: ContactEstimate, contacts: SurfaceContacts, anchor: Anchor | None,
