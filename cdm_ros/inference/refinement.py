@@ -313,13 +313,15 @@ seed (docs/eval/settings.md#two-instant-pairs)."""
 
 
 def _spread_cloud(samples_base: np.ndarray, pairs_base: np.ndarray,
-                  residual: np.ndarray, gap: float = SPREAD_RESIDUAL_GAP) -> np.ndarray:
+                  residual: np.ndarray, gap: float = SPREAD_RESIDUAL_GAP,
+                  leading: int = 1) -> np.ndarray:
     """The published cloud of a dual estimate (n_p, 3) base_link: the best pair's two
     points, then the points of the pairs within `gap` (SPREAD_RESIDUAL_GAP) of its squared
     residual, each the farthest from those already taken (farthest-point selection,
     down to CLOUD_DUPLICATE_M), then the projected samples, the farthest from the cloud
     first. samples_base (n_p, 3); pairs_base (m, 2, 3), best first; residual (m,)
-    (noise-weighted norm); gap: in squared residual units.
+    (noise-weighted norm); gap: in squared residual units; leading: how many of the
+    first pairs are published before the cover whatever their residuals (the best).
 
     Where a family of pairs explains the wrench about as well (two contacts on
     neighbouring links slide along a valley of the residual), the best-ranked pairs
@@ -327,10 +329,10 @@ def _spread_cloud(samples_base: np.ndarray, pairs_base: np.ndarray,
     wherever in it the truth lies, and the samples left cover what no pair explains."""
     n_p = len(samples_base)
     plausible = residual**2 <= residual[0] ** 2 + gap
-    plausible[0] = True  # the best pair is published whatever its residual (NaN too)
-    points = pairs_base[plausible].reshape(-1, 3)  # the best pair's first
-    taken = [0, 1]
-    gap = _squared_distances(points, points[:2]).min(1)
+    plausible[:leading] = True  # the best pair is published whatever its residual (NaN too)
+    points = pairs_base[plausible].reshape(-1, 3)  # the leading pairs' first
+    taken = list(range(2 * leading))
+    gap = _squared_distances(points, points[taken]).min(1)
     gap[taken] = -np.inf
     while len(taken) < n_p:
         i = int(np.argmax(gap))
@@ -628,7 +630,8 @@ class Refinement:
         """A dual estimate's published cloud: the spread cover of its refined pairs, or
         (`two_instants`, without history, a window that changes by less than
         TWO_INSTANT_CHANGE_MAX) of those pairs refined against the window's oldest and
-        newest samples."""
+        newest samples, after the best pair of the newest sample (the markers') and the
+        best of both instants."""
         if not self.two_instants or history or window is None or q_first is None \
                 or past(deadline_s):
             return _spread_cloud(contacts.points, out.points_base, out.residual)
@@ -639,8 +642,13 @@ class Refinement:
                                   w_hat, q, out.link_ids, out.points_base,
                                   out.normals_base, deadline_s=deadline_s)
         order = np.argsort(fit.cost, kind="stable")
-        return _spread_cloud(contacts.points, fit.points_base[order],
-                             np.sqrt(fit.cost[order]), TWO_INSTANT_GAP)
+        # the markers' pair (the newest sample's best) first, as without the lever, then
+        # the best of both instants, then the cover
+        cost = fit.cost[order]
+        return _spread_cloud(contacts.points,
+                             np.concatenate([out.points_base[:1], fit.points_base[order]]),
+                             np.sqrt(np.concatenate([cost[:1], cost])), TWO_INSTANT_GAP,
+                             leading=2)
 
     def _count(self, kin: Kinematics, q: np.ndarray, w_hat: np.ndarray,
                est: ContactEstimate, contacts: SurfaceContacts, anchor: Anchor | None,

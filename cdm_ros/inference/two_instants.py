@@ -37,9 +37,11 @@ SCALE_MAX = 2.0
 estimate is still rising to it: 0 to 1; a force that varies: around 1). Unbounded, the
 bilinear fit can trade a contact's newest force for an arbitrarily large old one: a
 contact present only at the oldest sample, which no window of this kind holds."""
-SCALE_ROUNDS = 6
+SCALE_ROUNDS = 3
 """Gauss-Newton rounds on the scales and forces of a point from each start (2 for a trial
-step's point)."""
+step's point). Why 3 (and 6 iterations, 3 starts): on validation steady-dual windows
+(seeds 901 / 902) 6 rounds gave the same M-RMSE for a third more time, 4 iterations
+and 2 starts lost 0.03 cm on one seed (docs/eval/settings.md#two-instant-pairs)."""
 
 
 @dataclass
@@ -102,27 +104,26 @@ class _Instants:
                 m, 13, 3 * n_c)
             return np.concatenate([old, new], axis=1)
 
-        def solve(a: np.ndarray) -> np.ndarray:
-            normal = np.einsum("mki,mkj->mij", a, a) + 1e-9 * np.eye(3 * n_c)
-            return np.linalg.solve(normal, np.einsum("mki,k->mi", a, b)[..., None])[..., 0]
+        def solve(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # forces, residual
+            at = a.transpose(0, 2, 1)
+            f = np.linalg.solve(at @ a + 1e-9 * np.eye(3 * n_c), (at @ b)[..., None])
+            return f[..., 0], b - (a @ f)[..., 0]
 
+        scales = np.array(scales, dtype=float)
         a = model(scales)
-        forces = solve(a)
-        resid = b - np.einsum("mki,mi->mk", a, forces)
+        forces, resid = solve(a)
         cost = (resid**2).sum(1)
-        f, s = forces, scales
+        f, s, r = forces, scales, resid
         for _ in range(rounds):
             # bilinear: the scales' columns are each contact's old wrench, A_old_i F_i
             cols = np.zeros((m, 26, n_c))
-            cols[:, :13] = np.einsum("mckj,mcj->mkc", self.a_old, f.reshape(m, n_c, 3))
-            jac = np.concatenate([model(s), cols], axis=2)
-            r = b - np.einsum("mki,mi->mk", model(s), f)
-            normal = np.einsum("mki,mkj->mij", jac, jac) + 1e-9 * np.eye(4 * n_c)
-            step = np.linalg.solve(normal, np.einsum("mki,mk->mi", jac, r)[..., None])[..., 0]
-            s = np.clip(s + step[:, 3 * n_c:], 0.0, SCALE_MAX)
+            cols[:, :13] = (self.a_old @ f.reshape(m, n_c, 3, 1))[..., 0].transpose(0, 2, 1)
+            jac = np.concatenate([a, cols], axis=2)
+            jt = jac.transpose(0, 2, 1)
+            step = np.linalg.solve(jt @ jac + 1e-9 * np.eye(4 * n_c), (jt @ r[..., None]))
+            s = np.clip(s + step[:, 3 * n_c:, 0], 0.0, SCALE_MAX)
             a = model(s)
-            f = solve(a)  # the forces exactly for the new scales
-            r = b - np.einsum("mki,mi->mk", a, f)
+            f, r = solve(a)  # the forces exactly for the new scales
             c = (r**2).sum(1)
             better = c < cost
             forces[better], scales[better], resid[better] = f[better], s[better], r[better]
@@ -174,18 +175,19 @@ def refine_two_instants(refiner: SurfaceRefiner, kin: Kinematics, w_old: np.ndar
         for c in range(n_c):
             uv, fs, sc = slice(2 * c, 2 * c + 2), slice(2 * n_c + 3 * c, 2 * n_c + 3 * c + 3), \
                 5 * n_c + c
-            t_old = np.einsum("mij,mkj->mki", inst.turn[:, c], tangents[:, c])
-            jac[:, :13, uv] = np.einsum("mrj,mkj->mrk", inst.d_old[:, c], t_old)
-            jac[:, 13:, uv] = np.einsum("mrj,mkj->mrk", inst.d_new[:, c], tangents[:, c])
+            t_new = tangents[:, c].transpose(0, 2, 1)  # (m, 3, 2)
+            jac[:, :13, uv] = inst.d_old[:, c] @ (inst.turn[:, c] @ t_new)
+            jac[:, 13:, uv] = inst.d_new[:, c] @ t_new
             jac[:, :13, fs] = scales[:, c, None, None] * inst.a_old[:, c]
             jac[:, 13:, fs] = inst.a_new[:, c]
-            jac[:, :13, sc] = np.einsum("mrj,mj->mr", inst.a_old[:, c], forces[:, c])
-        jtj = np.einsum("mki,mkj->mij", jac, jac)
-        jtr = np.einsum("mki,mk->mi", jac, resid)
+            jac[:, :13, sc] = (inst.a_old[:, c] @ forces[:, c, :, None])[..., 0]
+        jt = jac.transpose(0, 2, 1)
+        jtj = jt @ jac
+        jtr = (jt @ resid[..., None])[..., 0]
         diag = np.einsum("mii->mi", jtj)
         step = np.linalg.solve(jtj + (damping[:, None] * (diag + 1e-9))[:, :, None]
                                * np.eye(n_par), jtr[..., None])[..., 0]
-        move = np.einsum("mck,mckj->mcj", step[:, :2 * n_c].reshape(m, n_c, 2), tangents)
+        move = (step[:, :2 * n_c].reshape(m, n_c, 1, 2) @ tangents)[:, :, 0]
         norm = np.linalg.norm(move, axis=2, keepdims=True)
         move *= np.minimum(1.0, refiner.max_step_m / np.maximum(norm, 1e-12))
         travel = p + move - start
