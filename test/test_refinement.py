@@ -820,9 +820,11 @@ def test_two_instants_publish_both_contacts_where_one_instant_leaves_a_family(se
 
 def test_two_instants_leave_estimates_with_history_and_steep_windows_alone():
     """With a tracked pair, in a window whose wrench changes by more than
-    TWO_INSTANT_CHANGE_MAX (a second contact still rising), or without the oldest
-    sample's q, the published cloud is the one of the lever off (the newest sample's
-    cover); in the calm window without history it is not."""
+    TWO_INSTANT_CHANGE_MAX (a second contact still rising), in one whose oldest sample
+    no pair of fixed points explains with the newest (5 sigma off at random: the best
+    fit is then above TWO_INSTANT_FIT_MAX), or without the oldest sample's q, the
+    published cloud is the one of the lever off (the newest sample's cover); in the
+    calm window without history it is not."""
     est, q, q_first, w_last, window, links, points = _steady_pair_with_motion(1)
     kin = Kinematics()
     kin.update(q)
@@ -831,8 +833,13 @@ def test_two_instants_leave_estimates_with_history_and_steep_windows_alone():
     steep[0] = w_last - 2 * TWO_INSTANT_CHANGE_MAX * DEFAULT_NOISE.sigma_wrench() / np.sqrt(13)
     assert np.linalg.norm((w_last - steep[0]) / DEFAULT_NOISE.sigma_wrench()) \
         > TWO_INSTANT_CHANGE_MAX
+    turned = window.copy()
+    off_model = np.random.default_rng(0).normal(size=13)
+    turned[0] = window[0] + 5 * DEFAULT_NOISE.sigma_wrench() * off_model / np.linalg.norm(
+        off_model)
     for kw in (dict(window=window, window_q_first=q_first, pair=pair),
                dict(window=steep, window_q_first=q_first),
+               dict(window=turned, window_q_first=q_first),
                dict(window=window)):
         on = Refinement()(est, q, w_last, **kw).cloud_base
         off = Refinement(two_instants=False)(est, q, w_last, **kw).cloud_base

@@ -310,6 +310,13 @@ above which its pairs are not refined against both instants: a second contact wh
 DOB estimate still rises steeply through the window (begun up to ~15 ms before it)
 fitted worse with a free scale than with the newest sample alone, on every validation
 seed (docs/eval/settings.md#two-instant-pairs)."""
+TWO_INSTANT_FIT_MAX = 2.0
+"""`two_instants`: the best two-instant pair's cost (summed squared residual, sensor noise
+units) above which the newest sample's cover is published instead: where the forces
+turned between the two instants (a hand that pushes and slides, the varying-force
+world) no pair of fixed points with scaled forces explains both, and the pairs fitted
+to both are then worse than those of the newest sample (9 in 10 clean validation
+windows fit below it; docs/eval/settings.md#two-instant-pairs)."""
 
 
 def _spread_cloud(samples_base: np.ndarray, pairs_base: np.ndarray,
@@ -491,8 +498,10 @@ class Refinement:
     pair) in a window that changes by less than TWO_INSTANT_CHANGE_MAX refines its pairs
     again against the window's oldest sample at its own joint angles and the newest
     (`refine_two_instants`: the same two points of their links, each force scaled at the
-    oldest), and its published cloud is the spread cover of those (TWO_INSTANT_GAP): the
-    best pair, its forces and QP stay the newest sample's. The family of pairs that
+    oldest), and, when the best of them fits both within TWO_INSTANT_FIT_MAX, its
+    published cloud is the newest sample's best pair, the best of both instants and the
+    spread cover of those (TWO_INSTANT_GAP): the best pair, its forces and QP (the
+    markers) stay the newest sample's. The family of pairs that
     explains one instant does not explain the other where the robot moved or a contact's
     force rose between them.
     keep_confident_duals: True (default): a dual estimate the classifier is sure of
@@ -629,9 +638,9 @@ class Refinement:
                     deadline_s: float | None) -> np.ndarray:
         """A dual estimate's published cloud: the spread cover of its refined pairs, or
         (`two_instants`, without history, a window that changes by less than
-        TWO_INSTANT_CHANGE_MAX) of those pairs refined against the window's oldest and
-        newest samples, after the best pair of the newest sample (the markers') and the
-        best of both instants."""
+        TWO_INSTANT_CHANGE_MAX, the best fit within TWO_INSTANT_FIT_MAX) of those pairs
+        refined against the window's oldest and newest samples, after the best pair of
+        the newest sample (the markers') and the best of both instants."""
         if not self.two_instants or history or window is None or q_first is None \
                 or past(deadline_s):
             return _spread_cloud(contacts.points, out.points_base, out.residual)
@@ -641,6 +650,8 @@ class Refinement:
         fit = refine_two_instants(self.refiner, kin, w_old, np.asarray(q_first, float),
                                   w_hat, q, out.link_ids, out.points_base,
                                   out.normals_base, deadline_s=deadline_s)
+        if not fit.cost.min() <= TWO_INSTANT_FIT_MAX:  # the forces turned: no such pair
+            return _spread_cloud(contacts.points, out.points_base, out.residual)
         order = np.argsort(fit.cost, kind="stable")
         # the markers' pair (the newest sample's best) first, as without the lever, then
         # the best of both instants, then the cover
