@@ -11,7 +11,8 @@ whose DOB estimate is still rising to it, a force that grows or shrinks):
 r_i fixed on link i, F_i (base_link, N) and s_i free. Levenberg-Marquardt on every
 point's tangent coordinates, forces and scales jointly (`refine_two_instants`), as
 `SurfaceRefiner.refine` does for one instant; the scales and forces of a trial point
-are then solved by alternating least squares (each is linear given the other).
+are then fitted by a few Gauss-Newton rounds of their own (bilinear: the forces are
+linear given the scales, the scales given the forces).
 """
 
 from __future__ import annotations
