@@ -128,3 +128,18 @@ def test_points_go_to_their_link_frames_and_back(configs):
     assert np.max(np.abs(back - local)) < 1e-12
     one = np.stack([rot[k].T @ (p - pos[k]) for k, p in zip(links, base)])
     assert np.max(np.abs(back - one)) < 1e-12
+
+
+def test_kinematics_at_another_configuration_comes_back_even_after_an_error(configs):
+    kin = Kinematics()
+    kin.update(configs[0])
+    pos0, _ = kin.link_poses()
+    pos0 = pos0.copy()
+    with kin.at(configs[1]):
+        assert np.allclose(kin.q, configs[1])
+        assert not np.allclose(kin.link_poses()[0], pos0)
+    assert np.allclose(kin.q, configs[0]) and np.allclose(kin.link_poses()[0], pos0)
+    with pytest.raises(RuntimeError):
+        with kin.at(configs[1]):
+            raise RuntimeError("inside")
+    assert np.allclose(kin.q, configs[0]) and np.allclose(kin.link_poses()[0], pos0)

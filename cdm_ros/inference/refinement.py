@@ -636,25 +636,34 @@ class Refinement:
                     contacts: SurfaceContacts, out: Refined, history: bool,
                     window: np.ndarray | None, q_first: np.ndarray | None,
                     deadline_s: float | None) -> np.ndarray:
-        """A dual estimate's published cloud: the spread cover of its refined pairs, or
-        (`two_instants`, without history, a window that changes by less than
-        TWO_INSTANT_CHANGE_MAX, the best fit within TWO_INSTANT_FIT_MAX) of those pairs
-        refined against the window's oldest and newest samples, after the best pair of
-        the newest sample (the markers') and the best of both instants."""
-        if not self.two_instants or history or window is None or q_first is None \
-                or past(deadline_s):
-            return _spread_cloud(contacts.points, out.points_base, out.residual)
-        w_old = np.asarray(window, float)[0]
+        """A dual estimate's published cloud: that of its pairs refined against two
+        instants (`_two_instant_cloud`), or else the spread cover of its refined pairs."""
+        cloud = None
+        if self.two_instants and not history and window is not None \
+                and q_first is not None and not past(deadline_s):
+            cloud = self._two_instant_cloud(kin, q, w_hat, contacts, out,
+                                            np.asarray(window, float)[0],
+                                            np.asarray(q_first, float), deadline_s)
+        if cloud is None:
+            cloud = _spread_cloud(contacts.points, out.points_base, out.residual)
+        return cloud
+
+    def _two_instant_cloud(self, kin: Kinematics, q: np.ndarray, w_hat: np.ndarray,
+                           contacts: SurfaceContacts, out: Refined, w_old: np.ndarray,
+                           q_old: np.ndarray, deadline_s: float | None
+                           ) -> np.ndarray | None:
+        """The pairs `out` refined against the window's oldest sample w_old (at q_old)
+        and its newest: the best pair of the newest sample (the markers'), the best of
+        both instants, then the spread cover within TWO_INSTANT_GAP; None where the
+        window changes by TWO_INSTANT_CHANGE_MAX or more or no pair fits both within
+        TWO_INSTANT_FIT_MAX."""
         if not np.linalg.norm((w_hat - w_old) / self.refiner.sigma) < TWO_INSTANT_CHANGE_MAX:
-            return _spread_cloud(contacts.points, out.points_base, out.residual)
-        fit = refine_two_instants(self.refiner, kin, w_old, np.asarray(q_first, float),
-                                  w_hat, q, out.link_ids, out.points_base,
-                                  out.normals_base, deadline_s=deadline_s)
+            return None
+        fit = refine_two_instants(self.refiner, kin, w_old, q_old, w_hat, q, out.link_ids,
+                                  out.points_base, out.normals_base, deadline_s=deadline_s)
         if not fit.cost.min() <= TWO_INSTANT_FIT_MAX:  # the forces turned: no such pair
-            return _spread_cloud(contacts.points, out.points_base, out.residual)
+            return None
         order = np.argsort(fit.cost, kind="stable")
-        # the markers' pair (the newest sample's best) first, as without the lever, then
-        # the best of both instants, then the cover
         cost = fit.cost[order]
         return _spread_cloud(contacts.points,
                              np.concatenate([out.points_base[:1], fit.points_base[order]]),
@@ -742,16 +751,15 @@ class Refinement:
         links = np.concatenate([out.link_ids[:, 0], links_e])
         points = np.concatenate([out.points_base[:, 0], points_e])
         _, _, newest = self.refiner.solve_forces(kin, w_hat, links[:, None], points[:, None])
-        if q_first is not None:
-            local = to_link(links, points, *kin.link_poses())
-            kin.update(np.asarray(q_first, float))
-            points = to_base(links, local, *kin.link_poses())
-        try:
+        if q_first is None:
             _, _, oldest = self.refiner.solve_forces(kin, window[0], links[:, None],
                                                      points[:, None])
-        finally:
-            if q_first is not None:
-                kin.update(q)
+        else:
+            local = to_link(links, points, *kin.link_poses())
+            with kin.at(np.asarray(q_first, float)):
+                points = to_base(links, local, *kin.link_poses())
+                _, _, oldest = self.refiner.solve_forces(kin, window[0], links[:, None],
+                                                         points[:, None])
         total = (oldest**2).sum(1) + (newest**2).sum(1)
         return bool(total.min() < FIXED_POINT_MAX)
 

@@ -62,10 +62,11 @@ class TwoInstantFit:
 
 
 class _Instants:
-    """The whitened wrench matrices of candidates at both instants (kin left at q_new)."""
+    """The whitened wrench matrices of candidates at both instants (kin at q_new, and left
+    there)."""
 
     def __init__(self, refiner: SurfaceRefiner, kin: Kinematics, q_old: np.ndarray,
-                 q_new: np.ndarray, links: np.ndarray, points: np.ndarray,
+                 links: np.ndarray, points: np.ndarray,
                  forces: np.ndarray | None = None, scales: np.ndarray | None = None):
         m, n_c = links.shape
         flat, p = links.ravel(), points.reshape(-1, 3)
@@ -76,8 +77,7 @@ class _Instants:
             d = wrench_point_derivative(kin, flat, p, forces.reshape(-1, 3)) / sigma
             self.d_new = d.reshape(m, n_c, 13, 3)
         local = to_link(flat, p, pos1, rot1)
-        kin.update(q_old)
-        try:
+        with kin.at(q_old):
             pos0, rot0 = kin.link_poses()
             p_old = to_base(flat, local, pos0, rot0)
             self.a_old = (wrench_matrices(kin, flat, p_old) / sigma).reshape(m, n_c, 13, 3)
@@ -88,8 +88,6 @@ class _Instants:
                 # a tangent step at q_new, seen at q_old: the link's rotation between
                 self.turn = (rot0[flat] @ np.transpose(rot1[flat], (0, 2, 1))).reshape(
                     m, n_c, 3, 3)
-        finally:
-            kin.update(q_new)
 
     def fit(self, w_old: np.ndarray, w_new: np.ndarray, scales: np.ndarray, rounds: int
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -141,7 +139,7 @@ def refine_two_instants(refiner: SurfaceRefiner, kin: Kinematics, w_old: np.ndar
     """Refine m candidates of n_c contacts (link_ids (m, n_c), points and outward normals
     (m, n_c, 3) base_link at q_new, on the surface) against the DOB estimates w_old at
     joint angles q_old (7,) rad (the window's oldest sample) and w_new (13,) at q_new
-    (its newest); `kin` must be at q_new and is left there. Steps are bounded as in
+    (its newest); `kin` is put at q_new and left there. Steps are bounded as in
     `SurfaceRefiner.refine` (refiner.max_step_m per step, max_travel_m in all); no
     iteration starts after `deadline_s`. n_c is 1 or 2 (SCALE_STARTS has pairs' scales
     only for 2: a single contact starts at 1)."""
@@ -152,7 +150,8 @@ def refine_two_instants(refiner: SurfaceRefiner, kin: Kinematics, w_old: np.ndar
     p = np.array(points_base, dtype=float).reshape(m, n_c, 3)
     nrm = np.array(normals_base, dtype=float).reshape(m, n_c, 3)
     start = p.copy()
-    inst = _Instants(refiner, kin, q_old, q_new, links, p)
+    kin.update(q_new)
+    inst = _Instants(refiner, kin, q_old, links, p)
     best = None
     for s0 in SCALE_STARTS if n_c == 2 else ((1.0,),):
         f, s, r = inst.fit(b_old, b_new, np.tile(np.array(s0), (m, 1)), SCALE_ROUNDS)
@@ -170,7 +169,7 @@ def refine_two_instants(refiner: SurfaceRefiner, kin: Kinematics, w_old: np.ndar
     for _ in range(iterations):
         if past(deadline_s):
             break
-        inst = _Instants(refiner, kin, q_old, q_new, links, p, forces, scales)
+        inst = _Instants(refiner, kin, q_old, links, p, forces, scales)
         tangents = tangent_basis(nrm.reshape(-1, 3)).reshape(m, n_c, 2, 3)
         jac = np.zeros((m, 26, n_par))
         for c in range(n_c):
@@ -196,7 +195,7 @@ def refine_two_instants(refiner: SurfaceRefiner, kin: Kinematics, w_old: np.ndar
         trial = start + travel * np.minimum(1.0, refiner.max_travel_m / np.maximum(dist, 1e-12))
         trial, trial_n = refiner.project(links.ravel(), trial.reshape(-1, 3), pos, rot)
         trial, trial_n = trial.reshape(m, n_c, 3), trial_n.reshape(m, n_c, 3)
-        f_t, s_t, r_t = _Instants(refiner, kin, q_old, q_new, links, trial).fit(
+        f_t, s_t, r_t = _Instants(refiner, kin, q_old, links, trial).fit(
             b_old, b_new, np.clip(scales + step[:, 5 * n_c:], 0.0, SCALE_MAX), 2)
         c_t = (r_t**2).sum(1)
         better = c_t < cost

@@ -11,6 +11,9 @@ on link l then has the positional Jacobian J(r) = J_v0 + J_w x r (column-wise).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 import numpy as np
 import pinocchio as pin
 
@@ -51,6 +54,19 @@ class Kinematics:
         pin.computeJointJacobians(self.model, self.data, self.q)  # also forward kinematics
         self._jac = self._moves * self.data.J[None]  # (7, 6, 7): [J_v0; J_w] per link
         self._poses_stale = True  # link poses are read only when asked for (QP hot path)
+
+    @contextmanager
+    def at(self, q: np.ndarray) -> Iterator[Kinematics]:
+        """The kinematics at joint angles q (7,) rad inside the `with` block, back at the
+        configuration it had on entry afterwards (an exception too); for a second
+        configuration's quantities (a window's oldest sample) amid work at the first."""
+        back = self.q.copy()
+        self.update(q)
+        try:
+            yield self
+        finally:
+            if not np.isnan(back).any():  # never updated before: nothing to go back to
+                self.update(back)
 
     def link_poses(self) -> tuple[np.ndarray, np.ndarray]:
         """Positions (7, 3) m and rotations (7, 3, 3) of the link frames in base_link."""
