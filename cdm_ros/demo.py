@@ -265,6 +265,7 @@ class PipelineConfig:
 # demo's own graph view must show before the simulator starts.
 READY_GRAPH = (("/joint_states", 3, 0), ("/base_ft", 2, 0), ("/contact_truth", 1, 0),
                ("/external_joint_torque", 2, 1), ("/external_base_wrench", 2, 1),
+               ("/base_wrench_innovation", 2, 1),
                ("/contact_samples", 2, 1), ("/contact_markers", 2, 1),
                ("/contact_state", 1, 1), ("/contact_inputs/joint_state", 2, 1),
                ("/contact_inputs/base_wrench", 2, 1), ("/contact_score", 1, 1),

@@ -8,7 +8,10 @@ An observation O_{t-T:t} at time t (the window's last 1 kHz sample) holds
 - `link_pos`: (7, 3) link frame origins at t, base_link (m);
 - `link_quat`: (7, 4) link frame orientations at t, (w, x, y, z);
 - `q_first`: (7,) joint angles at the window's oldest sample (rad), or None; not a
-  model input: the physics refinement uses it to check the window's oldest sample.
+  model input: the physics refinement uses it to check the window's oldest sample;
+- `base_innovation`: (6,) [N, N m] the base F/T innovation at t
+  (`cdm_ros.estimation.innovation`), or None; not a model input: the refinement reads
+  a contact that began at t, which the DOB does not show yet, from it.
 
 The dataset writer, the training code, the ONNX export and cdm_node all build their
 inputs with the functions here; the normalisation statistics are computed from a
@@ -52,12 +55,16 @@ class Observation:
     """(7, 4) link orientations (w, x, y, z) at t."""
     q_first: np.ndarray | None = None
     """(7,) joint angles (rad) at the window's oldest sample, or None (not known)."""
+    base_innovation: np.ndarray | None = None
+    """(6,) [N, N m] base F/T innovation at t, base_link, or None (not known)."""
 
     def __post_init__(self) -> None:
         shapes = {"wrench": (WINDOW_STEPS, WRENCH_DIM), "q": (N_JOINTS,),
                   "link_pos": (N_LINKS, 3), "link_quat": (N_LINKS, 4)}
         if self.q_first is not None:
             shapes["q_first"] = (N_JOINTS,)
+        if self.base_innovation is not None:
+            shapes["base_innovation"] = (6,)
         for name, shape in shapes.items():
             value = np.asarray(getattr(self, name), dtype=np.float32)
             if value.shape != shape:

@@ -80,6 +80,10 @@ dob:
     # sample before the observer (`cdm calibrate` estimates it from a recording at rest).
     # Expects an array of doubles each in [-1000, 1000] N, N m.
     base_ft_bias: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    # Publish /base_wrench_innovation: each sample's F/T reading less the model's
+    # prediction of it from the estimate (cdm_node counts a contact that began at the
+    # newest sample from it). Expects a bool (true or false).
+    publish_innovation: true
 
 cdm:
   ros__parameters:
@@ -133,6 +137,10 @@ cdm:
     # qp_checker_node inputs:=cdm scores without 1 kHz subscriptions. Expects a bool
     # (true or false).
     publish_inputs: true
+    # Join dob_node's /base_wrench_innovation into the window: a contact that began at
+    # the newest sample, which the DOB does not show yet, is counted (false: for a DOB
+    # that does not publish it). Expects a bool (true or false).
+    use_base_innovation: true
     # Estimate the windows in which a contact began too (false: report them on
     # /contact_state only, for models not trained on them). Expects a bool (true or
     # false).
@@ -251,8 +259,8 @@ cdm_recorder:
     # Topics to record (of the pipeline's: cdm_ros.runtime.topics). Expects an array of
     # strings.
     topics: ["/joint_states", "/base_ft", "/contact_truth", "/external_joint_torque",
-             "/external_base_wrench", "/contact_samples", "/contact_markers",
-             "/contact_state", "/contact_inputs/joint_state",
+             "/external_base_wrench", "/base_wrench_innovation", "/contact_samples",
+             "/contact_markers", "/contact_state", "/contact_inputs/joint_state",
              "/contact_inputs/base_wrench", "/contact_score", "/diagnostics"]
     # Storage plugin of the bag. Expects one of mcap, sqlite3.
     storage: "mcap"

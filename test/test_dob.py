@@ -115,14 +115,14 @@ def test_whole_recording_signals_equal_one_sample_batches_to_the_bit(scenarios):
         assert np.array_equal(xi[0], x[i]) and np.array_equal(ui[0], u[i])
 
 
-def test_one_sample_signals_equal_the_whole_recording_signals_to_rounding(scenarios):
+def test_onesample_signals_equal_the_whole_recording_signals_to_rounding(scenarios):
     """`update`'s one-sample path (dob_node's, at 1 kHz) computes the momenta and rates
     `run` computes for the whole recording (the dataset's), to rounding."""
     rec = Simulator(noise=DEFAULT_NOISE).rollout(scenarios[4], np.random.default_rng(4))
     dob = DisturbanceObserver()
     x, u = dob._signals(rec.q, rec.qd, rec.tau_joint, rec.wrench_mount)
     for i in range(0, len(rec.q), 7):
-        xi, ui = dob._sample_signals(rec.q[i], rec.qd[i], rec.tau_joint[i],
+        xi, ui = dob.sample_signals(rec.q[i], rec.qd[i], rec.tau_joint[i],
                                      rec.wrench_mount[i])
         np.testing.assert_allclose(xi, x[i], rtol=0, atol=1e-12 * (1 + np.abs(x[i]).max()))
         np.testing.assert_allclose(ui, u[i], rtol=0, atol=1e-12 * (1 + np.abs(u[i]).max()))

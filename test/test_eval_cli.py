@@ -86,7 +86,7 @@ def test_meta_records_the_sampler_and_refinement_settings(report):
         "force_prior_n_per_s": FORCE_PRIOR_N_PER_S, "search_points": SEARCH_POINTS,
         "pair_search": PAIR_SEARCH, "pushing_first": True, "single_search": True,
         "line_search": True, "edge_normals": True, "spread_cloud": True,
-        "fixed_point_check": True, "two_instants": True,
+        "fixed_point_check": True, "two_instants": True, "newest_onset": True,
         "keep_confident_duals": True,
         "cone_select": True, "count_check": True, "count_from_history": True,
         "window_anchor": True, "switch_cost": SWITCH_COST}
@@ -102,7 +102,7 @@ def test_lever_flags_turn_each_lever_off_and_name_it_in_the_command():
                               "--single-search", "off", "--line-search", "off",
                               "--edge-normals", "off", "--spread-cloud", "off",
                               "--fixed-point-check", "off",
-                              "--two-instants", "off",
+                              "--two-instants", "off", "--newest-onset", "off",
                               "--keep-confident-duals", "off",
                               "--cone-select", "off",
                               "--count-check", "off",
@@ -114,7 +114,7 @@ def test_lever_flags_turn_each_lever_off_and_name_it_in_the_command():
                             "single_search": False, "line_search": False,
                             "edge_normals": False, "spread_cloud": False,
                             "fixed_point_check": False, "two_instants": False,
-                            "keep_confident_duals": False,
+                            "newest_onset": False, "keep_confident_duals": False,
                             "cone_select": False,
                             "count_check": False, "count_from_history": False,
                             "window_anchor": False, "switch_cost": 0.0}
@@ -122,7 +122,7 @@ def test_lever_flags_turn_each_lever_off_and_name_it_in_the_command():
                                  " --switch-cost 0 --pushing-first off --single-search off"
                                  " --line-search off --edge-normals off"
                                  " --spread-cloud off --fixed-point-check off"
-                                 " --two-instants off"
+                                 " --two-instants off --newest-onset off"
                                  " --keep-confident-duals off --cone-select off"
                                  " --count-check off --count-from-history off"
                                  " --window-anchor off")

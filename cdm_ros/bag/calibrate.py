@@ -139,6 +139,17 @@ def residuals(inputs: Inputs, gain_joint: float, gain_base: float, dt: float,
     return out, parts
 
 
+def base_innovations(inputs: Inputs, w: np.ndarray) -> np.ndarray:
+    """(S, 6) [N, N m] each sample's base F/T innovation given the DOB's estimates w
+    (S, 13) (`DisturbanceObserver.innovation`: what dob_node publishes)."""
+    from cdm_ros.estimation.dob import DisturbanceObserver
+
+    dob = DisturbanceObserver()  # the innovation needs the model, not the gains
+    return np.array([dob.innovation(inputs.q[i], inputs.qd[i], inputs.tau[i],
+                                    inputs.wrench_mount[i], w[i]) for i in range(len(w))]
+                    ).reshape(-1, 6)
+
+
 def _dilate(mask: np.ndarray, margin: int) -> np.ndarray:
     """True within `margin` samples of any True (before and after)."""
     if margin <= 0 or not mask.any():

@@ -31,7 +31,7 @@ def _windows(n_traj: int = 8) -> list:
     for j in range(n_traj):
         scenario, rec, w_hat = gen.simulate(trajectory_rng(BENCH_SEED, j))
         second = scenario.contacts[1].start_step if len(scenario.contacts) > 1 else None
-        out += [make_window(rec, w_hat, int(e), second, kin) for e in TABLE3_ENDS]
+        out += [make_window(rec, w_hat, int(e), second, kin, gen.dob) for e in TABLE3_ENDS]
     return out
 
 

@@ -45,6 +45,21 @@ def step_share(steps: np.ndarray) -> np.ndarray:
     return 1.0 - (1.0 - observer_gains() * SIM_DT) ** k
 
 
+def momentum_rate(model: pin.Model, data: pin.Data, q: np.ndarray, qd: np.ndarray,
+                  tau_total: np.ndarray) -> np.ndarray:
+    """(6,) d/dt of the arm's spatial momentum about the base origin [N, N m], base_link,
+    when the joints feel tau_total (7,) N m (measured plus external) at q, qd."""
+    qdd = pin.aba(model, data, q, qd, tau_total)
+    pin.computeCentroidalMomentumTimeVariation(model, data, q, qd, qdd)
+    rate = data.dhg.vector.copy()  # [linear, angular about the CoM]
+    # Written out as in `sample_signals`: at 1 kHz numpy's cross costs more than ABA.
+    (cx, cy, cz), (lx, ly, lz) = data.com[0], rate[:3]
+    rate[3] += cy * lz - cz * ly  # about the base origin: + com x linear
+    rate[4] += cz * lx - cx * lz
+    rate[5] += cx * ly - cy * lx
+    return rate
+
+
 class DisturbanceObserver:
     """Estimates W_ext (13,) = [tau_ext (7) N m, F_ext (3) N, T_ext (3) N m].
 
@@ -63,7 +78,7 @@ class DisturbanceObserver:
         self._upper = np.triu(np.ones((nv, nv), dtype=bool))
         self._views = self._data_views()
         if not np.array_equal(GRAVITY, [0.0, 0.0, -GRAVITY_NORM]):
-            raise RuntimeError("_sample_signals assumes gravity along -z")
+            raise RuntimeError("sample_signals assumes gravity along -z")
         arm_mass = self.data.mass[0]  # filled by _data_views' computeAllTerms
         self._arm_weight_z = -arm_mass * GRAVITY_NORM  # the arm's weight (0, 0, w_z) N
         base_weight = self._base_mass * GRAVITY
@@ -145,16 +160,46 @@ class DisturbanceObserver:
         """One sample: q (7,) rad, qd (7,) rad/s, measured link-side joint torques (7,)
         N m, and the F/T reading (6,) [force N, torque N m]: the wrench the mount exerts on
         base_link, at the base origin in base_link axes. Returns the W_ext estimate (13,)."""
-        x, u = self._sample_signals(np.asarray(q, float), np.asarray(qd, float),
+        x, u = self.sample_signals(np.asarray(q, float), np.asarray(qd, float),
                                     np.asarray(tau_joint, float),
                                     np.asarray(wrench_mount, float))
+        return self._advance(x, u)
+
+    def _advance(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The estimate at a sample of momenta x (13,) and known rates u (13,); the
+        integral moves on to the next sample."""
         if self._x0 is None:
             self._x0 = x
         r = self.gains * (x - self._x0 - self._integral)
         self._integral += (u + r) * self.dt
         return r
 
-    def _sample_signals(self, q: np.ndarray, qd: np.ndarray, tau_joint: np.ndarray,
+    def update_with_innovation(self, q: np.ndarray, qd: np.ndarray, tau_joint: np.ndarray,
+                               wrench_mount: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`update`, and the sample's base F/T innovation nu (6,) [N, N m] from the
+        estimate it returns (`cdm_ros.estimation.innovation`): (W_ext_hat (13,), nu)."""
+        q, qd = np.asarray(q, float), np.asarray(qd, float)
+        tau_joint = np.asarray(tau_joint, float)
+        x, u = self.sample_signals(q, qd, tau_joint, np.asarray(wrench_mount, float))
+        r = self._advance(x, u)
+        return r, self._innovation(q, qd, tau_joint, u, r)
+
+    def innovation(self, q: np.ndarray, qd: np.ndarray, tau_joint: np.ndarray,
+                   wrench_mount: np.ndarray, w_ext: np.ndarray) -> np.ndarray:
+        """The base F/T innovation nu (6,) [N, N m] of one sample (q (7,) rad, qd (7,)
+        rad/s, tau_joint (7,) N m, wrench_mount (6,)) given the estimate W_ext_hat (13,)
+        at it (what `update` or `run` gave); the observer's state is left alone."""
+        q, qd = np.asarray(q, float), np.asarray(qd, float)
+        tau_joint = np.asarray(tau_joint, float)
+        _, u = self.sample_signals(q, qd, tau_joint, np.asarray(wrench_mount, float))
+        return self._innovation(q, qd, tau_joint, u, np.asarray(w_ext, float))
+
+    def _innovation(self, q: np.ndarray, qd: np.ndarray, tau_joint: np.ndarray,
+                    u: np.ndarray, w_ext: np.ndarray) -> np.ndarray:
+        rate = momentum_rate(self.model, self.data, q, qd, tau_joint + w_ext[:7])
+        return u[7:] + w_ext[7:] - rate  # dh/dt = W_mount + W_gravity + F_ext
+
+    def sample_signals(self, q: np.ndarray, qd: np.ndarray, tau_joint: np.ndarray,
                         wrench_mount: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """`_signals` of one sample, x (13,) and u (13,), written for one sample: the
         (S, ...) path costs ~50 us of numpy overhead per call at S = 1, ten times the

@@ -93,6 +93,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
            "without history, a dual estimate in a window that changes "
            "little refines its pairs against the window's oldest and "
            "newest samples and publishes their cover (default on)")
+    _lever(parser, "--newest-onset",
+           "a single estimate is dual when the base F/T innovation at the "
+           "window's newest sample shows a contact the DOB does not show "
+           "yet (default on)")
     _lever(parser, "--keep-confident-duals",
            "a dual estimate the classifier is sure of (p_dual >= "
            f"{CONFIDENT_DUAL_P:g}) is not checked as single (default on)")
@@ -161,6 +165,7 @@ def levers(args: argparse.Namespace) -> dict:
             "spread_cloud": args.spread_cloud == "on",
             "fixed_point_check": args.fixed_point_check == "on",
             "two_instants": args.two_instants == "on",
+            "newest_onset": args.newest_onset == "on",
             "keep_confident_duals": args.keep_confident_duals == "on",
             "cone_select": args.cone_select == "on",
             "count_check": args.count_check == "on",
@@ -181,8 +186,8 @@ def lever_flags(args: argparse.Namespace) -> str:
     if args.switch_cost != SWITCH_COST:
         flags += f" --switch-cost {args.switch_cost:g}"
     for name in ("pushing_first", "single_search", "line_search", "edge_normals",
-                 "spread_cloud", "fixed_point_check", "two_instants", "keep_confident_duals",
-                 "cone_select",
+                 "spread_cloud", "fixed_point_check", "two_instants", "newest_onset",
+                 "keep_confident_duals", "cone_select",
                  "count_check", "count_from_history", "window_anchor"):
         if getattr(args, name) != "on":
             flags += f" --{name.replace('_', '-')} off"
@@ -281,6 +286,7 @@ def run(args: argparse.Namespace) -> int:
                             spread_cloud=args.spread_cloud == "on",
                             fixed_point_check=args.fixed_point_check == "on",
                             two_instants=args.two_instants == "on",
+                            newest_onset=args.newest_onset == "on",
                             keep_confident_duals=args.keep_confident_duals == "on",
                             cone_select=args.cone_select == "on",
                             window_anchor=args.window_anchor == "on",

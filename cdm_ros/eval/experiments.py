@@ -46,6 +46,7 @@ from cdm_ros.constants import (
 from cdm_ros.dataset.generate import trajectory_rng
 from cdm_ros.dataset.segments import TrajectoryGenerator, contact_state, window_ends
 from cdm_ros.dataset.validate import observer_noise_sigma
+from cdm_ros.estimation.dob import DisturbanceObserver
 from cdm_ros.eval.crlb import location_bound
 from cdm_ros.eval.visibility import all_visible, contact_snr
 from cdm_ros.inference.engine import CDMEngine
@@ -87,11 +88,16 @@ class Window:
 
 
 def make_window(rec, w_hat: np.ndarray, end: int, second_start: int | None,
-                kin: Kinematics) -> Window:
+                kin: Kinematics, observer: DisturbanceObserver | None = None) -> Window:
+    """The window ending at sample `end` of a recording, with its truth; with the
+    observer that gave w_hat, its base F/T innovation at `end` too."""
     links, points, normals, forces = contact_truth(rec, end, kin)
     pos, rot = kin.link_poses()  # contact_truth updated kin to q[end]
     first = end - WINDOW_STEPS + 1
-    obs = Observation(w_hat[first: end + 1], rec.q[end], pos, quat_wxyz(rot), rec.q[first])
+    innovation = None if observer is None else observer.innovation(
+        rec.q[end], rec.qd[end], rec.tau_joint[end], rec.wrench_mount[end], w_hat[end])
+    obs = Observation(w_hat[first: end + 1], rec.q[end], pos, quat_wxyz(rot), rec.q[first],
+                      innovation)
     starts = np.array([c.start_step for c in rec.scenario.contacts], dtype=int)
     ages = end - starts[rec.active[end]]  # the contacts contact_truth returned, in order
     return Window(obs, w_hat[end], rec.q[end], contact_state(end, second_start), links,
@@ -126,6 +132,8 @@ class Evaluator:
         self.checker = self.refinement.checker
         self.world = world
         self.generator = TrajectoryGenerator(simulator=Simulator(world=world))
+        self.observer = self.generator.dob
+        """Gives each window's base F/T innovation (stateless; any generator's would do)."""
         self._onset_generator: TrajectoryGenerator | None = None  # built when first used
         self.kin = Kinematics()
         self.surface = robot_surface()
@@ -138,8 +146,9 @@ class Evaluator:
         scenario, rec, w_hat = self.generator.simulate(rng)
         second = scenario.contacts[1].start_step if len(scenario.contacts) > 1 else None
         for end in window_ends(rng):
-            self._table1(make_window(rec, w_hat, int(end), second, self.kin))
-        self._table3([make_window(rec, w_hat, int(e), second, self.kin) for e in TABLE3_ENDS])
+            self._table1(make_window(rec, w_hat, int(end), second, self.kin, self.observer))
+        self._table3([make_window(rec, w_hat, int(e), second, self.kin, self.observer)
+                      for e in TABLE3_ENDS])
 
     def run_onset_trajectory(self, seed: int, index: int) -> None:
         """The windows of one onset trajectory in which contact 1 begins (module doc)."""
@@ -158,10 +167,11 @@ class Evaluator:
             for end in window_ends(rng):
                 if not start <= end < start + WINDOW_STEPS - 1:
                     continue  # no contact yet, or in contact over the whole window
-                win = make_window(rec, w_hat, int(end), second, self.kin)
+                win = make_window(rec, w_hat, int(end), second, self.kin, self.observer)
                 est = self.engine.infer(win.obs)
                 refined = self.refinement(est, win.q, win.w_hat, window=win.obs.wrench,
-                                          window_q_first=win.obs.q_first)
+                                          window_q_first=win.obs.q_first,
+                                          innovation=win.obs.base_innovation)
                 r["m_rmse"].append(m_rmse(est.samples_base, win.points))
                 r["m_rmse_refined"].append(m_rmse(refined.cloud_base, win.points))
                 r["failure"].append(est.n_contacts != len(win.links))
@@ -177,7 +187,8 @@ class Evaluator:
         visible = self._visible(win)
         self._score(r.table1[name], est.samples_base, est.n_contacts, win, visible)
         refined = self.refinement(est, win.q, win.w_hat, window=win.obs.wrench,
-                                  window_q_first=win.obs.q_first)
+                                  window_q_first=win.obs.q_first,
+                                  innovation=win.obs.base_innovation)
         r.latency_refined.append(est.latency_ms + refined.latency_ms)
         # The refined output is what cdm_node publishes: the 64 samples projected onto
         # their links, the refined points in place of the samples they started from.

@@ -21,6 +21,7 @@ import numpy as np
 
 from cdm_ros.constants import FORCE_PRIOR_N_PER_S, N_SAMPLES, SIM_DT, WINDOW_STEPS
 from cdm_ros.estimation.dob import step_share
+from cdm_ros.estimation.innovation import OnsetStatistic
 from cdm_ros.inference.engine import ContactEstimate
 from cdm_ros.inference.line_of_action import base_line, pushing_entries
 from cdm_ros.inference.second_contact import (
@@ -172,6 +173,14 @@ it costs C-RMSE-2); figures: docs/eval/settings.md#switch-cost."""
 WINDOW_ANCHOR_NULL = 20.0
 """A window's oldest sample is in contact when its noise-weighted norm is above this
 (twice SINGLE_RESIDUAL_MAX: a contact that one point explains, clearly not noise)."""
+NEWEST_ONSET_MIN = 8.0
+"""`newest_onset`: the noise-weighted norm of the base F/T innovation at a window's
+newest sample (`cdm_ros.estimation.innovation`: a chi with 6 degrees of freedom, median
+2.4, where nothing changed) from which a single estimate is taken to be dual: a contact
+began at that sample, which the DOB cannot see yet. Validation seeds 901 / 902: at
+most 4.4 over 851 clean single windows, 6.5 in the varying-force world's (forces that
+drift), 4.4 with the model's errors; 9.6-44 at most new contacts the DOB had missed;
+docs/eval/settings.md#newest-sample-onsets."""
 WINDOW_ANCHOR_FLAT_STEPS = 10
 WINDOW_ANCHOR_FLAT = 3.0
 """The window's first WINDOW_ANCHOR_FLAT_STEPS samples are settled when they change by
@@ -504,6 +513,14 @@ class Refinement:
     markers) stay the newest sample's. The family of pairs that
     explains one instant does not explain the other where the robot moved or a contact's
     force rose between them.
+    newest_onset: True (default): a single estimate (whatever the rules above made it)
+    is dual when the base F/T innovation at the window's newest sample (`innovation`
+    of __call__) stands NEWEST_ONSET_MIN out of its noise while the window's oldest
+    sample already holds a contact: the F/T reading holds a force the moment it
+    begins, the DOB's estimate one sample later and a tenth of it. It reads any jump of
+    the external wrench as a new contact, a jump of a known contact's force too (for
+    the few samples the DOB needs to catch up); the clean and perturbed worlds here
+    have none (docs/eval/settings.md#newest-sample-onsets).
     keep_confident_duals: True (default): a dual estimate the classifier is sure of
     (p_dual >= CONFIDENT_DUAL_P) in a window whose base force is steady
     (`steady_force`) is not checked as single (`dual_residual_min`): that check is for
@@ -529,7 +546,7 @@ class Refinement:
                  tracked_dual_gain: float | None = TRACKED_DUAL_GAIN,
                  onset_gain: float | None = ONSET_GAIN,
                  spread_cloud: bool = True, fixed_point_check: bool = True,
-                 two_instants: bool = True) -> None:
+                 two_instants: bool = True, newest_onset: bool = True) -> None:
         if force_prior_n_per_s is not None and not force_prior_n_per_s > 0:
             raise ValueError(f"force_prior_n_per_s must be positive, got {force_prior_n_per_s}")
         self.force_prior_n_per_s = force_prior_n_per_s
@@ -556,6 +573,7 @@ class Refinement:
         self.spread_cloud = spread_cloud
         self.fixed_point_check = fixed_point_check
         self.two_instants = two_instants
+        self.onset_statistic = OnsetStatistic(noise.sigma_wrench()) if newest_onset else None
 
     def _project(self, est: ContactEstimate, q: np.ndarray) -> SurfaceContacts:
         """Samples onto their links. With the engine's SDF distances the link is known
@@ -575,7 +593,8 @@ class Refinement:
                  pair: tuple[Anchor, Anchor] | None = None,
                  deadline_s: float | None = None,
                  window: np.ndarray | None = None,
-                 window_q_first: np.ndarray | None = None) -> RefinedEstimate:
+                 window_q_first: np.ndarray | None = None,
+                 innovation: np.ndarray | None = None) -> RefinedEstimate:
         """Refine `est` (at joint angles q (7,) rad, DOB wrench w_hat (13,)).
 
         anchor: a contact known from history (the latest refined single contact). With
@@ -594,7 +613,8 @@ class Refinement:
         window: the window's DOB estimates (T, 13), oldest first; without an anchor, a
         dual estimate takes contact 1 from its oldest sample when one contact explains
         it (`window_anchor`). window_q_first: (7,) rad, the joint angles at the window's
-        oldest sample (`fixed_point_check`; None: q).
+        oldest sample (`fixed_point_check`; None: q). innovation: (6,) [N, N m] the base
+        F/T innovation at the window's newest sample (`newest_onset`; None: not known).
         """
         t0 = time.perf_counter()
         history = anchor is not None or pair is not None
@@ -604,6 +624,8 @@ class Refinement:
         w_hat = np.asarray(w_hat, dtype=float)
         verdict = self._count(kin, q, w_hat, est, contacts, anchor, pair, window,
                               deadline_s, window_q_first)
+        if verdict.n_contacts == 1 and self._newest_onset(q, window, innovation):
+            verdict = replace(verdict, n_contacts=2, trial_gain=None)
         n_c, anchor = verdict.n_contacts, verdict.anchor
         if n_c == 1:
             out, cand, _ = verdict.single
@@ -734,6 +756,18 @@ class Refinement:
         if anchor is None:
             return self._onset_verdict(kin, q, window, contacts, deadline_s, single)
         return _Verdict(1, None, anchor, single)
+
+    def _newest_onset(self, q: np.ndarray, window: np.ndarray | None,
+                      innovation: np.ndarray | None) -> bool:
+        """Whether a contact began at the window's newest sample (`newest_onset`): its
+        base F/T innovation is NEWEST_ONSET_MIN out of its noise and the window's oldest
+        sample already holds a contact (WINDOW_ANCHOR_NULL; else it is the first)."""
+        if self.onset_statistic is None or innovation is None or window is None:
+            return False
+        oldest = np.asarray(window, dtype=float)[0]
+        if not np.linalg.norm(oldest / self.refiner.sigma) > WINDOW_ANCHOR_NULL:
+            return False
+        return self.onset_statistic(q, innovation) >= NEWEST_ONSET_MIN
 
     def _fixed_point_explains(self, kin: Kinematics, q: np.ndarray, w_hat: np.ndarray,
                               window: np.ndarray, out: Refined,

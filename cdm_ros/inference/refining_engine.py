@@ -73,7 +73,9 @@ class RefiningEngine:
                                   self.anchor, self.pair, deadline_s,
                                   window=obs.wrench.astype(float),
                                   window_q_first=None if obs.q_first is None
-                                  else obs.q_first.astype(float))
+                                  else obs.q_first.astype(float),
+                                  innovation=None if obs.base_innovation is None
+                                  else obs.base_innovation.astype(float))
         kin = self.refinement.checker.kin
         best = [Anchor.from_base(kin, int(link), point, force, sigma)
                 for link, point, force, sigma in zip(

@@ -1,4 +1,5 @@
-"""Disturbance observer: /joint_states + /base_ft -> /external_joint_torque, /external_base_wrench.
+"""Disturbance observer: /joint_states + /base_ft -> /external_joint_torque,
+/external_base_wrench (and /base_wrench_innovation).
 
 Thin adapter over `cdm_ros.runtime.observer.ObserverRuntime` (pairing by stamp, gap rule)
 and `cdm_ros.estimation.dob.DisturbanceObserver`:
@@ -8,7 +9,9 @@ and `cdm_ros.estimation.dob.DisturbanceObserver`:
 - each joined sample updates the observer and publishes, with the joint states' stamp,
   /external_joint_torque (sensor_msgs/JointState: joint_1..7, effort = tau_ext N m) and
   /external_base_wrench (geometry_msgs/WrenchStamped, base_link: F_ext N, T_ext N m
-  about the base origin);
+  about the base origin) and, with `publish_innovation` (default), the sample's base
+  F/T innovation /base_wrench_innovation (WrenchStamped, base_link: the F/T reading less
+  the model's prediction of it from the estimate, `cdm_ros.estimation.innovation`);
 - a step between joined stamps above `gap_threshold_s` (default 5 ms) restarts the
   observer (its integral would be wrong across lost samples), as does a source restart.
 A rejected message is dropped with a throttled warning and counted in /diagnostics.
@@ -73,6 +76,9 @@ PARAMS = check_unique((
     Param("base_ft_bias", (0.0,) * 6, "Bias of the base F/T reading [Fx, Fy, Fz, Tx, Ty, "
           "Tz], subtracted from every /base_ft sample before the observer (`cdm "
           "calibrate` estimates it from a recording at rest).", "N, N m", -1000.0, 1000.0),
+    Param("publish_innovation", True, "Publish /base_wrench_innovation: each sample's F/T "
+          "reading less the model's prediction of it from the estimate (cdm_node counts "
+          "a contact that began at the newest sample from it)."),
 ))
 """dob_node's parameters (plus `common.COMMON`)."""
 
@@ -99,9 +105,11 @@ class DobNode(BaseNode):
                                f"{gain_base * dt:g}")
         if not 0 <= tolerance < dt / 2:
             raise StartupError("pair_tolerance_s must be in [0, sample_period_s / 2)")
+        innovation = self.param("publish_innovation")
         self.runtime = ObserverRuntime(DisturbanceObserver(gain_joint, gain_base, dt),
                                        round(tolerance * 1e9), gap, dt,
-                                       self.param("sample_period_tolerance"))
+                                       self.param("sample_period_tolerance"),
+                                       innovation)
         self.rejected = ReasonCounter()
         self.joints = JointStateReader()
         self.clocks = StreamClocks(("joint_states", "base_ft"))
@@ -111,6 +119,8 @@ class DobNode(BaseNode):
         self.out_wrench = WrenchEncoder(T.BASE_FRAME)
         self.pub_tau = self.publisher(JointState, T.EXTERNAL_JOINT_TORQUE)
         self.pub_wrench = self.publisher(WrenchStamped, T.EXTERNAL_BASE_WRENCH)
+        self.pub_innovation = (self.publisher(WrenchStamped, T.BASE_WRENCH_INNOVATION)
+                               if innovation else None)
         self.subscribe(JointState, T.JOINT_STATES, self.on_joint_state, raw=True)
         self.subscribe(WrenchStamped, T.BASE_FT, self.on_ft, raw=True)
         self._gaps_logged = 0
@@ -159,6 +169,9 @@ class DobNode(BaseNode):
                                     "in the input stream: observer restarted")
             self.pub_tau.publish(self.out_tau.encode(out.stamp_ns, effort=out.wrench[:7]))
             self.pub_wrench.publish(self.out_wrench.encode(out.stamp_ns, out.wrench[7:13]))
+            if self.pub_innovation is not None:
+                self.pub_innovation.publish(self.out_wrench.encode(out.stamp_ns,
+                                                                   out.innovation))
             for consume in self.consumers:
                 consume(out)
 

@@ -7,7 +7,8 @@ Reads BAG's /joint_states and /base_ft (a real robot's or the simulator's; joine
 equal header stamps, as dob_node does by default) and runs, as fast as the CPU allows,
 what the nodes run online, with their defaults:
 - the DOB (`DisturbanceObserver.run`, restarted after a step above 5 ms, as dob_node's
-  gap rule): /external_joint_torque and /external_base_wrench for every sample;
+  gap rule): /external_joint_torque, /external_base_wrench and /base_wrench_innovation
+  for every sample;
 - cdm_node's cycle (`runtime.inference.InferenceRuntime`: window, contact detection,
   CDM engine with the physics refinement) every `--period-samples` samples (16: the
   node's 16 ms period on the sensor clock instead of the wall clock): /contact_samples,
@@ -36,8 +37,9 @@ from cdm_ros.runtime import topics as T
 PERIOD_SAMPLES = 16
 """cdm_node's period (16 ms) in 1 kHz samples."""
 COPIED = (T.JOINT_STATES.name, T.BASE_FT.name, T.CONTACT_TRUTH.name)
-OUTPUTS = (T.EXTERNAL_JOINT_TORQUE, T.EXTERNAL_BASE_WRENCH, T.CONTACT_SAMPLES,
-           T.CONTACT_MARKERS, T.CONTACT_STATE, T.CONTACT_SCORE)
+DOB_OUTPUTS = (T.EXTERNAL_JOINT_TORQUE, T.EXTERNAL_BASE_WRENCH, T.BASE_WRENCH_INNOVATION)
+OUTPUTS = (*DOB_OUTPUTS, T.CONTACT_SAMPLES, T.CONTACT_MARKERS, T.CONTACT_STATE,
+           T.CONTACT_SCORE)
 
 
 class ReplayError(Exception):
@@ -79,7 +81,7 @@ class Replay:
 
         self.writer = BagWriter(out, [*(t for t in T.ALL_TOPICS if t.name in COPIED),
                                       *OUTPUTS])
-        self.inference = InferenceRuntime(engine, Kinematics())
+        self.inference = InferenceRuntime(engine, Kinematics(), innovation=True)
         self.qp = QPRuntime(buffer_s=2.0, seed=seed)
         self.qp.warm_up()
         self.period = period_samples
@@ -90,17 +92,22 @@ class Replay:
         self.writer.write(topic, stamp_ns, serialize_message(msg))
         self.published[topic] += 1
 
-    def sample(self, k: int, stamp_ns: int, q: np.ndarray, w: np.ndarray) -> None:
-        """One DOB output w (13,) at q (7,): written, fed to CDM and the QP history."""
-        from cdm_ros.runtime.inference_runtime import TAU, WRENCH, Q
+    def sample(self, k: int, stamp_ns: int, q: np.ndarray, w: np.ndarray,
+               innovation: np.ndarray) -> None:
+        """One DOB output w (13,) and its base F/T innovation (6,) at q (7,): written,
+        fed to CDM and the QP history."""
+        from cdm_ros.runtime.inference_runtime import INNOVATION, TAU, WRENCH, Q
 
         self._write(T.EXTERNAL_JOINT_TORQUE.name, stamp_ns,
                     self.tau_msg.build(stamp_ns, effort=w[:7]))
         self._write(T.EXTERNAL_BASE_WRENCH.name, stamp_ns,
                     self.wrench_msg.build(stamp_ns, w[7:13]))
+        self._write(T.BASE_WRENCH_INNOVATION.name, stamp_ns,
+                    self.wrench_msg.build(stamp_ns, innovation))
         for stream, value in ((Q, q), (TAU, w[:7]), (WRENCH, w[7:13])):
             self.inference.add(stream, stamp_ns, value)
             self.qp.add_input(stream, stamp_ns, value)
+        self.inference.add(INNOVATION, stamp_ns, innovation)
         if (k + 1) % self.period == 0:
             self.cycle()
 
@@ -150,7 +157,7 @@ class Replay:
     def close(self) -> None:
         """Metadata: the published counts per node, cdm's final statistics."""
         pub = self.published
-        dob = {k: pub[k] for k in (T.EXTERNAL_JOINT_TORQUE.name, T.EXTERNAL_BASE_WRENCH.name)}
+        dob = {t.name: pub[t.name] for t in DOB_OUTPUTS}
         cdm = {k: pub[k] for k in (T.CONTACT_SAMPLES.name, T.CONTACT_MARKERS.name,
                                    T.CONTACT_STATE.name)}
         self.writer.close(published={
@@ -175,11 +182,12 @@ def copy_inputs(reader, writer) -> int:
 def replay(bag: str | Path, out: str | Path, engine, period_samples: int = PERIOD_SAMPLES,
            seed: int = 0, progress: bool = True) -> dict[str, int]:
     """BAG -> BAG2 (module docstring); returns the published counts."""
-    from cdm_ros.bag.calibrate import read_inputs, residuals
+    from cdm_ros.bag.calibrate import base_innovations, read_inputs, residuals
     from cdm_ros.bag.reader import BagReader
 
     inputs = read_inputs(bag)
     w, _ = residuals(inputs, 100.0, 100.0, 1e-3)
+    innovations = base_innovations(inputs, w)
     out = Path(out)
     if out.exists():
         raise ReplayError(f"{out}: exists (rosbag2 needs a new folder)")
@@ -189,7 +197,7 @@ def replay(bag: str | Path, out: str | Path, engine, period_samples: int = PERIO
             copied = copy_inputs(reader, rep.writer)
         t0 = time.perf_counter()
         for k, stamp in enumerate(inputs.stamps.tolist()):
-            rep.sample(k, stamp, inputs.q[k], w[k])
+            rep.sample(k, stamp, inputs.q[k], w[k], innovations[k])
             if progress and (k + 1) % 1000 == 0:
                 print(f"  {(k + 1) / 1000:.0f} s of {len(w) / 1000:.1f} s replayed "
                       f"({time.perf_counter() - t0:.1f} s)", file=sys.stderr)

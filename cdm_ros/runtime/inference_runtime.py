@@ -1,7 +1,8 @@
 """cdm_node's logic without ROS: join the inputs into a window, detect, infer.
 
 Inputs (each validated by the node's readers first) are joined by stamp into samples
-(stamp, W_ext_hat (13,), q (7,)) and appended to a `SampleWindow`. Every period the node
+(stamp, W_ext_hat (13,), q (7,), and with `innovation` the base F/T innovation (6,))
+and appended to a `SampleWindow`. Every period the node
 calls `cycle()`, which returns what to publish:
 - "skip" (with a reason; nothing is published): no full window yet, no new sample since
   the last cycle, an invalid observation, or an engine failure;
@@ -50,9 +51,9 @@ from cdm_ros.runtime.window import (
     build_observation,
 )
 
-Q, TAU, WRENCH = 0, 1, 2
+Q, TAU, WRENCH, INNOVATION = 0, 1, 2, 3
 """Stream indices: /joint_states (reference stamp), /external_joint_torque,
-/external_base_wrench."""
+/external_base_wrench, /base_wrench_innovation (joined only with `innovation`)."""
 
 SKIP_REASONS = ("no_data", "window_filling", "no_new_sample", "invalid_observation",
                 "engine_error")
@@ -111,18 +112,19 @@ class InferenceRuntime:
     sample period (s) and the accepted deviation of a step from it (fraction);
     budget_s: the time a cycle may take from its start to the engine's answer (None: no
     limit); the engine's anytime part (the refinement) stops iterating at it and the
-    cycle counts as degraded.
+    cycle counts as degraded. innovation: join a fourth stream, the base F/T innovation
+    (6,) N, N m of each sample (the refinement's `newest_onset`).
     """
 
     def __init__(self, engine: Engine, kin, detector: ContactDetector = DEFAULT_DETECTOR,
                  tolerance_ns: int = 0, gap_s: float = DEFAULT_GAP_S,
                  estimate_onsets: bool = True, period_s: float = DEFAULT_SAMPLE_PERIOD_S,
                  period_tolerance: float = DEFAULT_PERIOD_TOLERANCE,
-                 budget_s: float | None = None) -> None:
+                 budget_s: float | None = None, innovation: bool = False) -> None:
         self.engine, self.kin, self.detector = engine, kin, detector
         self.budget_s = budget_s
         self.estimate_onsets = estimate_onsets
-        self.joiner = StampJoiner(3, tolerance_ns)
+        self.joiner = StampJoiner(4 if innovation else 3, tolerance_ns)
         self.window = SampleWindow(gap_s=gap_s)
         self.spacing = StampSpacing(period_s, period_tolerance, gap_s)
         self.stats = InferenceStats()
@@ -134,8 +136,9 @@ class InferenceRuntime:
 
     # --- inputs (any thread) --------------------------------------------------------
     def add(self, stream: int, stamp_ns: int, value: np.ndarray) -> list[InputRejected]:
-        """One validated sample of stream Q (q (7,) rad), TAU (tau_ext (7,) N m) or
-        WRENCH ([F_ext, T_ext] (6,) N, N m); raises InputRejected('stale').
+        """One validated sample of stream Q (q (7,) rad), TAU (tau_ext (7,) N m),
+        WRENCH ([F_ext, T_ext] (6,) N, N m) or, with `innovation`, INNOVATION ((6,) N,
+        N m); raises InputRejected('stale').
 
         Returns the joined samples it completed that were refused for their spacing
         (reasons `spacing_short`, `spacing_long`; see the module docstring), usually
@@ -149,17 +152,18 @@ class InferenceRuntime:
                     refused.append(err)
         return refused
 
-    def add_joined(self, stamp_ns: int, q: np.ndarray, tau: np.ndarray, wrench: np.ndarray
-                   ) -> list[InputRejected]:
+    def add_joined(self, stamp_ns: int, q: np.ndarray, tau: np.ndarray, wrench: np.ndarray,
+                   innovation: np.ndarray | None = None) -> list[InputRejected]:
         """One sample already joined (q (7,) rad, tau_ext (7,) N m, [F_ext, T_ext] (6,)
-        N, N m, one stamp), validated: what the DOB hands over in the same process
-        (`nodes.composed_node`). Returns the spacing refusal, if any, as `add`."""
+        N, N m, the base F/T innovation (6,) or None, one stamp), validated: what the
+        DOB hands over in the same process (`nodes.composed_node`). Returns the spacing
+        refusal, if any, as `add`."""
         with self._lock:
-            err = self._append(stamp_ns, q, tau, wrench)
+            err = self._append(stamp_ns, q, tau, wrench, innovation)
         return [] if err is None else [err]
 
-    def _append(self, stamp_ns: int, q: np.ndarray, tau: np.ndarray, wrench: np.ndarray
-                ) -> InputRejected | None:
+    def _append(self, stamp_ns: int, q: np.ndarray, tau: np.ndarray, wrench: np.ndarray,
+                innovation: np.ndarray | None = None) -> InputRejected | None:
         """Put one joined sample in the window (lock held); the spacing refusal, if any."""
         last = self.window.last_stamp_ns
         verdict = None if last is None else self.spacing.classify(stamp_ns - last)
@@ -173,7 +177,7 @@ class InferenceRuntime:
             # new one from this sample, and the history with it (as after a gap).
             self.window.reset()
             self._history_dirty = True
-        if self.window.append(stamp_ns, np.concatenate([tau, wrench]), q):
+        if self.window.append(stamp_ns, np.concatenate([tau, wrench]), q, innovation):
             self.stats.gaps += 1
             self._history_dirty = True
             self._gaps.append((stamp_ns, stamp_ns - last))

@@ -43,22 +43,29 @@ class ObserverOutput:
     F_ext (3) N, T_ext (3) N m about the base origin], base_link; restarted: the
     observer was (re)started at this sample (after a gap, a restart or at the start);
     q: (7,) rad, the joint positions of the sample (what cdm_node joins the estimate
-    with when it runs in the same process: `nodes.composed_node`)."""
+    with when it runs in the same process: `nodes.composed_node`); innovation: (6,)
+    [N, N m] the sample's base F/T innovation (`cdm_ros.estimation.innovation`), or
+    None when the runtime does not compute it."""
 
     stamp_ns: int
     wrench: np.ndarray
     restarted: bool
     q: np.ndarray
+    innovation: np.ndarray | None = None
 
 
 class ObserverRuntime:
     """Joiner + observer + gap rule (module docstring). `observer` is a
-    `cdm_ros.estimation.dob.DisturbanceObserver` (or anything with update/reset)."""
+    `cdm_ros.estimation.dob.DisturbanceObserver` (or anything with update/reset, and
+    update_with_innovation for `innovation`); innovation: each output carries its
+    sample's base F/T innovation."""
 
     def __init__(self, observer, tolerance_ns: int = 0, gap_s: float = DEFAULT_GAP_S,
                  period_s: float = DEFAULT_SAMPLE_PERIOD_S,
-                 period_tolerance: float = DEFAULT_PERIOD_TOLERANCE) -> None:
+                 period_tolerance: float = DEFAULT_PERIOD_TOLERANCE,
+                 innovation: bool = False) -> None:
         self.observer = observer
+        self.innovation = innovation
         self.joiner = StampJoiner(2, tolerance_ns)
         self.gap_ns = round(gap_s * 1e9)
         self.spacing = StampSpacing(period_s, period_tolerance, gap_s)
@@ -104,10 +111,15 @@ class ObserverRuntime:
                 self.observer.reset()
                 self.resets += 1
             self.last_stamp_ns = sample.stamp_ns
-            w = np.asarray(self.observer.update(q, qd, tau, wrench_mount), dtype=float)
-            if not np.all(np.isfinite(w)):  # never publish garbage; start over
-                self.observer.reset()
+            nu = None
+            if self.innovation:
+                w, nu = self.observer.update_with_innovation(q, qd, tau, wrench_mount)
+            else:
+                w = self.observer.update(q, qd, tau, wrench_mount)
+            w = np.asarray(w, dtype=float)
+            if not (np.all(np.isfinite(w)) and (nu is None or np.all(np.isfinite(nu)))):
+                self.observer.reset()  # never publish garbage; start over
                 self.last_stamp_ns = None
                 continue
-            out.append(ObserverOutput(sample.stamp_ns, w, restarted, q))
+            out.append(ObserverOutput(sample.stamp_ns, w, restarted, q, nu))
         return out

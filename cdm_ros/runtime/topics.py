@@ -42,6 +42,10 @@ EXTERNAL_JOINT_TORQUE = Topic("/external_joint_torque", "sensor_msgs/msg/JointSt
                               SENSOR_DEPTH, 1000.0)
 EXTERNAL_BASE_WRENCH = Topic("/external_base_wrench", "geometry_msgs/msg/WrenchStamped",
                              SENSOR_DEPTH, 1000.0)
+BASE_WRENCH_INNOVATION = Topic("/base_wrench_innovation", "geometry_msgs/msg/WrenchStamped",
+                               SENSOR_DEPTH, 1000.0)
+"""The base F/T reading less the DOB's prediction of it (base_link, N and N m): a
+contact begun at this sample, which the DOB's estimate does not show yet."""
 CONTACT_SAMPLES = Topic("/contact_samples", "sensor_msgs/msg/PointCloud2", OUTPUT_DEPTH, 62.5)
 CONTACT_MARKERS = Topic("/contact_markers", "visualization_msgs/msg/MarkerArray",
                         OUTPUT_DEPTH, 62.5)
@@ -60,15 +64,17 @@ DIAGNOSTICS = Topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", OUTPU
 
 ALL_TOPICS: tuple[Topic, ...] = (
     JOINT_STATES, BASE_FT, CONTACT_TRUTH, EXTERNAL_JOINT_TORQUE, EXTERNAL_BASE_WRENCH,
-    CONTACT_SAMPLES, CONTACT_MARKERS, CONTACT_STATE, CONTACT_INPUT_JOINTS, CONTACT_INPUT_WRENCH,
-    CONTACT_SCORE, DIAGNOSTICS)
+    BASE_WRENCH_INNOVATION, CONTACT_SAMPLES, CONTACT_MARKERS, CONTACT_STATE,
+    CONTACT_INPUT_JOINTS, CONTACT_INPUT_WRENCH, CONTACT_SCORE, DIAGNOSTICS)
 """Every topic of the system (what the recorder records by default)."""
 
 TOPICS_BY_NAME: dict[str, Topic] = {t.name: t for t in ALL_TOPICS}
 
-CDM_INPUTS: tuple[Topic, ...] = (JOINT_STATES, EXTERNAL_JOINT_TORQUE, EXTERNAL_BASE_WRENCH)
+CDM_INPUTS: tuple[Topic, ...] = (JOINT_STATES, EXTERNAL_JOINT_TORQUE, EXTERNAL_BASE_WRENCH,
+                                 BASE_WRENCH_INNOVATION)
 """cdm_node's 1 kHz inputs (watched for stalls; not subscribed to when it runs linked to
-the DOB in one process, `nodes.composed_node`)."""
+the DOB in one process, `nodes.composed_node`); the last only with its
+`use_base_innovation`."""
 
 # /contact_state codes (std_msgs/Int8).
 STATE_NONE, STATE_SINGLE_CONTACT, STATE_DUAL_CONTACT = 0, 1, 2

@@ -1,7 +1,8 @@
 """The 60 ms observation window of cdm_node: the last T samples of a contiguous stream.
 
 Samples are (stamp, W_ext_hat (13,), q (7,)) joined by stamp from /external_joint_torque,
-/external_base_wrench and /joint_states. The window holds T = WINDOW_STEPS consecutive
+/external_base_wrench and /joint_states, with the base F/T innovation (6,) from
+/base_wrench_innovation where cdm_node joins it too. The window holds T = WINDOW_STEPS consecutive
 samples; a step between two stamps larger than `gap_s` (a lost stretch of the stream,
 or the DOB restarting) empties it, so a window never spans a gap. The model was
 trained on 1 kHz windows, so the stream must be 1 kHz (msg_conventions.md), and
@@ -17,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cdm_ros.constants import N_JOINTS, WINDOW_STEPS
+from cdm_ros.estimation.innovation import INNOVATION_DIM
 from cdm_ros.observation import Observation
 from cdm_ros.robot.contact_wrench import WRENCH_DIM
 from cdm_ros.runtime.stamps import seconds_to_ns
@@ -78,13 +80,15 @@ class WindowSnapshot:
     """A full window. stamp_ns: its last sample's stamp (the observation time t);
     wrench: (T, 13) W_ext_hat, oldest first [tau_ext N m, F_ext N, T_ext N m], base_link;
     q: (7,) joint angles (rad) at t; first_stamp_ns: the oldest sample's stamp;
-    q_first: (7,) joint angles (rad) at the oldest sample."""
+    q_first: (7,) joint angles (rad) at the oldest sample; innovation: (6,) [N, N m]
+    the base F/T innovation at t, or None (not joined)."""
 
     stamp_ns: int
     first_stamp_ns: int
     wrench: np.ndarray
     q: np.ndarray
     q_first: np.ndarray
+    innovation: np.ndarray | None = None
 
 
 class SampleWindow:
@@ -96,6 +100,7 @@ class SampleWindow:
         self._wrench = np.zeros((length, WRENCH_DIM))
         self._stamps = np.zeros(length, dtype=np.int64)
         self._q = np.zeros((length, N_JOINTS))
+        self._innovation = np.full((length, INNOVATION_DIM), np.nan)  # NaN: not joined
         self.count = 0
         """Samples appended since the last reset."""
         self.last_stamp_ns: int | None = None
@@ -106,8 +111,10 @@ class SampleWindow:
         self.count = 0
         self.last_stamp_ns = None
 
-    def append(self, stamp_ns: int, wrench: np.ndarray, q: np.ndarray) -> bool:
-        """Add a sample (stamps increasing); True when a gap emptied the window first.
+    def append(self, stamp_ns: int, wrench: np.ndarray, q: np.ndarray,
+               innovation: np.ndarray | None = None) -> bool:
+        """Add a sample (stamps increasing), with its base F/T innovation (6,) if joined;
+        True when a gap emptied the window first.
 
         A stamp not after the last one is a caller error (validate order first).
         """
@@ -124,6 +131,7 @@ class SampleWindow:
         self._wrench[slot] = wrench
         self._stamps[slot] = stamp_ns
         self._q[slot] = q
+        self._innovation[slot] = np.nan if innovation is None else innovation
         self.count += 1
         self.last_stamp_ns = stamp_ns
         return gap
@@ -139,9 +147,11 @@ class SampleWindow:
             raise RuntimeError(f"window has {self.count} of {self.length} samples")
         start = self.count % self.length  # the oldest sample's slot
         order = np.r_[start:self.length, 0:start]
+        newest = self._innovation[order[-1]]
         return WindowSnapshot(int(self._stamps[order[-1]]), int(self._stamps[order[0]]),
                               self._wrench[order].copy(), self._q[order[-1]].copy(),
-                              self._q[order[0]].copy())
+                              self._q[order[0]].copy(),
+                              None if np.isnan(newest).any() else newest.copy())
 
 
 def build_observation(window: WindowSnapshot, kin) -> Observation:
@@ -154,4 +164,5 @@ def build_observation(window: WindowSnapshot, kin) -> Observation:
 
     kin.update(window.q)
     pos, rot = kin.link_poses()
-    return Observation(window.wrench, window.q, pos, quat_wxyz(rot), window.q_first)
+    return Observation(window.wrench, window.q, pos, quat_wxyz(rot), window.q_first,
+                       window.innovation)
