@@ -87,7 +87,7 @@ def test_meta_records_the_sampler_and_refinement_settings(report):
         "pair_search": PAIR_SEARCH, "pushing_first": True, "single_search": True,
         "line_search": True, "edge_normals": True, "spread_cloud": True,
         "fixed_point_check": True, "two_instants": True, "newest_onset": True,
-        "keep_confident_duals": True,
+        "check_line_entries": True, "keep_confident_duals": True,
         "cone_select": True, "count_check": True, "count_from_history": True,
         "window_anchor": True, "switch_cost": SWITCH_COST}
 
@@ -103,6 +103,7 @@ def test_lever_flags_turn_each_lever_off_and_name_it_in_the_command():
                               "--edge-normals", "off", "--spread-cloud", "off",
                               "--fixed-point-check", "off",
                               "--two-instants", "off", "--newest-onset", "off",
+                              "--check-line-entries", "off",
                               "--keep-confident-duals", "off",
                               "--cone-select", "off",
                               "--count-check", "off",
@@ -114,7 +115,8 @@ def test_lever_flags_turn_each_lever_off_and_name_it_in_the_command():
                             "single_search": False, "line_search": False,
                             "edge_normals": False, "spread_cloud": False,
                             "fixed_point_check": False, "two_instants": False,
-                            "newest_onset": False, "keep_confident_duals": False,
+                            "newest_onset": False, "check_line_entries": False,
+                            "keep_confident_duals": False,
                             "cone_select": False,
                             "count_check": False, "count_from_history": False,
                             "window_anchor": False, "switch_cost": 0.0}
@@ -123,6 +125,7 @@ def test_lever_flags_turn_each_lever_off_and_name_it_in_the_command():
                                  " --line-search off --edge-normals off"
                                  " --spread-cloud off --fixed-point-check off"
                                  " --two-instants off --newest-onset off"
+                                 " --check-line-entries off"
                                  " --keep-confident-duals off --cone-select off"
                                  " --count-check off --count-from-history off"
                                  " --window-anchor off")

@@ -205,6 +205,22 @@ def test_a_single_contact_every_sample_misses_is_found_on_the_line_of_action(see
     assert np.linalg.norm(out.cloud_base - point, axis=1).min() < 5e-4
 
 
+@pytest.mark.parametrize("seed", [3, 5, 8, 13])
+def test_a_dual_estimate_of_one_contact_every_sample_misses_is_single_by_its_line_entry(seed):
+    """The classifier, unsure (p_dual 0.8), reads one contact as two and its samples all
+    miss the contact by 10 cm or more: the samples that check the dual estimate as one
+    contact refine to no single point that explains the wrench, but the line of
+    action's entry does (`check_line_entries`): published as one contact, on it."""
+    sc, _, link, point, _, single, w = _single_case_with_samples_elsewhere(seed)
+    est = ContactEstimate(single.samples_base, 2, 0.8, single.samples_base[:2].copy(),
+                          False, 0.0)
+    window = np.tile(w, (WINDOW_STEPS, 1))
+    out = Refinement()(est, sc.q0, w, window=window)
+    assert out.n_contacts == 1 and out.best_links[0] == link
+    assert np.linalg.norm(out.centers_base[0] - point) < 5e-4
+    assert Refinement(check_line_entries=False)(est, sc.q0, w, window=window).n_contacts == 2
+
+
 @pytest.mark.parametrize("seed", [3, 5])
 def test_single_estimate_keeps_the_tracked_contact_when_every_sample_misses_it(seed):
     sc, kin, link, point, normal, est, w = _single_case_with_samples_elsewhere(seed)

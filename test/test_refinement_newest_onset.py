@@ -27,7 +27,7 @@ def refinement():
 def _single_estimate(rec, end: int) -> ContactEstimate:
     """A single-contact estimate of the window ending at `end`: 40 samples around the
     first contact, 24 a few cm from it."""
-    links, points, _, _ = contact_truth(rec, end, Kinematics())
+    _, points, _, _ = contact_truth(rec, end, Kinematics())
     rng = np.random.default_rng(0)
     samples = np.concatenate([points[0] + rng.normal(0, 0.005, (40, 3)),
                               points[0] + rng.normal(0, 0.05, (24, 3))])

@@ -241,3 +241,29 @@ def test_joined_samples_fill_the_window_as_the_three_streams_do() -> None:
     assert [e.reason for e in joined.add_joined(72 * MS, *np.zeros((2, 7)), np.zeros(6))
             ] == ["spacing_long"]
     assert joined.window.count == 1 and joined.cycle().reason == "window_filling"
+
+
+def test_with_innovation_the_window_joins_a_fourth_stream_and_the_observation_carries_it(
+        ) -> None:
+    """With `innovation`, a sample joins only once its base F/T innovation has come too,
+    and the observation holds the newest one; add_joined without it leaves it None."""
+    from cdm_ros.runtime.inference_runtime import INNOVATION
+
+    seen = []
+
+    class Recording(FakeEngine):
+        def step(self, obs) -> Estimate:
+            seen.append(obs.base_innovation)
+            return super().step(obs)
+
+    rt = InferenceRuntime(Recording(), Kinematics(), ContactDetector(1.0, 0.2),
+                          innovation=True)
+    feed(rt, 1, WINDOW_STEPS, 20.0)
+    assert rt.window.count == 0  # three of four streams: nothing joined
+    for k in range(1, WINDOW_STEPS + 1):
+        rt.add(INNOVATION, k * MS, np.full(6, float(k)))
+    assert rt.window.count == WINDOW_STEPS
+    assert rt.cycle().kind == "contact"
+    np.testing.assert_array_equal(seen[-1], np.full(6, float(WINDOW_STEPS)))
+    rt.add_joined((WINDOW_STEPS + 1) * MS, np.zeros(7), np.zeros(7), np.r_[0, 0, 20.0, 0, 0, 0])
+    assert rt.cycle().kind == "contact" and seen[-1] is None

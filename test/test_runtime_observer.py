@@ -81,3 +81,23 @@ def test_a_sample_off_the_1_ms_grid_is_dropped_and_a_late_one_counted() -> None:
     assert not out.restarted
     (out,) = sample_at(rt, 4 * MS)  # 2 ms: a lost sample, integrated, counted
     assert not out.restarted and rt.off_period["spacing_long"] == 1 and obs.updates == 3
+
+
+def test_with_innovation_each_output_carries_its_samples_innovation() -> None:
+    class WithInnovation(FakeObserver):
+        def update_with_innovation(self, q, qd, tau, wrench):
+            return self.update(q, qd, tau, wrench), np.full(6, 2.0)
+
+    (out,) = sample(ObserverRuntime(WithInnovation(), innovation=True), 1)
+    np.testing.assert_array_equal(out.innovation, np.full(6, 2.0))
+    (out,) = sample(ObserverRuntime(WithInnovation()), 1)
+    assert out.innovation is None
+
+
+def test_a_non_finite_innovation_is_never_published() -> None:
+    class NanInnovation(FakeObserver):
+        def update_with_innovation(self, q, qd, tau, wrench):
+            return self.update(q, qd, tau, wrench), np.full(6, np.nan)
+
+    obs = NanInnovation()
+    assert sample(ObserverRuntime(obs, innovation=True), 1) == [] and obs.resets == 2

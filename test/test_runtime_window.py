@@ -90,3 +90,16 @@ def test_an_observation_refuses_a_first_q_of_the_wrong_shape_or_not_finite() -> 
         with pytest.raises(ValueError, match="q_first"):
             Observation(obs.wrench, obs.q, obs.link_pos, obs.link_quat, bad)
     assert Observation(obs.wrench, obs.q, obs.link_pos, obs.link_quat).q_first is None
+
+
+def test_the_snapshot_holds_the_newest_samples_innovation_or_none() -> None:
+    w = SampleWindow()
+    for k in range(1, WINDOW_STEPS + 1):
+        w.append(k * MS, np.zeros(13), np.zeros(7), np.full(6, float(k)))
+    np.testing.assert_array_equal(w.snapshot().innovation, np.full(6, float(WINDOW_STEPS)))
+    w.append((WINDOW_STEPS + 1) * MS, np.zeros(13), np.zeros(7))
+    assert w.snapshot().innovation is None
+    obs = build_observation(w.snapshot(), Kinematics())
+    assert obs.base_innovation is None
+    with pytest.raises(ValueError, match="base_innovation"):
+        Observation(obs.wrench, obs.q, obs.link_pos, obs.link_quat, None, np.zeros(5))

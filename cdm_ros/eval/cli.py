@@ -93,6 +93,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
            "without history, a dual estimate in a window that changes "
            "little refines its pairs against the window's oldest and "
            "newest samples and publishes their cover (default on)")
+    _lever(parser, "--check-line-entries",
+           "the line of action's entries join the samples that check a dual "
+           "estimate as single (default on)")
     _lever(parser, "--newest-onset",
            "a single estimate is dual when the base F/T innovation at the "
            "window's newest sample shows a contact the DOB does not show "
@@ -166,6 +169,7 @@ def levers(args: argparse.Namespace) -> dict:
             "fixed_point_check": args.fixed_point_check == "on",
             "two_instants": args.two_instants == "on",
             "newest_onset": args.newest_onset == "on",
+            "check_line_entries": args.check_line_entries == "on",
             "keep_confident_duals": args.keep_confident_duals == "on",
             "cone_select": args.cone_select == "on",
             "count_check": args.count_check == "on",
@@ -187,7 +191,7 @@ def lever_flags(args: argparse.Namespace) -> str:
         flags += f" --switch-cost {args.switch_cost:g}"
     for name in ("pushing_first", "single_search", "line_search", "edge_normals",
                  "spread_cloud", "fixed_point_check", "two_instants", "newest_onset",
-                 "keep_confident_duals", "cone_select",
+                 "check_line_entries", "keep_confident_duals", "cone_select",
                  "count_check", "count_from_history", "window_anchor"):
         if getattr(args, name) != "on":
             flags += f" --{name.replace('_', '-')} off"
@@ -287,6 +291,7 @@ def run(args: argparse.Namespace) -> int:
                             fixed_point_check=args.fixed_point_check == "on",
                             two_instants=args.two_instants == "on",
                             newest_onset=args.newest_onset == "on",
+                            check_line_entries=args.check_line_entries == "on",
                             keep_confident_duals=args.keep_confident_duals == "on",
                             cone_select=args.cone_select == "on",
                             window_anchor=args.window_anchor == "on",

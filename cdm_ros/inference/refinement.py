@@ -481,6 +481,11 @@ class Refinement:
     CDM's samples may cover one of these points and miss the one it is (a shell that is
     not convex, like the bracelet's, has two on one link, 6-8 cm apart, that no sensor
     here tells apart: both are then in the published cloud).
+    check_line_entries: True (default; with `line_search`): the line of action's entries
+    join the CHECK_SINGLE_CANDIDATES samples that check a dual estimate as single
+    (`dual_residual_min`): a classifier unsure of a single contact on the wrist drew
+    samples whose best by the single QP all missed its basin, and the dual estimate
+    stood (docs/eval/settings.md#line-of-action).
     edge_normals: True (default): a single candidate whose force the friction cone cuts
     is scored again with the cone of each face around it (EDGE_FACES within
     EDGE_RADIUS_M), the lowest kept (and its normal); a pair that could win, with each
@@ -542,7 +547,7 @@ class Refinement:
                  pair_search_points: int = PAIR_SEARCH_POINTS,
                  pushing_first: bool = True, single_search: bool = True,
                  keep_confident_duals: bool = True, line_search: bool = True,
-                 edge_normals: bool = True,
+                 edge_normals: bool = True, check_line_entries: bool = True,
                  tracked_dual_gain: float | None = TRACKED_DUAL_GAIN,
                  onset_gain: float | None = ONSET_GAIN,
                  spread_cloud: bool = True, fixed_point_check: bool = True,
@@ -568,6 +573,7 @@ class Refinement:
         self.keep_confident_duals = keep_confident_duals
         self.line_search = line_search
         self.edge_normals = edge_normals
+        self.check_line_entries = check_line_entries
         self.tracked_dual_gain = tracked_dual_gain
         self.onset_gain = onset_gain
         self.spread_cloud = spread_cloud
@@ -722,7 +728,7 @@ class Refinement:
             return _Verdict(2, None, anchor, None)
         cand = self._single_candidates(q, w_hat, contacts,
                                        CHECK_SINGLE_CANDIDATES if check_single else None)
-        if self.line_search and not check_single:
+        if self.line_search and (not check_single or self.check_line_entries):
             cand = self._with_line_entries(cand, kin, w_hat)
         if anchor is not None:
             cand = self._with_tracked(cand, [anchor], kin)
