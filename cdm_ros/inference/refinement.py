@@ -481,11 +481,13 @@ class Refinement:
     CDM's samples may cover one of these points and miss the one it is (a shell that is
     not convex, like the bracelet's, has two on one link, 6-8 cm apart, that no sensor
     here tells apart: both are then in the published cloud).
-    check_line_entries: True (default; with `line_search`): the line of action's entries
-    join the CHECK_SINGLE_CANDIDATES samples that check a dual estimate as single
-    (`dual_residual_min`): a classifier unsure of a single contact on the wrist drew
-    samples whose best by the single QP all missed its basin, and the dual estimate
-    stood (docs/eval/settings.md#line-of-action).
+    check_line_entries: True (default; with `line_search`): without history (no anchor,
+    no tracked pair), the line of action's entries join the CHECK_SINGLE_CANDIDATES
+    samples that check a dual estimate as single (`dual_residual_min`): a classifier
+    unsure of a single contact on the wrist drew samples whose best by the single QP
+    all missed its basin, and the dual estimate stood. With history the tracked contacts
+    are candidates already, and the entries made pairs whose forces vary single
+    (docs/eval/settings.md#line-of-action).
     edge_normals: True (default): a single candidate whose force the friction cone cuts
     is scored again with the cone of each face around it (EDGE_FACES within
     EDGE_RADIUS_M), the lowest kept (and its normal); a pair that could win, with each
@@ -728,7 +730,8 @@ class Refinement:
             return _Verdict(2, None, anchor, None)
         cand = self._single_candidates(q, w_hat, contacts,
                                        CHECK_SINGLE_CANDIDATES if check_single else None)
-        if self.line_search and (not check_single or self.check_line_entries):
+        if self.line_search and (not check_single or (
+                self.check_line_entries and anchor is None and pair is None)):
             cand = self._with_line_entries(cand, kin, w_hat)
         if anchor is not None:
             cand = self._with_tracked(cand, [anchor], kin)
