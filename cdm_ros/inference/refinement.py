@@ -520,14 +520,14 @@ class Refinement:
     markers) stay the newest sample's. The family of pairs that
     explains one instant does not explain the other where the robot moved or a contact's
     force rose between them.
-    newest_onset: True (default): a single estimate (whatever the rules above made it)
-    is dual when the base F/T innovation at the window's newest sample (`innovation`
-    of __call__) stands NEWEST_ONSET_MIN out of its noise while the window's oldest
-    sample already holds a contact: the F/T reading holds a force the moment it
-    begins, the DOB's estimate one sample later and a tenth of it. It reads any jump of
-    the external wrench as a new contact, a jump of a known contact's force too (for
-    the few samples the DOB needs to catch up); the clean and perturbed worlds here
-    have none (docs/eval/settings.md#newest-sample-onsets).
+    newest_onset: True (default): a single estimate (whatever the rules above made it,
+    or a dual one they only try) is dual when the base F/T innovation at the window's
+    newest sample (`innovation` of __call__) stands NEWEST_ONSET_MIN out of its noise
+    while the window's oldest sample already holds a contact: the F/T reading holds a
+    force the moment it begins, the DOB's estimate one sample later and a tenth of it.
+    It reads any jump of the external wrench as a new contact, a jump of a known
+    contact's force too (for the few samples the DOB needs to catch up); the clean and
+    perturbed worlds here have none (docs/eval/settings.md#newest-sample-onsets).
     keep_confident_duals: True (default): a dual estimate the classifier is sure of
     (p_dual >= CONFIDENT_DUAL_P) in a window whose base force is steady
     (`steady_force`) is not checked as single (`dual_residual_min`): that check is for
@@ -632,7 +632,9 @@ class Refinement:
         w_hat = np.asarray(w_hat, dtype=float)
         verdict = self._count(kin, q, w_hat, est, contacts, anchor, pair, window,
                               deadline_s, window_q_first)
-        if verdict.n_contacts == 1 and self._newest_onset(q, window, innovation):
+        # a single count, or a dual one only tried (kept if the pair explains it better)
+        if (verdict.n_contacts == 1 or verdict.trial_gain is not None) \
+                and self._newest_onset(q, window, innovation):
             verdict = replace(verdict, n_contacts=2, trial_gain=None)
         n_c, anchor = verdict.n_contacts, verdict.anchor
         if n_c == 1:
