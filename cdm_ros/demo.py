@@ -277,9 +277,9 @@ def ready_graph(composition: str) -> tuple[tuple[str, int, int], ...]:
     subscribe to its 1 kHz inputs (one subscriber fewer on each)."""
     if composition == "separate":
         return READY_GRAPH
-    from cdm_ros.runtime.topics import CDM_INPUTS
+    from cdm_ros.runtime.topics import CDM_INPUTS, CDM_OPTIONAL_INPUTS
 
-    linked = {t.name for t in CDM_INPUTS}
+    linked = {t.name for t in (*CDM_INPUTS, *CDM_OPTIONAL_INPUTS)}
     return tuple((t, subs - (t in linked), pubs) for t, subs, pubs in READY_GRAPH)
 
 

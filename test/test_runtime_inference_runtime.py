@@ -243,12 +243,10 @@ def test_joined_samples_fill_the_window_as_the_three_streams_do() -> None:
     assert joined.window.count == 1 and joined.cycle().reason == "window_filling"
 
 
-def test_with_innovation_the_window_joins_a_fourth_stream_and_the_observation_carries_it(
-        ) -> None:
-    """With `innovation`, a sample joins only once its base F/T innovation has come too,
-    and the observation holds the newest one; add_joined without it leaves it None."""
-    from cdm_ros.runtime.inference_runtime import INNOVATION
-
+def test_an_innovation_joins_its_sample_in_either_order_and_is_optional() -> None:
+    """The base F/T innovation of a sample joins it whether it comes before or after
+    the sample's three streams; the observation holds the newest sample's, or None
+    when that sample has none (a DOB that does not publish it: the window still fills)."""
     seen = []
 
     class Recording(FakeEngine):
@@ -256,14 +254,20 @@ def test_with_innovation_the_window_joins_a_fourth_stream_and_the_observation_ca
             seen.append(obs.base_innovation)
             return super().step(obs)
 
-    rt = InferenceRuntime(Recording(), Kinematics(), ContactDetector(1.0, 0.2),
-                          innovation=True)
+    rt = InferenceRuntime(Recording(), Kinematics(), ContactDetector(1.0, 0.2))
     feed(rt, 1, WINDOW_STEPS, 20.0)
-    assert rt.window.count == 0  # three of four streams: nothing joined
-    for k in range(1, WINDOW_STEPS + 1):
-        rt.add(INNOVATION, k * MS, np.full(6, float(k)))
-    assert rt.window.count == WINDOW_STEPS
+    assert rt.window.count == WINDOW_STEPS and rt.cycle().kind == "contact"
+    assert seen[-1] is None
+    rt.add_innovation(WINDOW_STEPS * MS, np.full(6, 1.0))  # after its sample
+    rt._last_cycle_stamp = None  # the same newest sample, cycled again
     assert rt.cycle().kind == "contact"
-    np.testing.assert_array_equal(seen[-1], np.full(6, float(WINDOW_STEPS)))
-    rt.add_joined((WINDOW_STEPS + 1) * MS, np.zeros(7), np.zeros(7), np.r_[0, 0, 20.0, 0, 0, 0])
-    assert rt.cycle().kind == "contact" and seen[-1] is None
+    np.testing.assert_array_equal(seen[-1], np.full(6, 1.0))
+    k = WINDOW_STEPS + 1
+    rt.add_innovation(k * MS, np.full(6, 2.0))  # before its sample
+    feed(rt, k, 1, 20.0)
+    assert rt.cycle().kind == "contact"
+    np.testing.assert_array_equal(seen[-1], np.full(6, 2.0))
+    rt.add_joined((k + 1) * MS, np.zeros(7), np.zeros(7), np.r_[0, 0, 20.0, 0, 0, 0],
+                  np.full(6, 3.0))
+    assert rt.cycle().kind == "contact"
+    np.testing.assert_array_equal(seen[-1], np.full(6, 3.0))

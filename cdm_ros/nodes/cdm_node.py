@@ -109,8 +109,8 @@ CYCLE_MARGIN_S = 0.002
 refinement still does after its budget stopped it runs into the margin (up to ~3.5 ms
 at p99 on the development machine: docs/eval/settings.md#cycle-budget)."""
 INPUT_TOPICS = tuple(t.name for t in T.CDM_INPUTS)
-"""The 1 kHz inputs, watched for stalls (a linked node's `on_dob_output` feeds them all);
-the last, /base_wrench_innovation, only with `use_base_innovation`."""
+"""The 1 kHz inputs, watched for stalls (a linked node's `on_dob_output` feeds all
+three); /base_wrench_innovation, optional, is not watched."""
 MARKER_DIAMETER_M = 0.03
 MARKER_LIFETIME_S = 0.5
 MARKER_COLORS = ((0.9, 0.1, 0.1), (0.1, 0.3, 0.9))
@@ -235,8 +235,8 @@ PARAMS = check_unique((
           "remembered one's; a tracked pair stays two while it explains the wrench "
           "better)."),
     Param("use_base_innovation", True, "Join dob_node's /base_wrench_innovation into the "
-          "window: a contact that began at the newest sample, which the DOB does not show "
-          "yet, is counted (false: for a DOB that does not publish it)."),
+          "window where it comes: a contact that began at the newest sample, which the DOB "
+          "does not show yet, is counted (false: not subscribed)."),
     Param("estimate_onsets", True, "Estimate the windows in which a contact began too "
           "(false: report them on /contact_state only, for models not trained on them)."),
     Param("n_samples", N_SAMPLES, "Samples per inference (n_p).", low=2, high=1024),
@@ -299,17 +299,10 @@ class CdmInferenceNode(BaseNode):
         `on_dob_output` (`composed_node`): no subscriptions to the three 1 kHz topics."""
         super().__init__(NODE_NAME)
         from cdm_ros.robot.kinematics import Kinematics
-        from cdm_ros.runtime.inference_runtime import (
-            INNOVATION,
-            TAU,
-            WRENCH,
-            InferenceRuntime,
-            Q,
-        )
+        from cdm_ros.runtime.inference_runtime import TAU, WRENCH, InferenceRuntime, Q
 
-        self.Q, self.TAU, self.WRENCH, self.INNOVATION = Q, TAU, WRENCH, INNOVATION
-        innovation = self.param("use_base_innovation")
-        inputs = INPUT_TOPICS if innovation else INPUT_TOPICS[:3]
+        self.Q, self.TAU, self.WRENCH = Q, TAU, WRENCH
+        self.use_innovation = self.param("use_base_innovation")
         self.period_s = self.param("period_s")
         tolerance, gap = self.param("pair_tolerance_s"), self.param("gap_threshold_s")
         input_timeout = self.param("input_timeout_s")
@@ -333,12 +326,12 @@ class CdmInferenceNode(BaseNode):
                                                      0.5 * self.period_s)
         self.runtime = InferenceRuntime(engine, Kinematics(), detector,
                                         round(tolerance * 1e9), gap, estimate_onsets,
-                                        period, period_tolerance, budget, innovation)
+                                        period, period_tolerance, budget)
         self.rejected = ReasonCounter()
         self.joints = JointStateReader()
-        self.clocks = StreamClocks((Q, TAU, WRENCH, INNOVATION)[:len(inputs)])
-        self.watchdog = InputWatchdog(inputs, input_timeout, stale_timeout, time.monotonic())
-        self.inputs = inputs
+        self.clocks = StreamClocks((Q, TAU, WRENCH))
+        self.watchdog = InputWatchdog(
+            INPUT_TOPICS, input_timeout, stale_timeout, time.monotonic())
         self.loss = GrowthCheck({"stream_gaps": "stream gap", "unpaired_inputs":
                                  "unpaired input", "source_restarts": "source restart"})
         self.pub_samples = self.publisher(PointCloud2, T.CONTACT_SAMPLES)
@@ -356,7 +349,7 @@ class CdmInferenceNode(BaseNode):
             self.subscribe(JointState, T.EXTERNAL_JOINT_TORQUE, self.on_tau_ext, raw=True)
             self.subscribe(WrenchStamped, T.EXTERNAL_BASE_WRENCH, self.on_base_wrench,
                            raw=True)
-            if innovation:
+            if self.use_innovation:  # optional: without it newest_onset does not act
                 self.read_innovation = RawReader(WrenchStamped)
                 self.subscribe(WrenchStamped, T.BASE_WRENCH_INNOVATION, self.on_innovation,
                                raw=True)
@@ -434,8 +427,11 @@ class CdmInferenceNode(BaseNode):
                   lambda m: self.bounds.check_wrench(read_wrench(m)))
 
     def on_innovation(self, data: bytes) -> None:
-        self._add(T.BASE_WRENCH_INNOVATION.name, self.INNOVATION, data, self.read_innovation,
-                  read_wrench)  # finite, in base_link
+        try:
+            msg = self.read_innovation(data)
+            self.runtime.add_innovation(header_stamp_ns(msg), read_wrench(msg))
+        except InputRejected as err:
+            self._reject(T.BASE_WRENCH_INNOVATION.name, err)
 
     def on_dob_output(self, out: ObserverOutput) -> None:
         """One DOB estimate handed over in the same process (`composed_node`, in the
@@ -448,13 +444,13 @@ class CdmInferenceNode(BaseNode):
                 self.get_logger().warning("DOB estimates: stamps jumped back: source "
                                           "restarted")
                 self.runtime.restart()
-            innovation = out.innovation if len(self.inputs) > 3 else None
+            innovation = out.innovation if self.use_innovation else None
             refused = self.runtime.add_joined(out.stamp_ns, out.q, tau, wrench, innovation)
         except InputRejected as err:
             self._reject("DOB estimates", err)
             return
         now = time.monotonic()
-        for topic in self.inputs:
+        for topic in INPUT_TOPICS:
             self.watchdog.feed(topic, now)
         self._report_joined(refused)
 

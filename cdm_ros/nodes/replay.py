@@ -81,7 +81,7 @@ class Replay:
 
         self.writer = BagWriter(out, [*(t for t in T.ALL_TOPICS if t.name in COPIED),
                                       *OUTPUTS])
-        self.inference = InferenceRuntime(engine, Kinematics(), innovation=True)
+        self.inference = InferenceRuntime(engine, Kinematics())
         self.qp = QPRuntime(buffer_s=2.0, seed=seed)
         self.qp.warm_up()
         self.period = period_samples
@@ -96,7 +96,7 @@ class Replay:
                innovation: np.ndarray) -> None:
         """One DOB output w (13,) and its base F/T innovation (6,) at q (7,): written,
         fed to CDM and the QP history."""
-        from cdm_ros.runtime.inference_runtime import INNOVATION, TAU, WRENCH, Q
+        from cdm_ros.runtime.inference_runtime import TAU, WRENCH, Q
 
         self._write(T.EXTERNAL_JOINT_TORQUE.name, stamp_ns,
                     self.tau_msg.build(stamp_ns, effort=w[:7]))
@@ -107,7 +107,7 @@ class Replay:
         for stream, value in ((Q, q), (TAU, w[:7]), (WRENCH, w[7:13])):
             self.inference.add(stream, stamp_ns, value)
             self.qp.add_input(stream, stamp_ns, value)
-        self.inference.add(INNOVATION, stamp_ns, innovation)
+        self.inference.add_innovation(stamp_ns, innovation)
         if (k + 1) % self.period == 0:
             self.cycle()
 

@@ -1,8 +1,10 @@
 """cdm_node's logic without ROS: join the inputs into a window, detect, infer.
 
 Inputs (each validated by the node's readers first) are joined by stamp into samples
-(stamp, W_ext_hat (13,), q (7,), and with `innovation` the base F/T innovation (6,))
-and appended to a `SampleWindow`. Every period the node
+(stamp, W_ext_hat (13,), q (7,)) and appended to a `SampleWindow`; the base F/T
+innovation (6,) of a sample, an optional input (`add_innovation`), joins it by stamp in
+whichever order the two arrive (an observation whose newest sample has none carries
+None, and the refinement's `newest_onset` does not act). Every period the node
 calls `cycle()`, which returns what to publish:
 - "skip" (with a reason; nothing is published): no full window yet, no new sample since
   the last cycle, an invalid observation, or an engine failure;
@@ -51,9 +53,11 @@ from cdm_ros.runtime.window import (
     build_observation,
 )
 
-Q, TAU, WRENCH, INNOVATION = 0, 1, 2, 3
+Q, TAU, WRENCH = 0, 1, 2
 """Stream indices: /joint_states (reference stamp), /external_joint_torque,
-/external_base_wrench, /base_wrench_innovation (joined only with `innovation`)."""
+/external_base_wrench."""
+PENDING_INNOVATIONS = 64
+"""Innovations kept while their sample has not joined yet (64 ms at 1 kHz)."""
 
 SKIP_REASONS = ("no_data", "window_filling", "no_new_sample", "invalid_observation",
                 "engine_error")
@@ -112,19 +116,19 @@ class InferenceRuntime:
     sample period (s) and the accepted deviation of a step from it (fraction);
     budget_s: the time a cycle may take from its start to the engine's answer (None: no
     limit); the engine's anytime part (the refinement) stops iterating at it and the
-    cycle counts as degraded. innovation: join a fourth stream, the base F/T innovation
-    (6,) N, N m of each sample (the refinement's `newest_onset`).
+    cycle counts as degraded.
     """
 
     def __init__(self, engine: Engine, kin, detector: ContactDetector = DEFAULT_DETECTOR,
                  tolerance_ns: int = 0, gap_s: float = DEFAULT_GAP_S,
                  estimate_onsets: bool = True, period_s: float = DEFAULT_SAMPLE_PERIOD_S,
                  period_tolerance: float = DEFAULT_PERIOD_TOLERANCE,
-                 budget_s: float | None = None, innovation: bool = False) -> None:
+                 budget_s: float | None = None) -> None:
         self.engine, self.kin, self.detector = engine, kin, detector
         self.budget_s = budget_s
         self.estimate_onsets = estimate_onsets
-        self.joiner = StampJoiner(4 if innovation else 3, tolerance_ns)
+        self.joiner = StampJoiner(3, tolerance_ns)
+        self._innovations: dict[int, np.ndarray] = {}  # by stamp, their sample not yet in
         self.window = SampleWindow(gap_s=gap_s)
         self.spacing = StampSpacing(period_s, period_tolerance, gap_s)
         self.stats = InferenceStats()
@@ -136,9 +140,8 @@ class InferenceRuntime:
 
     # --- inputs (any thread) --------------------------------------------------------
     def add(self, stream: int, stamp_ns: int, value: np.ndarray) -> list[InputRejected]:
-        """One validated sample of stream Q (q (7,) rad), TAU (tau_ext (7,) N m),
-        WRENCH ([F_ext, T_ext] (6,) N, N m) or, with `innovation`, INNOVATION ((6,) N,
-        N m); raises InputRejected('stale').
+        """One validated sample of stream Q (q (7,) rad), TAU (tau_ext (7,) N m) or
+        WRENCH ([F_ext, T_ext] (6,) N, N m); raises InputRejected('stale').
 
         Returns the joined samples it completed that were refused for their spacing
         (reasons `spacing_short`, `spacing_long`; see the module docstring), usually
@@ -151,6 +154,16 @@ class InferenceRuntime:
                 if err is not None:
                     refused.append(err)
         return refused
+
+    def add_innovation(self, stamp_ns: int, innovation: np.ndarray) -> None:
+        """The validated base F/T innovation (6,) [N, N m] of the sample stamped
+        stamp_ns: to that sample if it is the window's newest, else kept for it (the
+        PENDING_INNOVATIONS latest; an older sample's is of no use)."""
+        with self._lock:
+            if not self.window.set_newest_innovation(stamp_ns, innovation):
+                self._innovations[stamp_ns] = np.asarray(innovation, dtype=float)
+                while len(self._innovations) > PENDING_INNOVATIONS:
+                    del self._innovations[next(iter(self._innovations))]
 
     def add_joined(self, stamp_ns: int, q: np.ndarray, tau: np.ndarray, wrench: np.ndarray,
                    innovation: np.ndarray | None = None) -> list[InputRejected]:
@@ -177,6 +190,8 @@ class InferenceRuntime:
             # new one from this sample, and the history with it (as after a gap).
             self.window.reset()
             self._history_dirty = True
+        if innovation is None:
+            innovation = self._innovations.pop(stamp_ns, None)
         if self.window.append(stamp_ns, np.concatenate([tau, wrench]), q, innovation):
             self.stats.gaps += 1
             self._history_dirty = True

@@ -70,11 +70,12 @@ ALL_TOPICS: tuple[Topic, ...] = (
 
 TOPICS_BY_NAME: dict[str, Topic] = {t.name: t for t in ALL_TOPICS}
 
-CDM_INPUTS: tuple[Topic, ...] = (JOINT_STATES, EXTERNAL_JOINT_TORQUE, EXTERNAL_BASE_WRENCH,
-                                 BASE_WRENCH_INNOVATION)
+CDM_INPUTS: tuple[Topic, ...] = (JOINT_STATES, EXTERNAL_JOINT_TORQUE, EXTERNAL_BASE_WRENCH)
 """cdm_node's 1 kHz inputs (watched for stalls; not subscribed to when it runs linked to
-the DOB in one process, `nodes.composed_node`); the last only with its
-`use_base_innovation`."""
+the DOB in one process, `nodes.composed_node`)."""
+CDM_OPTIONAL_INPUTS: tuple[Topic, ...] = (BASE_WRENCH_INNOVATION,)
+"""cdm_node's optional 1 kHz input (`use_base_innovation`; not watched, not subscribed to
+when linked)."""
 
 # /contact_state codes (std_msgs/Int8).
 STATE_NONE, STATE_SINGLE_CONTACT, STATE_DUAL_CONTACT = 0, 1, 2

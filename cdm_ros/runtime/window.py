@@ -136,6 +136,14 @@ class SampleWindow:
         self.last_stamp_ns = stamp_ns
         return gap
 
+    def set_newest_innovation(self, stamp_ns: int, innovation: np.ndarray) -> bool:
+        """The base F/T innovation (6,) of the newest sample, if stamp_ns is its stamp;
+        whether it was."""
+        if self.count == 0 or stamp_ns != self.last_stamp_ns:
+            return False
+        self._innovation[(self.count - 1) % self.length] = innovation
+        return True
+
     @property
     def ready(self) -> bool:
         """True once `length` contiguous samples are in."""
