@@ -137,9 +137,9 @@ cdm:
     # qp_checker_node inputs:=cdm scores without 1 kHz subscriptions. Expects a bool
     # (true or false).
     publish_inputs: true
-    # Join dob_node's /base_wrench_innovation into the window: a contact that began at
-    # the newest sample, which the DOB does not show yet, is counted (false: for a DOB
-    # that does not publish it). Expects a bool (true or false).
+    # Join dob_node's /base_wrench_innovation into the window where it comes: a contact
+    # that began at the newest sample, which the DOB does not show yet, is counted
+    # (false: not subscribed). Expects a bool (true or false).
     use_base_innovation: true
     # Estimate the windows in which a contact began too (false: report them on
     # /contact_state only, for models not trained on them). Expects a bool (true or
