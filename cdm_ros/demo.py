@@ -379,13 +379,16 @@ class Pipeline:
             raise RuntimeError(problem + "\n" + self.logs())
         self.sim.start(self.env)
 
-    def wait_for_estimates(self, count: int = 10, timeout_s: float = 90.0) -> None:
-        """Block until cdm_node has published `count` /contact_state messages (the inputs
-        flow end to end), listening with a node of this process's own; RuntimeError with
-        the logs after timeout_s."""
+    def wait_for_estimates(self, count: int = 10, timeout_s: float = 90.0,
+                           clouds: bool = False) -> None:
+        """Block until cdm_node has published `count` estimates, listening with a node of
+        this process's own: /contact_state messages (every published cycle), or with
+        `clouds` /contact_samples (the cycles that found a contact). RuntimeError with the
+        logs after timeout_s, or at once when a node other than the simulator exits."""
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import PointCloud2
         from std_msgs.msg import Int8
 
         from cdm_ros.runtime import topics as T
@@ -394,14 +397,22 @@ class Pipeline:
         rclpy.init(context=context)
         node = rclpy.create_node("cdm_demo_estimates_probe", context=context)
         got: list = []
-        node.create_subscription(Int8, T.CONTACT_STATE.name, got.append, 10)
+        if clouds:
+            node.create_subscription(PointCloud2, T.CONTACT_SAMPLES.name,
+                                     lambda m: got.append(None), 10)
+        else:
+            node.create_subscription(Int8, T.CONTACT_STATE.name, got.append, 10)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         try:
             deadline = time.monotonic() + timeout_s
             while len(got) < count:
                 if time.monotonic() > deadline:
-                    raise RuntimeError("no estimates in time\n" + self.logs(30))
+                    raise RuntimeError(f"{len(got)} of {count} estimates in {timeout_s:.0f} s"
+                                       "\n" + self.logs(30))
+                dead = [p.name for p in self.nodes if p is not self.sim and not p.alive()]
+                if dead:
+                    raise RuntimeError("exited: " + ", ".join(dead) + "\n" + self.logs(30))
                 executor.spin_once(timeout_sec=0.1)
         finally:
             executor.shutdown()

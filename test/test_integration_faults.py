@@ -1,8 +1,9 @@
 """dob_node killed mid-run and restarted, the other nodes and the recorder running.
 
 Real processes over DDS on localhost (the simulator at real-time factor 0.25, refinement
-off): dob_node is killed (SIGKILL) once cdm_node has published, and started again 2 s
-later. What must hold, read from the recorded bag:
+off): dob_node is killed (SIGKILL) once cdm_node has published, started again 2 s
+later, and the run goes on until cdm_node has estimated again from the returned data.
+What must hold, read from the recorded bag:
 - cdm_node reports the stall: a /diagnostics status of cdm, WARN or STALE, naming the
   DOB's outputs, received while dob_node is down (the watchdog's WARN comes after
   `input_timeout_s`, 0.1 s, and is published at once, not at the next 1 Hz report;
@@ -32,6 +33,7 @@ from cdm_ros.runtime.stamps import stamp_to_ns
 
 RTF = 0.25
 KILLED_FOR_S = 2.0
+RESTART_TIMEOUT_S = 120.0
 SAMPLE_NS = 1_000_000
 
 
@@ -55,12 +57,26 @@ def run(tmp_path_factory):
         time.sleep(KILLED_FOR_S)
         restarted_ns = time.time_ns()
         pipeline.process("dob").start(pipeline.env)
-        pipeline.run_for(4.0)
+        # However long the restarted dob_node takes to come up (seconds on a slow
+        # machine): until cdm_node has started its window again and estimated from it.
+        wait_for_window_restart(pipeline, timeout_s=RESTART_TIMEOUT_S)
+        pipeline.wait_for_estimates(count=30, timeout_s=RESTART_TIMEOUT_S)
         status = pipeline.stop()
     except BaseException:
         pipeline.kill_all()
         raise
     return bag, pipeline, status, killed_ns, restarted_ns
+
+
+def wait_for_window_restart(pipeline, timeout_s: float) -> None:
+    """Block until cdm_node logs that its window starts again (RuntimeError after
+    timeout_s): the estimates that follow are from the returned data only."""
+    deadline = time.monotonic() + timeout_s
+    while not window_restart_stamps(pipeline):
+        if time.monotonic() > deadline:
+            raise RuntimeError("cdm_node did not start its window again\n"
+                               + pipeline.logs(30))
+        time.sleep(0.2)
 
 
 def cdm_statuses(bag):

@@ -3,8 +3,9 @@ the nodes as separate processes, and dob_node + cdm_node + qp_checker_node in on
 (`composed_node --qp-checker`: the DOB's estimates handed to cdm_node without DDS,
 qp_checker in a thread of its own). Every test runs on both.
 
-A few seconds of simulated contact (3 scenarios, real-time factor 0.25 so the run
-stays meaningful on a loaded 2-core machine), then:
+Simulated contact scenarios (real-time factor 0.25) until cdm_node has published
+MIN_ESTIMATES clouds, however long the machine takes for them (a few seconds on an idle
+machine, several times that on a slower or loaded one), then:
 - every due cycle of cdm_node (a tick of its 16 ms timer) is accounted for: served,
   merged into the next one, or pending at shutdown; every served cycle published or was
   skipped with a known reason; and what it says it published is what the bag holds.
@@ -40,6 +41,9 @@ from cdm_ros.runtime.stamps import stamp_to_ns
 
 RTF = 0.25
 MIN_ESTIMATES = 50
+"""Clouds the run lasts for (the recorder, subscribed before the simulator starts, holds
+at least these)."""
+ESTIMATES_TIMEOUT_S = 240.0
 MAX_MEDIAN_DISTANCE_M = 0.10
 
 
@@ -58,13 +62,16 @@ def run(request, tmp_path_factory):
     # cores with the test itself, and the refinement's p99 does not fit 16 ms yet (it is
     # measured by `cdm bench`, inference_refined_ms); the refined node is exercised by
     # `cdm demo` (test_cli) and the refinement itself by test_refine.py.
-    cfg = PipelineConfig(bag=bag, seed=2, real_time_factor=RTF, scenarios=3, pause_s=0.2,
+    cfg = PipelineConfig(bag=bag, seed=2, real_time_factor=RTF, scenarios=0, pause_s=0.2,
                          model_dir=models, startup_timeout_s=90.0, refine=False,
                          composition=request.param)
     pipeline = Pipeline(cfg)
     try:
         pipeline.start()
-        pipeline.run_for(60.0)  # returns when the simulator has played its 3 scenarios
+        # The run's length is a number of estimates, not of seconds: how many cycles a
+        # second holds depends on the machine (it is a benchmark figure).
+        pipeline.wait_for_estimates(count=MIN_ESTIMATES, clouds=True,
+                                    timeout_s=ESTIMATES_TIMEOUT_S)
         status = pipeline.stop()
     except BaseException:
         pipeline.kill_all()
