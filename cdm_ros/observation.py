@@ -29,7 +29,7 @@ import numpy as np
 
 from cdm_ros.constants import N_JOINTS, WINDOW_STEPS
 from cdm_ros.files import write_json_atomic
-from cdm_ros.robot.contact_wrench import WRENCH_DIM
+from cdm_ros.robot.contact_wrench import BASE_WRENCH_DIM, WRENCH_DIM
 
 N_LINKS = N_JOINTS
 
@@ -64,7 +64,7 @@ class Observation:
         if self.q_first is not None:
             shapes["q_first"] = (N_JOINTS,)
         if self.base_innovation is not None:
-            shapes["base_innovation"] = (6,)
+            shapes["base_innovation"] = (BASE_WRENCH_DIM,)
         for name, shape in shapes.items():
             value = np.asarray(getattr(self, name), dtype=np.float32)
             if value.shape != shape:

@@ -29,11 +29,9 @@ import pinocchio as pin
 
 from cdm_ros.constants import SIM_DT
 from cdm_ros.estimation.dob import observer_gains
+from cdm_ros.robot.contact_wrench import BASE_WRENCH_DIM
 from cdm_ros.robot.loaders import load_pinocchio
 from cdm_ros.robot.vec import skew
-
-INNOVATION_DIM = 6
-"""[force x y z (N), torque x y z (N m)] at the base origin, base_link axes."""
 
 
 def momentum_matrix(model: pin.Model, data: pin.Data, q: np.ndarray) -> np.ndarray:
@@ -73,7 +71,7 @@ class OnsetStatistic:
 
     def __call__(self, q: np.ndarray, innovation: np.ndarray) -> float:
         nu = np.asarray(innovation, dtype=float)
-        if nu.shape != (INNOVATION_DIM,):
+        if nu.shape != (BASE_WRENCH_DIM,):
             raise ValueError(f"innovation: shape {nu.shape}, expected (6,)")
         chol = np.linalg.cholesky(self.covariance(q))
         return float(np.linalg.norm(np.linalg.solve(chol, nu)))

@@ -17,6 +17,8 @@ from cdm_ros.robot.vec import cross, skew
 WRENCH_DIM = 13
 JTS, BASE_F, BASE_T = slice(0, 7), slice(7, 10), slice(10, 13)
 """Index ranges of the joint torques, base force and base torque in a 13-vector."""
+BASE_WRENCH_DIM = 6
+"""A base wrench alone: [force x y z (N), torque x y z (N m)] at the base origin."""
 
 
 def wrench_matrices(kin: Kinematics, link_ids: np.ndarray, points_base: np.ndarray

@@ -18,9 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from cdm_ros.constants import N_JOINTS, WINDOW_STEPS
-from cdm_ros.estimation.innovation import INNOVATION_DIM
 from cdm_ros.observation import Observation
-from cdm_ros.robot.contact_wrench import WRENCH_DIM
+from cdm_ros.robot.contact_wrench import BASE_WRENCH_DIM, WRENCH_DIM
 from cdm_ros.runtime.stamps import seconds_to_ns
 
 DEFAULT_GAP_S = 0.005
@@ -100,7 +99,7 @@ class SampleWindow:
         self._wrench = np.zeros((length, WRENCH_DIM))
         self._stamps = np.zeros(length, dtype=np.int64)
         self._q = np.zeros((length, N_JOINTS))
-        self._innovation = np.full((length, INNOVATION_DIM), np.nan)  # NaN: not joined
+        self._innovation = np.full((length, BASE_WRENCH_DIM), np.nan)  # NaN: not joined
         self.count = 0
         """Samples appended since the last reset."""
         self.last_stamp_ns: int | None = None
