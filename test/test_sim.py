@@ -6,9 +6,16 @@ import numpy as np
 import pytest
 
 from cdm_ros.constants import FORCE_MAGNITUDE_RANGE_N, FRICTION_MU, SECOND_CONTACT_STEP
+from cdm_ros.dataset.generate import trajectory_rng
 from cdm_ros.robot.kinematics import Kinematics
+from cdm_ros.robot.loaders import joint_has_stop
 from cdm_ros.robot.surface import robot_surface, to_base
-from cdm_ros.sim.scenario import ONSET_MAX_STEP, ScenarioSampler, friction_cone_direction
+from cdm_ros.sim.scenario import (
+    JOINT_STOP_MARGIN_RAD,
+    ONSET_MAX_STEP,
+    ScenarioSampler,
+    friction_cone_direction,
+)
 from cdm_ros.sim.sensors import DEFAULT_NOISE, NOISE_FREE
 from cdm_ros.sim.simulator import Simulator, contact_truth
 
@@ -55,6 +62,28 @@ def test_scenarios_have_valid_configurations_and_contacts(sampler, scenarios):
             p_base = to_base(np.array([c.link]), c.point_link[None], pos, rot)
             dist, _, _ = surface.signed_distance_base(p_base, pos, rot)
             assert np.all(np.delete(dist[0], c.link) > 0)  # not inside another link
+
+
+def test_configurations_keep_the_joints_off_their_stops_and_other_draws_unchanged(sampler):
+    """Every q0 keeps the joints with stops JOINT_STOP_MARGIN_RAD from them; a draw that
+    was clear of the stops is the draw it was without the margin. Held-out seed 1001,
+    trajectory 166 drew joint 4 at its stop; its neighbours drew clear of them."""
+    plain = ScenarioSampler(stop_margin_rad=0.0)
+    stops, limits = joint_has_stop(), sampler.limits
+    assert stops.tolist() == [False, True, False, True, False, True, False]
+    changed = 0
+    for index in range(160, 172):
+        q = sampler.sample_configuration(trajectory_rng(1001, index))
+        q_plain = plain.sample_configuration(trajectory_rng(1001, index))
+        gap = np.minimum(q - limits[:, 0], limits[:, 1] - q)[stops]
+        assert gap.min() >= JOINT_STOP_MARGIN_RAD
+        gap_plain = np.minimum(q_plain - limits[:, 0], limits[:, 1] - q_plain)[stops]
+        if gap_plain.min() >= JOINT_STOP_MARGIN_RAD:
+            assert np.array_equal(q, q_plain)
+        else:
+            changed += 1
+            assert not np.array_equal(q, q_plain)
+    assert changed == 1  # trajectory 166
 
 
 def test_some_scenarios_stay_single_contact(scenarios):

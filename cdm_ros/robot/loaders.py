@@ -57,6 +57,11 @@ def joint_sampling_limits() -> np.ndarray:
     return np.array([[-v, v] for v in lim])
 
 
+def joint_has_stop() -> np.ndarray:
+    """(7,) bool: which joints have mechanical stops (the others are continuous)."""
+    return np.array([p.limit is not None for p in gp.ARM])
+
+
 def torque_limits() -> np.ndarray:
     """(7,) actuator saturation torques (N m)."""
     return np.array([gp.TORQUE_LIMIT[p.large_actuator] for p in gp.ARM])

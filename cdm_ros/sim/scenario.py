@@ -2,8 +2,9 @@
 
 A scenario is a configuration q0 and one or two point contacts:
 - q0 uniform within the joint sampling limits, rejected when non-adjacent links collide
-  (MuJoCo convex hulls, conservative) or when any part of the arm is below the mounting
-  plane z = 0 (a table-mounted arm);
+  (MuJoCo convex hulls, conservative), when any part of the arm is below the mounting
+  plane z = 0 (a table-mounted arm), or when a joint is within JOINT_STOP_MARGIN_RAD of
+  its mechanical stop;
 - contact 1 at step 0 (or, with probability onset_fraction, at a step uniform in
   1..ONSET_MAX_STEP, so that the trajectory holds windows in which the contact begins);
   with probability 1 - single_fraction a contact 2 at step 150 on another link (at most
@@ -29,7 +30,7 @@ from cdm_ros.constants import (
     WINDOW_STEPS,
 )
 from cdm_ros.robot.kinematics import Kinematics
-from cdm_ros.robot.loaders import joint_sampling_limits, load_mujoco
+from cdm_ros.robot.loaders import joint_has_stop, joint_sampling_limits, load_mujoco
 from cdm_ros.robot.surface import robot_surface, to_base
 from cdm_ros.robot.vec import cross
 
@@ -38,6 +39,16 @@ SINGLE_FRACTION = 0.2
 CLEARANCE_M = 1e-3
 """A contact point must be at least this far outside every other link."""
 TABLE_Z = 0.0
+JOINT_STOP_MARGIN_RAD = 0.05
+"""q0 keeps every joint this far from its mechanical stops. A push deflects a joint by a
+few 0.01 rad (test_sim: < 0.05 with the transients); nearer, a contact can press the
+joint into its stop, whose reaction torque no sensor measures and the DOB reads as
+part of the external torque, one no contact explains (held-out seed 1001, trajectory
+166: joint 4 at its stop, 3.5 N m of a 21 N push on link 6 taken by the stop, 36 sigma
+of that joint's residual at the true contact). A real Gen3's controller keeps the joints
+off their stops, so a scenario there is not one the estimators must face. Rejection,
+not a narrower range: every draw clear of the stops is the draw it was without the
+margin, so only the trajectories whose first valid draw was near a stop change."""
 """Mounting plane height (m) in base_link: no link may go below it."""
 ONSET_MAX_STEP = WINDOW_STEPS
 """Latest start of a delayed contact 1 (steps): within the first window's span."""
@@ -90,7 +101,8 @@ class ScenarioSampler:
     """Draws valid scenarios; deterministic for a given rng state."""
 
     def __init__(self, single_fraction: float = SINGLE_FRACTION, mu: float = FRICTION_MU,
-                 onset_fraction: float = 0.0) -> None:
+                 onset_fraction: float = 0.0,
+                 stop_margin_rad: float = JOINT_STOP_MARGIN_RAD) -> None:
         if not 0.0 <= onset_fraction <= 1.0:
             raise ValueError(f"onset_fraction must be in [0, 1], got {onset_fraction}")
         self.single_fraction, self.mu = single_fraction, mu
@@ -102,8 +114,17 @@ class ScenarioSampler:
         # A fixed subset of vertices per link is enough to check the mounting plane.
         self._probe_points = [m.vertices[::7] for m in self.surface.meshes]
         self.limits = joint_sampling_limits()
+        self.stop_margin_rad = stop_margin_rad
+        self._has_stop = joint_has_stop()
+
+    def _clear_of_stops(self, q: np.ndarray) -> bool:
+        """Whether every joint with a stop is at least stop_margin_rad from it."""
+        gap = np.minimum(q - self.limits[:, 0], self.limits[:, 1] - q)
+        return bool(np.all(gap[self._has_stop] >= self.stop_margin_rad))
 
     def _valid_configuration(self, q: np.ndarray) -> bool:
+        if not self._clear_of_stops(q):
+            return False
         model, data = self._collision_model, self._collision_data
         data.qpos[:] = q
         mujoco.mj_forward(model, data)
