@@ -410,7 +410,7 @@ class Pipeline:
                 if time.monotonic() > deadline:
                     raise RuntimeError(f"{len(got)} of {count} estimates in {timeout_s:.0f} s"
                                        "\n" + self.logs(30))
-                dead = [p.name for p in self.nodes if p is not self.sim and not p.alive()]
+                dead = self._dead_estimators()
                 if dead:
                     raise RuntimeError("exited: " + ", ".join(dead) + "\n" + self.logs(30))
                 executor.spin_once(timeout_sec=0.1)
@@ -432,12 +432,16 @@ class Pipeline:
                     if mb is not None:
                         self.memory.setdefault(p.name, []).append(
                             (time.monotonic() - start, mb))
-            dead = [p.name for p in self.nodes if p is not self.sim and not p.alive()]
+            dead = self._dead_estimators()
             if dead or not self.sim.alive():
                 if dead and progress:
                     progress("exited early: " + ", ".join(dead))
                 return
             time.sleep(0.2)
+
+    def _dead_estimators(self) -> list[str]:
+        """The nodes other than the simulator (which may end on its own) that exited."""
+        return [p.name for p in self.nodes if p is not self.sim and not p.alive()]
 
     def stop(self, drain_s: float = 1.0) -> dict[str, int | None]:
         """Stop in data-flow order, the recorder last; exit status per process."""

@@ -71,14 +71,16 @@ def test_configurations_keep_the_joints_off_their_stops_and_other_draws_unchange
     plain = ScenarioSampler(stop_margin_rad=0.0)
     stops, limits = joint_has_stop(), sampler.limits
     assert stops.tolist() == [False, True, False, True, False, True, False]
+
+    def stop_gap(q: np.ndarray) -> float:
+        return float(np.minimum(q - limits[:, 0], limits[:, 1] - q)[stops].min())
+
     changed = 0
     for index in range(160, 172):
         q = sampler.sample_configuration(trajectory_rng(1001, index))
         q_plain = plain.sample_configuration(trajectory_rng(1001, index))
-        gap = np.minimum(q - limits[:, 0], limits[:, 1] - q)[stops]
-        assert gap.min() >= JOINT_STOP_MARGIN_RAD
-        gap_plain = np.minimum(q_plain - limits[:, 0], limits[:, 1] - q_plain)[stops]
-        if gap_plain.min() >= JOINT_STOP_MARGIN_RAD:
+        assert stop_gap(q) >= JOINT_STOP_MARGIN_RAD
+        if stop_gap(q_plain) >= JOINT_STOP_MARGIN_RAD:
             assert np.array_equal(q, q_plain)
         else:
             changed += 1

@@ -39,6 +39,7 @@ SINGLE_FRACTION = 0.2
 CLEARANCE_M = 1e-3
 """A contact point must be at least this far outside every other link."""
 TABLE_Z = 0.0
+"""Mounting plane height (m) in base_link: no link may go below it."""
 JOINT_STOP_MARGIN_RAD = 0.05
 """q0 keeps every joint this far from its mechanical stops. A push deflects a joint by a
 few 0.01 rad (test_sim: < 0.05 with the transients); nearer, a contact can press the
@@ -49,7 +50,6 @@ of that joint's residual at the true contact). A real Gen3's controller keeps th
 off their stops, so a scenario there is not one the estimators must face. Rejection,
 not a narrower range: every draw clear of the stops is the draw it was without the
 margin, so only the trajectories whose first valid draw was near a stop change."""
-"""Mounting plane height (m) in base_link: no link may go below it."""
 ONSET_MAX_STEP = WINDOW_STEPS
 """Latest start of a delayed contact 1 (steps): within the first window's span."""
 
